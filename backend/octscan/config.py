@@ -1,0 +1,308 @@
+"""Typed, validated configuration: YAML files in ``configs/`` with dotted ``--set`` overrides.
+
+Every model is frozen and refuses unknown keys. Field names carry their units. Loading turns any
+problem into a :class:`~octscan.errors.ConfigError` naming the dotted key.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from octscan.errors import ConfigError
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "default.yaml"
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+def _finite_vector(values: list[float], size: int) -> list[float]:
+    if len(values) != size:
+        raise ValueError(f"needs {size} values, got {len(values)}")
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("must be finite (no NaN or inf)")
+    return values
+
+
+def _unit_vector(values: list[float]) -> list[float]:
+    _finite_vector(values, 3)
+    norm = math.sqrt(sum(v * v for v in values))
+    if norm < 1e-9:
+        raise ValueError("must not be the zero vector")
+    return [v / norm for v in values]
+
+
+class CameraConfig(_Model):
+    """Pinhole intrinsics of the endoscope camera (docs/interpretations.md#camera)."""
+
+    width_px: int = Field(640, gt=0)
+    height_px: int = Field(480, gt=0)
+    fx_px: float = Field(400.0, gt=0)
+    fy_px: float = Field(400.0, gt=0)
+    cx_px: float = 319.5
+    cy_px: float = 239.5
+
+
+class RobotConfig(_Model):
+    """Geometry, ranges and velocity limits of the robot (Sections II-A and V)."""
+
+    bending_length_mm: float = Field(18.5, gt=0)
+    probe_length_mm: float = Field(25.0, gt=0)
+    sheath_radius_mm: float = Field(0.5, ge=0)
+    channel_position_mm: list[float] = [0.0, 0.0, 0.0]
+    channel_axis: list[float] = [0.0, 0.0, 1.0]
+    bending_tendon_offset_mm: float = Field(1.2, gt=0)
+    endoscope_bending_length_mm: float = Field(185.0, gt=0)
+    endoscope_tendon_offset_mm: float = Field(6.0, gt=0)
+    q_min: list[float] = [-4.71, -2.1, 0.0, -30.0, -30.0]
+    """[alpha_rad, beta_rad, d_mm, q_x_mm, q_y_mm]."""
+    q_max: list[float] = [6.28, 2.1, 100.0, 30.0, 30.0]
+    dq_max: list[float] = [0.157, 0.157, 2.0, 2.0, 2.0]
+    """|Delta q| per step, same units as q."""
+    q_initial: list[float] = [3.14159, 0.9, 30.0, 0.0, 0.0]
+
+    @field_validator("channel_position_mm", "q_min", "q_max", "dq_max", "q_initial", mode="after")
+    @classmethod
+    def _check_vectors(cls, v: list[float], info: Any) -> list[float]:
+        return _finite_vector(v, 3 if info.field_name == "channel_position_mm" else 5)
+
+    @field_validator("channel_axis", mode="after")
+    @classmethod
+    def _check_axis(cls, v: list[float]) -> list[float]:
+        return _unit_vector(v)
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> RobotConfig:
+        lo, hi = np.array(self.q_min), np.array(self.q_max)
+        if np.any(lo >= hi):
+            raise ValueError("q_min must be below q_max for every joint")
+        if np.any(np.array(self.dq_max) <= 0):
+            raise ValueError("dq_max must be > 0 for every joint")
+        q0 = np.array(self.q_initial)
+        if np.any(q0 < lo) or np.any(q0 > hi):
+            raise ValueError("q_initial must lie within [q_min, q_max]")
+        return self
+
+
+class WeightsConfig(_Model):
+    """chi of eq. (6)."""
+
+    orientation: float = Field(1.0, ge=0)
+    image: float = Field(1.0, ge=0)
+    depth: float = Field(1.0, ge=0)
+    camera: float = Field(1e-5, ge=0)
+    regularization: float = Field(1e-6, gt=0)
+
+
+class EtaConfig(_Model):
+    """eta_1, eta_2, eta_3 of Section IV-D [mm per step]."""
+
+    no_object_mm: float = 2.0
+    near_mm: float = 0.2
+    contact_mm: float = -0.1
+
+
+class SolverConfig(_Model):
+    """osqp settings and the acceptance tolerances of the KKT check."""
+
+    eps_abs: float = Field(1e-7, gt=0)
+    eps_rel: float = Field(1e-7, gt=0)
+    max_iter: int = Field(400, gt=0)
+    check_termination: int = Field(5, gt=0)
+    primal_tol: float = Field(1e-7, gt=0)
+    dual_tol: float = Field(1e-9, gt=0)
+    active_slack: float = Field(1e-3, gt=0)
+
+
+class ControlConfig(_Model):
+    """The controller and Algorithm 1."""
+
+    weights: WeightsConfig = WeightsConfig()
+    eta: EtaConfig = EtaConfig()
+    horizon_steps: float = Field(5.0, gt=1.0)
+    visibility_rect_px: list[float] = [40.0, 40.0, 600.0, 440.0]
+    """(u_min, v_min, u_max, v_max) in the current image."""
+    use_thresholds: bool = True
+    orientation_threshold: float = Field(0.1, gt=0)
+    image_threshold_px: float = Field(10.0, gt=0)
+    initial_positioning_steps: int = Field(30, ge=0)
+    max_steps: int = Field(3000, gt=0)
+    solver: SolverConfig = SolverConfig()
+
+    @field_validator("visibility_rect_px", mode="after")
+    @classmethod
+    def _check_rect(cls, v: list[float]) -> list[float]:
+        _finite_vector(v, 4)
+        if not (v[0] < v[2] and v[1] < v[3]):
+            raise ValueError("needs u_min < u_max and v_min < v_max")
+        return v
+
+
+class OctConfig(_Model):
+    """The OCT probe as the contact model sees it."""
+
+    perception_depth_mm: float = Field(3.0, gt=0)
+    """Range beyond the sheath within which tissue is seen (Section V uses 3 mm)."""
+
+
+class SceneConfig(_Model):
+    """The tissue: a plane seen by the initial camera F_c0."""
+
+    normal: list[float] = [-0.5, 0.0, -0.866025]
+    """m in F_c0, pointing out of the tissue towards the camera; normalized on load."""
+    tissue_depth_mm: float = Field(80.0, gt=0)
+    """Distance from F_c0 along its optical axis to the tissue plane."""
+
+    @field_validator("normal", mode="after")
+    @classmethod
+    def _check_normal(cls, v: list[float]) -> list[float]:
+        m = _unit_vector(v)
+        # The plane passes through (0, 0, depth); the camera at the origin sees its front face
+        # only if m points back towards it: m . (0 - P0) > 0, i.e. m_z < 0.
+        if m[2] >= -1e-3:
+            raise ValueError("must point towards the camera (negative z in F_c0): the camera "
+                             "would see the tissue edge-on or from behind")
+        return m
+
+
+class PathConfig(_Model):
+    """The desired scan path."""
+
+    kind: Literal["circle", "image_polyline"] = "circle"
+    radius_mm: float = Field(30.0, gt=0)
+    """Circle radius (the paper's is 30 mm)."""
+    image_points: list[list[float]] = []
+    """[[u, v], ...] in pixels of the initial endoscope image (kind ``image_polyline``)."""
+    spacing_mm: float = Field(1.0, gt=0)
+    """Distance between consecutive desired points on the tissue."""
+
+    @field_validator("image_points", mode="after")
+    @classmethod
+    def _check_points(cls, v: list[list[float]]) -> list[list[float]]:
+        for i, point in enumerate(v):
+            if len(point) != 2:
+                raise ValueError(f"point {i} needs 2 values [u, v], got {len(point)}")
+            if not all(math.isfinite(x) for x in point):
+                raise ValueError(f"point {i} is not finite")
+        return v
+
+
+class SimConfig(_Model):
+    """The kinematic simulation and its optional errors (Section V, Table I)."""
+
+    seed: int = 0
+    normal_noise_cone_deg: float = Field(0.0, ge=0, le=180)
+    """psi: full aperture of the cone in which the controller's m is disturbed each step."""
+    normal_noise_sampling: Literal["uniform_angle", "uniform_solid_angle"] = "uniform_angle"
+    """How the disturbed m is drawn inside the cone (docs/interpretations.md)."""
+    image_noise_px: float = Field(0.0, ge=0)
+    """Standard deviation of the noise on the measured image positions."""
+    backlash_bending_tendon_mm: float = Field(0.0, ge=0)
+    backlash_endoscope_tendon_mm: float = Field(0.0, ge=0)
+    jc_scale_error: float = Field(1.0, gt=0)
+    """The true J_c is the controller's scaled by this..."""
+    jc_rotation_error_deg: float = 0.0
+    """...and rotated by this about the optical axis."""
+    tissue: Literal["rigid", "penetrable"] = "rigid"
+    """rigid: the instrument deflects and the sheath rests on the surface when the model would
+    push it in (the paper's board); penetrable: the probe goes wherever the kinematics put it."""
+
+
+class Config(_Model):
+    """The whole configuration."""
+
+    camera: CameraConfig = CameraConfig()
+    robot: RobotConfig = RobotConfig()
+    control: ControlConfig = ControlConfig()
+    oct: OctConfig = OctConfig()
+    scene: SceneConfig = SceneConfig()
+    path: PathConfig = PathConfig()
+    sim: SimConfig = SimConfig()
+
+    @model_validator(mode="after")
+    def _check_path(self) -> Config:
+        if self.path.kind == "image_polyline":
+            if not self.path.image_points:
+                raise ValueError("path.image_points: is empty; an image_polyline needs >= 1 point")
+            w, h = self.camera.width_px, self.camera.height_px
+            for i, (u, v) in enumerate(self.path.image_points):
+                if not (0 <= u <= w - 1 and 0 <= v <= h - 1):
+                    raise ValueError(
+                        f"path.image_points[{i}]: ({u:g}, {v:g}) is outside the {w}x{h} image"
+                    )
+        return self
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError("", f"cannot parse value {text!r} as YAML") from exc
+
+
+def apply_override(data: dict[str, Any], assignment: str) -> None:
+    """Apply one ``KEY=VALUE`` (dotted key, YAML value) to a nested dict, in place."""
+    if "=" not in assignment:
+        raise ConfigError(assignment, "an override must be KEY=VALUE")
+    key, text = assignment.split("=", 1)
+    key = key.strip()
+    parts = key.split(".")
+    if not all(parts):
+        raise ConfigError(key, "is not a valid dotted key")
+    node: dict[str, Any] = data
+    for i, part in enumerate(parts[:-1]):
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(".".join(parts[: i + 1]), "is a value, not a section")
+        node = child
+    node[parts[-1]] = _parse_value(text)
+
+
+def _dotted(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + part
+    return out
+
+
+def _from_validation_error(exc: ValidationError) -> ConfigError:
+    err = exc.errors()[0]
+    key = _dotted(tuple(err["loc"]))
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    msg = msg.removeprefix("Value error, ")
+    if not key and ": " in msg and not msg.startswith(" "):
+        key, msg = msg.split(": ", 1)
+    return ConfigError(key, msg)
+
+
+def load_config(path: Path | str | None = None, overrides: list[str] | None = None) -> Config:
+    """Load a YAML config (default: ``configs/default.yaml``) and apply ``--set`` overrides."""
+    source = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        text = source.read_text()
+    except OSError as exc:
+        raise ConfigError("", f"cannot read config file {source}: {exc.strerror}") from exc
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError("", f"{source} is not valid YAML") from exc
+    if not isinstance(data, dict):
+        raise ConfigError("", f"{source} must hold a mapping of sections")
+    for assignment in overrides or []:
+        apply_override(data, assignment)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise _from_validation_error(exc) from exc

@@ -1,0 +1,138 @@
+"""One control step (Algorithm 1, lines 7-12): observations in, a verified Delta q out."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from octscan.control.contact_state import ContactState, EtaLevels
+from octscan.control.limits.actuators import increment_bounds
+from octscan.control.limits.visibility import visibility_rows
+from octscan.control.qp import QpProblem, QpTerms, Weights, build_qp
+from octscan.control.tasks.camera_displacement import camera_displacement_term
+from octscan.control.tasks.contact import contact_term
+from octscan.control.tasks.image_position import image_position_term
+from octscan.control.tasks.orientation import orientation_term
+from octscan.control.tasks.regularization import regularization_term
+from octscan.control.verified_solver import VerifiedQpSolver, VerifiedSolution
+from octscan.kinematics.robot import ProbeKinematics
+from octscan.types import FloatArray
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """q in [q_min, q_max] and |Delta q| per step in [dq_min, dq_max], each (5,)."""
+
+    q_min: FloatArray
+    q_max: FloatArray
+    dq_min: FloatArray
+    dq_max: FloatArray
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything that parameterizes the QP (Section V's values are the defaults in configs/)."""
+
+    weights: Weights
+    eta: EtaLevels
+    horizon_steps: float
+    """N of eq. (20)."""
+    visibility_rect_px: tuple[float, float, float, float]
+    """(u_min, v_min, u_max, v_max) in the current image."""
+    limits: ActuatorLimits
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the controller knows at the start of a step (Algorithm 1, lines 3-6).
+
+    ``model`` is the kinematic model evaluated at the controller's configuration estimate; it
+    gives the Jacobians. The measured quantities may differ from the model's (model errors).
+    """
+
+    model: ProbeKinematics
+    n: FloatArray
+    """Probe direction, from pose estimation (3,)."""
+    s_m_px: FloatArray
+    """Probe position in the current image (2,) [px]."""
+    p_d_px: FloatArray
+    """Desired position in the current image (2,) [px] (Remark 1)."""
+    m: FloatArray
+    """Tissue normal, unit, pointing out of the tissue (3,)."""
+    contact: ContactState
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """The result of one step."""
+
+    dq: FloatArray
+    problem: QpProblem
+    solution: VerifiedSolution
+    eta_mm: float
+    build_time_s: float
+    step_time_s: float
+    """Build + solve."""
+
+
+class Controller:
+    """Builds and solves eq. (6) once per step; keeps the solver's warm start between steps."""
+
+    def __init__(self, params: ControllerParams, solver: VerifiedQpSolver | None = None) -> None:
+        self.params = params
+        self.solver = solver or VerifiedQpSolver()
+
+    def build(self, obs: Observation) -> tuple[QpProblem, float]:
+        """The QP of this step, and the eta used (Algorithm 1, lines 8-10)."""
+        p = self.params
+        model = obs.model
+        eta = p.eta.for_state(obs.contact)
+        terms = QpTerms(
+            orientation=orientation_term(obs.n, model.J_d, obs.m),
+            image=image_position_term(model.J, obs.s_m_px - obs.p_d_px),
+            depth=contact_term(model.J_r, obs.m, eta),
+            camera=camera_displacement_term(model.q[3:5]),
+            regularization=regularization_term(),
+        )
+        visibility = visibility_rows(model.J_m_ins, obs.s_m_px, p.visibility_rect_px, p.horizon_steps)
+        lower, upper = increment_bounds(
+            model.q, p.limits.q_min, p.limits.q_max, p.limits.dq_min, p.limits.dq_max
+        )
+        return build_qp(terms, p.weights, visibility, lower, upper), eta
+
+    def step(self, obs: Observation) -> ControlStep:
+        """Algorithm 1, lines 8-11: build the QP and solve it to a verified optimum."""
+        t0 = time.perf_counter()
+        problem, eta = self.build(obs)
+        t1 = time.perf_counter()
+        if not _finite(problem):
+            raise_non_finite(problem)
+        solution = self.solver.solve(problem)
+        t2 = time.perf_counter()
+        return ControlStep(
+            dq=solution.dq,
+            problem=problem,
+            solution=solution,
+            eta_mm=eta,
+            build_time_s=t1 - t0,
+            step_time_s=t2 - t0,
+        )
+
+
+def _finite(problem: QpProblem) -> bool:
+    return bool(
+        np.all(np.isfinite(problem.M))
+        and np.all(np.isfinite(problem.c))
+        and np.all(np.isfinite(problem.A))
+        and not np.any(np.isnan(problem.l))
+        and not np.any(np.isnan(problem.u))
+    )
+
+
+def raise_non_finite(problem: QpProblem) -> None:
+    """Refuse a QP built from non-finite inputs (a lost probe, a NaN measurement)."""
+    from octscan.errors import SolverError
+
+    raise SolverError("QP data is not finite (a measurement or the model gave NaN/inf)", problem)

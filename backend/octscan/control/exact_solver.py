@@ -1,0 +1,41 @@
+"""The exact fallback: a dense dual active-set solve with daqp (Arnstrom et al.)."""
+
+from __future__ import annotations
+
+import time
+
+import daqp
+import numpy as np
+
+from octscan.control.osqp_solver import RawSolution
+from octscan.control.qp import N_VISIBILITY_ROWS, QpProblem
+from octscan.control.tasks.base import N_DOF
+
+_DAQP_OPTIMAL = (1, 2)
+"""daqp exit flags of an optimal solution (2: optimal, with a soft constraint touched)."""
+
+
+def solve_exact(problem: QpProblem) -> RawSolution:
+    """Solve ``problem`` with daqp; duals returned with osqp's sign convention.
+
+    daqp takes the simple bounds first (the last five rows of our A are the identity), then the
+    general rows.
+    """
+    t0 = time.perf_counter()
+    A_general = np.ascontiguousarray(problem.A[:N_VISIBILITY_ROWS])
+    upper = np.concatenate([problem.box_upper, problem.u[:N_VISIBILITY_ROWS]])
+    lower = np.concatenate([problem.box_lower, problem.l[:N_VISIBILITY_ROWS]])
+    sense = np.zeros(upper.size, dtype=np.int32)
+    x, _fval, exitflag, info = daqp.solve(
+        np.ascontiguousarray(problem.M), np.ascontiguousarray(problem.c), A_general, upper, lower, sense
+    )
+    lam = np.asarray(info["lam"], dtype=float)
+    y = np.concatenate([lam[N_DOF:], lam[:N_DOF]])
+    return RawSolution(
+        x=np.asarray(x, dtype=float),
+        y=y,
+        ok=int(exitflag) in _DAQP_OPTIMAL,
+        status=f"daqp:{int(exitflag)}",
+        iterations=int(info.get("iterations", 0)),
+        solve_time_s=time.perf_counter() - t0,
+    )

@@ -1,0 +1,100 @@
+"""The QP of eq. (6): its data, and how the controller's terms build it.
+
+Standard form (the one osqp takes)::
+
+    minimize    1/2 x^T M x + c^T x
+    subject to  l <= A x <= u
+
+with x = Delta q (5,). The first two rows of A are the visibility constraint (eq. 20), the last
+five the identity carrying the actuator bounds (eq. 8). The duals ``y`` of a solution follow
+osqp's sign: y_i > 0 when the upper bound u_i is active, y_i < 0 when the lower bound l_i is, so
+that M x + c + A^T y = 0 at the optimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from octscan.control.limits.visibility import VisibilityRows
+from octscan.control.tasks.base import N_DOF, QuadraticTerm
+from octscan.types import FloatArray
+
+N_VISIBILITY_ROWS = 2
+N_ROWS = N_VISIBILITY_ROWS + N_DOF
+
+
+@dataclass(frozen=True)
+class Weights:
+    """The chi of eq. (6); Section IV-H asks 0 < chi_a < chi_c << min(chi_o, chi_i, chi_d)."""
+
+    orientation: float = 1.0
+    image: float = 1.0
+    depth: float = 1.0
+    camera: float = 1e-5
+    regularization: float = 1e-6
+
+
+@dataclass(frozen=True)
+class QpProblem:
+    """min 1/2 x^T M x + c^T x  s.t.  l <= A x <= u;  M (5, 5), c (5,), A (7, 5), l, u (7,)."""
+
+    M: FloatArray
+    c: FloatArray
+    A: FloatArray
+    l: FloatArray
+    u: FloatArray
+
+    def objective(self, x: FloatArray) -> float:
+        """1/2 x^T M x + c^T x."""
+        return float(0.5 * x @ self.M @ x + self.c @ x)
+
+    @property
+    def box_lower(self) -> FloatArray:
+        """Delta q_l (5,)."""
+        return self.l[N_VISIBILITY_ROWS:]
+
+    @property
+    def box_upper(self) -> FloatArray:
+        """Delta q_u (5,)."""
+        return self.u[N_VISIBILITY_ROWS:]
+
+
+@dataclass(frozen=True)
+class QpTerms:
+    """The five objective terms of eq. (6), before weighting."""
+
+    orientation: QuadraticTerm
+    image: QuadraticTerm
+    depth: QuadraticTerm
+    camera: QuadraticTerm
+    regularization: QuadraticTerm
+
+
+def build_qp(
+    terms: QpTerms,
+    weights: Weights,
+    visibility: VisibilityRows,
+    dq_lower: FloatArray,
+    dq_upper: FloatArray,
+) -> QpProblem:
+    """Eq. (6): M = sum chi_j M_j, c = sum chi_j c_j, with constraints (20) and (8)."""
+    M = (
+        weights.orientation * terms.orientation.M
+        + weights.image * terms.image.M
+        + weights.depth * terms.depth.M
+        + weights.camera * terms.camera.M
+        + weights.regularization * terms.regularization.M
+    )
+    c = (
+        weights.orientation * terms.orientation.c
+        + weights.image * terms.image.c
+        + weights.depth * terms.depth.c
+        + weights.camera * terms.camera.c
+        + weights.regularization * terms.regularization.c
+    )
+    A = np.vstack([visibility.A_c, np.eye(N_DOF)])
+    lower = np.concatenate([visibility.lower_px, dq_lower])
+    upper = np.concatenate([visibility.upper_px, dq_upper])
+    return QpProblem(M=0.5 * (M + M.T), c=c, A=A, l=lower, u=upper)

@@ -1,0 +1,131 @@
+"""Never move on an unverified QP solution.
+
+Each step: osqp (warm-started) first; its iterate is polished on the active set it identifies
+(:mod:`octscan.control.polish`) and kept only if the KKT residuals of the polished point
+(:mod:`octscan.control.kkt`) are within tolerance. Otherwise
+the exact dense solver (daqp) solves the same problem and is checked the same way. If that fails
+too the step holds (Delta q = 0, which is feasible whenever the probe is inside its visibility
+rectangle and the joints inside their ranges). Each outcome is counted.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from octscan.control.exact_solver import solve_exact
+from octscan.control.kkt import KktResiduals, kkt_residuals
+from octscan.control.osqp_solver import OsqpQpSolver, OsqpSettings
+from octscan.control.polish import polish
+from octscan.control.qp import QpProblem
+from octscan.control.tasks.base import N_DOF
+from octscan.types import FloatArray
+
+
+@dataclass
+class SolveCounts:
+    """How the steps were solved."""
+
+    osqp: int = 0
+    exact_fallback: int = 0
+    held: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.osqp + self.exact_fallback + self.held
+
+
+@dataclass(frozen=True)
+class VerifiedSolution:
+    """The increment to apply and how it was obtained."""
+
+    dq: FloatArray
+    """(5,) [rad, rad, mm, mm, mm]; zeros when held."""
+    y: FloatArray
+    """Duals (7,), osqp's sign convention; zeros when held."""
+    source: str
+    """``"osqp"``, ``"exact"`` or ``"hold"``."""
+    osqp_status: str
+    osqp_iterations: int
+    kkt: KktResiduals
+    solve_time_s: float
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Acceptance thresholds of the KKT check."""
+
+    primal: float = 1e-7
+    """Largest constraint violation [px, rad or mm]."""
+    dual: float = 1e-9
+    """Largest relative stationarity and complementarity residual."""
+    active_slack: float = 1e-3
+    """A row within this (relative) slack of a bound is taken as active when polishing."""
+
+
+@dataclass
+class VerifiedQpSolver:
+    """osqp with verification and an exact fallback; see the module docstring."""
+
+    settings: OsqpSettings = field(default_factory=OsqpSettings)
+    tolerances: Tolerances = field(default_factory=Tolerances)
+    counts: SolveCounts = field(default_factory=SolveCounts)
+
+    def __post_init__(self) -> None:
+        self._osqp = OsqpQpSolver(self.settings)
+
+    def solve(self, problem: QpProblem) -> VerifiedSolution:
+        t0 = time.perf_counter()
+        tol = self.tolerances
+        raw = self._osqp.solve(problem)
+        if raw.ok:
+            polished = polish(problem, raw.x, raw.y, tol.active_slack, tol.primal)
+            if polished is not None:
+                x, y = polished
+                kkt = kkt_residuals(problem, x, y)
+                if kkt.within(tol.primal, tol.dual):
+                    self.counts.osqp += 1
+                    return self._accept(problem, x, y, "osqp", raw.status, raw.iterations, kkt, t0)
+        exact = solve_exact(problem)
+        kkt_exact = kkt_residuals(problem, exact.x, exact.y)
+        if exact.ok and kkt_exact.within(tol.primal, tol.dual):
+            self.counts.exact_fallback += 1
+            return self._accept(
+                problem, exact.x, exact.y, "exact", raw.status, raw.iterations, kkt_exact, t0
+            )
+        self.counts.held += 1
+        return VerifiedSolution(
+            dq=np.zeros(N_DOF),
+            y=np.zeros(problem.l.size),
+            source="hold",
+            osqp_status=raw.status,
+            osqp_iterations=raw.iterations,
+            kkt=kkt_exact,
+            solve_time_s=time.perf_counter() - t0,
+        )
+
+    @staticmethod
+    def _accept(
+        problem: QpProblem,
+        x: FloatArray,
+        y: FloatArray,
+        source: str,
+        status: str,
+        iterations: int,
+        kkt: KktResiduals,
+        t0: float,
+    ) -> VerifiedSolution:
+        # Remove the (verified, tiny) violations of the box so that no joint bound is ever
+        # crossed, even by round-off.
+        dq = np.clip(x, problem.box_lower, problem.box_upper)
+        return VerifiedSolution(
+            dq=dq,
+            y=y,
+            source=source,
+            osqp_status=status,
+            osqp_iterations=iterations,
+            kkt=kkt,
+            solve_time_s=time.perf_counter() - t0,
+        )

@@ -1,0 +1,1 @@
+"""Kinematics of Section III: instrument, endoscope camera, pinhole camera, mapping to joints."""

@@ -1,0 +1,210 @@
+"""One closed-loop scan on the kinematic simulation (Algorithm 1 on the true robot of Section V).
+
+Per step: measure (ground truth, plus the configured errors), build and solve the QP, accumulate
+Delta q into the commanded q, move the true robot, then measure again to evaluate the errors
+against the desired point the step aimed at — the controller's own estimates for Algorithm 1's
+thresholds, the ground truth for the reported metrics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from octscan.control.algorithm1 import Mode, ScanProgress
+from octscan.control.contact_state import ContactState
+from octscan.control.controller import Controller, Observation
+from octscan.control.verified_solver import SolveCounts, VerifiedQpSolver
+from octscan.kinematics.robot import ProbeKinematics
+from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
+from octscan.sim.disturbance import perturb_in_cone
+from octscan.sim.scenario import Scenario
+from octscan.sim.true_robot import TrueRobot, rotated_scaled_jc
+from octscan.types import FloatArray
+
+TIMELINE_COLUMNS = (
+    "step", "mode", "k", "contact_state", "eta_mm",
+    "alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm",
+    "dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm",
+    "true_qx_mm", "true_qy_mm",
+    "t_x_mm", "t_y_mm", "t_z_mm", "td_x_mm", "td_y_mm", "td_z_mm",
+    "n_x", "n_y", "n_z",
+    "s_u_px", "s_v_px", "pd_u_px", "pd_v_px",
+    "orientation_err", "image_err_px", "depth_err_mm", "err3d_mm", "gap_mm", "pushed_mm",
+    "thresholds_held", "solver", "osqp_iterations", "step_ms", "solve_ms",
+)  # fmt: skip
+"""Columns of the per-step timeline (each step measured after its motion)."""
+
+
+@dataclass
+class ScanResult:
+    """A finished scan: its timeline, the path, and how the QPs were solved."""
+
+    scenario: Scenario
+    timeline: dict[str, list[float | int | str]] = field(default_factory=dict)
+    counts: SolveCounts = field(default_factory=SolveCounts)
+    done: bool = False
+    problems: list[object] = field(default_factory=list)
+    """The QPs of the scan, when ``keep_problems`` was asked (for solver tests)."""
+
+    def column(self, name: str) -> np.ndarray:
+        return np.asarray(self.timeline[name])
+
+
+@dataclass
+class _Measurement:
+    """What the sensors give at one instant (ground truth plus the configured noise)."""
+
+    n: FloatArray
+    s_px: FloatArray
+    contact: ContactState
+    gap_mm: float
+
+
+class KinematicSim:
+    """The true robot, the tissue and the sensors of Section V's simulation."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        cfg = scenario.config.sim
+        self.scenario = scenario
+        self.rng = np.random.default_rng(cfg.seed)
+        true_jc = rotated_scaled_jc(scenario.mapping.J_c, cfg.jc_scale_error, cfg.jc_rotation_error_deg)
+        self.robot = TrueRobot(
+            scenario.model,
+            scenario.mapping,
+            true_jc,
+            scenario.q_initial,
+            cfg.backlash_bending_tendon_mm,
+            cfg.backlash_endoscope_tendon_mm,
+        )
+
+    def true_probe(self) -> tuple[ProbeKinematics, float]:
+        """The probe as it really is, and the commanded penetration [mm] (rigid tissue only)."""
+        sc = self.scenario
+        probe = self.robot.probe()
+        if sc.config.sim.tissue == "rigid":
+            return rest_on_surface(probe, sc.plane, sc.config.robot.sheath_radius_mm, sc.camera)
+        return probe, 0.0
+
+    def measure(self) -> _Measurement:
+        sc = self.scenario
+        probe, _ = self.true_probe()
+        noise = sc.config.sim.image_noise_px
+        s = probe.s_ck_px + (self.rng.normal(0.0, noise, 2) if noise > 0 else 0.0)
+        gap = oct_gap_mm(probe.t_c0_oct, probe.n, sc.plane, sc.config.robot.sheath_radius_mm)
+        return _Measurement(
+            n=probe.n,
+            s_px=s,
+            contact=contact_state(gap, sc.config.oct.perception_depth_mm),
+            gap_mm=gap,
+        )
+
+    def camera_position(self) -> FloatArray:
+        """True t_c0_ck [mm] (3,)."""
+        q = self.robot.q
+        return np.array([q[3], q[4], 0.0])
+
+    def desired_in_image(self, t_d: FloatArray) -> FloatArray:
+        """Where the desired point appears in the current (true) camera image [px]."""
+        return self.scenario.camera.project(t_d - self.camera_position())
+
+    def normal_estimate(self) -> FloatArray:
+        """m as the controller gets it: the true m disturbed within the cone psi (Table I)."""
+        sc = self.scenario
+        cfg = sc.config.sim
+        return perturb_in_cone(
+            sc.plane.m,
+            math.radians(cfg.normal_noise_cone_deg),
+            self.rng,
+            by_solid_angle=cfg.normal_noise_sampling == "uniform_solid_angle",
+        )
+
+
+def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
+    """Run Algorithm 1 on the kinematic simulation until the path is done or max_steps."""
+    cfg = scenario.config
+    sim = KinematicSim(scenario)
+    controller = Controller(scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances))
+    path = scenario.path_axis_mm
+    progress = ScanProgress(len(path), scenario.thresholds, cfg.control.initial_positioning_steps)
+    m_true = scenario.plane.m
+    q_cmd = scenario.q_initial.copy()
+    result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
+    row = result.timeline
+    meas = sim.measure()
+    for step in range(cfg.control.max_steps):
+        if progress.done:
+            break
+        mode = progress.mode
+        k = progress.k
+        t_d = path[k]
+        m_est = sim.normal_estimate()
+        obs = Observation(
+            model=scenario.model.probe(q_cmd),
+            n=meas.n,
+            s_m_px=meas.s_px,
+            p_d_px=sim.desired_in_image(t_d),
+            m=m_est,
+            contact=meas.contact,
+        )
+        out = controller.step(obs)
+        if keep_problems:
+            result.problems.append(out.problem)
+        q_cmd = q_cmd + out.dq
+        sim.robot.command(q_cmd)
+        meas = sim.measure()
+        # The controller's estimates of its errors, for Algorithm 1 (line 14).
+        p_d_now = sim.desired_in_image(t_d)
+        held = progress.finish_step(
+            abs(float(meas.n @ m_est)),
+            float(np.linalg.norm(meas.s_px - p_d_now)),
+            meas.contact is ContactState.CONTACT,
+        )
+        # Ground truth for the metrics.
+        true, pushed_mm = sim.true_probe()
+        err = true.t_c0_oct - t_d
+        for name, value in (
+            ("step", step),
+            ("mode", mode.value),
+            ("k", k),
+            ("contact_state", int(meas.contact)),
+            ("eta_mm", out.eta_mm),
+            ("thresholds_held", int(held)),
+            ("solver", out.solution.source),
+            ("osqp_iterations", out.solution.osqp_iterations),
+            ("step_ms", out.step_time_s * 1e3),
+            ("solve_ms", out.solution.solve_time_s * 1e3),
+            ("orientation_err", abs(float(true.n @ m_true))),
+            ("image_err_px", float(np.linalg.norm(true.s_ck_px - p_d_now))),
+            ("depth_err_mm", abs(float(m_true @ err))),
+            ("err3d_mm", float(np.linalg.norm(err))),
+            ("gap_mm", meas.gap_mm),
+            ("pushed_mm", pushed_mm),
+        ):
+            row[name].append(value)
+        for name, value in zip(("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm"), q_cmd, strict=True):
+            row[name].append(float(value))
+        for name, value in zip(("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm"), out.dq, strict=True):
+            row[name].append(float(value))
+        row["true_qx_mm"].append(float(sim.robot.q[3]))
+        row["true_qy_mm"].append(float(sim.robot.q[4]))
+        for name, value in zip(("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_oct, strict=True):
+            row[name].append(float(value))
+        for name, value in zip(("td_x_mm", "td_y_mm", "td_z_mm"), t_d, strict=True):
+            row[name].append(float(value))
+        for name, value in zip(("n_x", "n_y", "n_z"), true.n, strict=True):
+            row[name].append(float(value))
+        row["s_u_px"].append(float(true.s_ck_px[0]))
+        row["s_v_px"].append(float(true.s_ck_px[1]))
+        row["pd_u_px"].append(float(p_d_now[0]))
+        row["pd_v_px"].append(float(p_d_now[1]))
+    result.counts = controller.solver.counts
+    result.done = progress.done
+    return result
+
+
+def tracking_mask(result: ScanResult) -> np.ndarray:
+    """Boolean mask of the tracking steps."""
+    return result.column("mode") == Mode.TRACKING.value

@@ -1,0 +1,60 @@
+# octscan default configuration: the paper's Section V parameters, and the setup choices of
+# docs/interpretations.md where the paper is silent. Every key can be overridden with
+#   octscan sim run --set section.key=VALUE   (VALUE is YAML: 3, 0.5, [1, 2], true, circle)
+camera:
+  width_px: 640
+  height_px: 480
+  fx_px: 400.0
+  fy_px: 400.0
+  cx_px: 319.5
+  cy_px: 239.5
+robot:
+  bending_length_mm: 18.5          # s, Section II-A
+  probe_length_mm: 25.0            # OCT probe beyond the bending section, Section II-A
+  sheath_radius_mm: 0.5
+  channel_position_mm: [-7.0, 5.0, 0.0]   # channel exit in the camera frame
+  channel_axis: [0.17365, 0.0, 0.98481]  # 10 deg towards the image centre
+  bending_tendon_offset_mm: 1.2
+  endoscope_bending_length_mm: 185.0
+  endoscope_tendon_offset_mm: 6.0
+  # q = [alpha_rad, beta_rad, d_mm, q_x_mm, q_y_mm]
+  q_min: [-4.71, -2.1, 0.0, -30.0, -30.0]
+  q_max: [6.28, 2.1, 100.0, 30.0, 30.0]
+  dq_max: [0.157, 0.157, 2.0, 2.0, 2.0]
+  q_initial: [-3.14159, 0.9, 55.0, 0.0, 0.0]
+control:
+  weights: {orientation: 1.0, image: 1.0, depth: 1.0, camera: 1.0e-5, regularization: 1.0e-6}
+  eta: {no_object_mm: 2.0, near_mm: 0.2, contact_mm: -0.1}
+  horizon_steps: 5.0               # N of eq. (20)
+  visibility_rect_px: [40.0, 40.0, 600.0, 440.0]
+  use_thresholds: true             # Algorithm 1; false = Fig. 6 (b)
+  orientation_threshold: 0.1       # e_o,t
+  image_threshold_px: 10.0         # e_i,t
+  initial_positioning_steps: 30
+  max_steps: 3000
+  solver:
+    eps_abs: 1.0e-7
+    eps_rel: 1.0e-7
+    max_iter: 400
+    check_termination: 5
+    primal_tol: 1.0e-7
+    dual_tol: 1.0e-9
+    active_slack: 1.0e-3
+oct:
+  perception_depth_mm: 3.0
+scene:
+  normal: [-0.5, 0.0, -0.866025]   # m of Section V, in F_c0
+  tissue_depth_mm: 80.0
+path:
+  kind: circle
+  radius_mm: 30.0
+  spacing_mm: 1.0
+  image_points: []
+sim:
+  seed: 0
+  normal_noise_cone_deg: 0.0
+  image_noise_px: 0.0
+  backlash_bending_tendon_mm: 0.0
+  backlash_endoscope_tendon_mm: 0.0
+  jc_scale_error: 1.0
+  jc_rotation_error_deg: 0.0
