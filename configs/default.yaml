@@ -4,8 +4,8 @@
 camera:
   width_px: 640
   height_px: 480
-  fx_px: 400.0
-  fy_px: 400.0
+  fx_px: 320.0
+  fy_px: 320.0
   cx_px: 319.5
   cy_px: 239.5
 robot:
@@ -44,7 +44,7 @@ oct:
   perception_depth_mm: 3.0
 scene:
   normal: [-0.5, 0.0, -0.866025]   # m of Section V, in F_c0
-  tissue_depth_mm: 80.0
+  tissue_depth_mm: 90.0
 path:
   kind: circle
   radius_mm: 30.0

@@ -44,8 +44,8 @@ class CameraConfig(_Model):
 
     width_px: int = Field(640, gt=0)
     height_px: int = Field(480, gt=0)
-    fx_px: float = Field(400.0, gt=0)
-    fy_px: float = Field(400.0, gt=0)
+    fx_px: float = Field(320.0, gt=0)
+    fy_px: float = Field(320.0, gt=0)
     cx_px: float = 319.5
     cy_px: float = 239.5
 
@@ -157,7 +157,7 @@ class SceneConfig(_Model):
 
     normal: list[float] = [-0.5, 0.0, -0.866025]
     """m in F_c0, pointing out of the tissue towards the camera; normalized on load."""
-    tissue_depth_mm: float = Field(80.0, gt=0)
+    tissue_depth_mm: float = Field(90.0, gt=0)
     """Distance from F_c0 along its optical axis to the tissue plane."""
 
     @field_validator("normal", mode="after")

@@ -1,0 +1,79 @@
+"""Table I of the paper: tracking errors under a random disturbance of m in a cone of aperture psi.
+
+Each row runs the circle scan for several seeds and averages, over the seeds, each run's mean and
+maximum error over its tracking steps.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from octscan.config import Config
+from octscan.sim.metrics import scan_metrics
+from octscan.sim.runner import run_scan
+from octscan.sim.scenario import build_scenario
+
+PSI_DEG = (0.0, 33.0, 62.0, 84.0)
+
+PAPER_TABLE1: dict[float, dict[str, float]] = {
+    0.0: {"orientation_err_mean": 0.00, "orientation_err_max": 0.01, "image_err_px_mean": 0.70,
+          "image_err_px_max": 2.97, "depth_err_mm_mean": 0.09, "depth_err_mm_max": 0.24,
+          "err3d_mm_mean": 0.18, "err3d_mm_max": 0.47},
+    33.0: {"orientation_err_mean": 0.06, "orientation_err_max": 0.22, "image_err_px_mean": 0.98,
+           "image_err_px_max": 2.82, "depth_err_mm_mean": 0.10, "depth_err_mm_max": 0.55,
+           "err3d_mm_mean": 0.22, "err3d_mm_max": 0.58},
+    62.0: {"orientation_err_mean": 0.08, "orientation_err_max": 0.29, "image_err_px_mean": 1.08,
+           "image_err_px_max": 3.36, "depth_err_mm_mean": 0.18, "depth_err_mm_max": 1.00,
+           "err3d_mm_mean": 0.30, "err3d_mm_max": 1.22},
+    84.0: {"orientation_err_mean": 0.14, "orientation_err_max": 0.47, "image_err_px_mean": 1.26,
+           "image_err_px_max": 4.85, "depth_err_mm_mean": 0.48, "depth_err_mm_max": 2.62,
+           "err3d_mm_mean": 0.58, "err3d_mm_max": 2.66},
+}  # fmt: skip
+"""Table I of the paper: average (max) over the tracking steps."""
+
+ERROR_COLUMNS = (
+    ("orientation", "orientation_err"),
+    ("image (px)", "image_err_px"),
+    ("depth (mm)", "depth_err_mm"),
+    ("3D (mm)", "err3d_mm"),
+)
+
+
+def table1_rows(base: Config, seeds: int) -> list[dict[str, Any]]:
+    """One row per psi: seed averages of every numeric metric of ``sim run``."""
+    rows: list[dict[str, Any]] = []
+    for psi in PSI_DEG:
+        runs = []
+        for seed in range(seeds):
+            sim = base.sim.model_copy(update={"normal_noise_cone_deg": psi, "seed": seed})
+            cfg = base.model_copy(update={"sim": sim})
+            runs.append(scan_metrics(run_scan(build_scenario(cfg))))
+        row: dict[str, Any] = {"psi_deg": psi, "seeds": seeds}
+        for key, value in runs[0].items():
+            if isinstance(value, bool) or key in ("seed", "normal_noise_cone_deg"):
+                continue
+            if isinstance(value, (int, float)):
+                row[key] = float(np.mean([r[key] for r in runs]))
+        row["done_all"] = all(r["done"] for r in runs)
+        rows.append(row)
+    return rows
+
+
+def table1_markdown(rows: list[dict[str, Any]]) -> str:
+    """The table as Markdown: ours beside the paper's, 'average (max)' as in Table I."""
+    head = "| psi (deg) | " + " | ".join(f"{name} ours | {name} paper" for name, _ in ERROR_COLUMNS) + " |"
+    sep = "|" + "---|" * (1 + 2 * len(ERROR_COLUMNS))
+    lines = [head, sep]
+    for row in rows:
+        paper = PAPER_TABLE1.get(row["psi_deg"], {})
+        cells = [f"{row['psi_deg']:g}"]
+        for _, key in ERROR_COLUMNS:
+            cells.append(f"{row[key + '_mean']:.2f} ({row[key + '_max']:.2f})")
+            if paper:
+                cells.append(f"{paper[key + '_mean']:.2f} ({paper[key + '_max']:.2f})")
+            else:
+                cells.append("-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
