@@ -23,7 +23,9 @@ EXIT_USAGE = 2
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, default=None, help="YAML config (default: configs/default.yaml)")
+    p.add_argument(
+        "--config", type=Path, default=None, help="YAML config (default: configs/default.yaml)"
+    )
     p.add_argument(
         "--set",
         dest="overrides",
@@ -42,7 +44,9 @@ def _parser() -> argparse.ArgumentParser:
     sim_sub = sim.add_subparsers(dest="sim_command", required=True)
     run = sim_sub.add_parser("run", help="one closed-loop scan; prints its metrics as JSON")
     _add_config_args(run)
-    run.add_argument("--out", type=Path, default=None, help="write metrics, timeline and figures here")
+    run.add_argument(
+        "--out", type=Path, default=None, help="write metrics, timeline and figures here"
+    )
     t1 = sim_sub.add_parser("table1", help="reproduce Table I (psi = 0, 33, 62, 84 deg)")
     _add_config_args(t1)
     t1.add_argument("--out", type=Path, default=None, help="write table1.json and table1.md here")
@@ -116,7 +120,10 @@ def main(argv: list[str] | None = None) -> int:
         ("sim", "table1"): _cmd_sim_table1,
         ("config", "show"): _cmd_config_show,
     }
-    key = (args.command, getattr(args, "sim_command", None) or getattr(args, "config_command", None))
+    key = (
+        args.command,
+        getattr(args, "sim_command", None) or getattr(args, "config_command", None),
+    )
     try:
         return handlers[key](args)
     except OctscanError as exc:

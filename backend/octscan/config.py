@@ -167,8 +167,10 @@ class SceneConfig(_Model):
         # The plane passes through (0, 0, depth); the camera at the origin sees its front face
         # only if m points back towards it: m . (0 - P0) > 0, i.e. m_z < 0.
         if m[2] >= -1e-3:
-            raise ValueError("must point towards the camera (negative z in F_c0): the camera "
-                             "would see the tissue edge-on or from behind")
+            raise ValueError(
+                "must point towards the camera (negative z in F_c0): the camera "
+                "would see the tissue edge-on or from behind"
+            )
         return m
 
 

@@ -47,7 +47,9 @@ def random_q(q_limits) -> np.ndarray:
     return np.random.default_rng(20210401).uniform(lo, hi, size=(N_RANDOM, 5))
 
 
-def _central_fd(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+def _central_fd(
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-6
+) -> np.ndarray:
     """Central finite-difference Jacobian of f at x, shape (len(f(x)), len(x))."""
     x = np.asarray(x, dtype=float)
     cols = []

@@ -81,11 +81,12 @@ def test_no_jump_at_series_switch(sign, sigma_frac):
 
 @pytest.mark.parametrize("alpha", ALPHAS)
 @pytest.mark.parametrize("d", D_MM)
-def test_straight_probe_lies_on_channel_axis(model, alpha, d):
+def test_straight_probe_lies_on_channel_axis(scenario, model, alpha, d):
     """beta = 0: the lens is on the channel axis at d + s + 25 mm from the exit, n = the axis."""
     p = model.probe(np.array([alpha, 0.0, d, 0.0, 0.0]))
     axis = model.R_ck_ch[:, 2]
-    np.testing.assert_allclose(axis, np.array([0.17365, 0.0, 0.98481]), atol=1e-5)
+    cfg_axis = np.array(scenario.config.robot.channel_axis)
+    np.testing.assert_allclose(axis, cfg_axis / np.linalg.norm(cfg_axis), atol=1e-15)
     offset = p.t_ck_oct - model.t_ck_ch
     np.testing.assert_allclose(offset, (d + 18.5 + 25.0) * axis, atol=1e-12)
     assert np.linalg.norm(offset) == pytest.approx(d + 43.5, abs=1e-12)

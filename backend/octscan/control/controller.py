@@ -96,7 +96,9 @@ class Controller:
             camera=camera_displacement_term(model.q[3:5]),
             regularization=regularization_term(),
         )
-        visibility = visibility_rows(model.J_m_ins, obs.s_m_px, p.visibility_rect_px, p.horizon_steps)
+        visibility = visibility_rows(
+            model.J_m_ins, obs.s_m_px, p.visibility_rect_px, p.horizon_steps
+        )
         lower, upper = increment_bounds(
             model.q, p.limits.q_min, p.limits.q_max, p.limits.dq_min, p.limits.dq_max
         )

@@ -27,7 +27,12 @@ def solve_exact(problem: QpProblem) -> RawSolution:
     lower = np.concatenate([problem.box_lower, problem.l[:N_VISIBILITY_ROWS]])
     sense = np.zeros(upper.size, dtype=np.int32)
     x, _fval, exitflag, info = daqp.solve(
-        np.ascontiguousarray(problem.M), np.ascontiguousarray(problem.c), A_general, upper, lower, sense
+        np.ascontiguousarray(problem.M),
+        np.ascontiguousarray(problem.c),
+        A_general,
+        upper,
+        lower,
+        sense,
     )
     lam = np.asarray(info["lam"], dtype=float)
     y = np.concatenate([lam[N_DOF:], lam[:N_DOF]])

@@ -52,7 +52,7 @@ def kkt_residuals(problem: QpProblem, x: FloatArray, y: FloatArray) -> KktResidu
     comp = 0.0
     aty = [0.0] * n
     for row, yi, lo, up in zip(rows, ys, lower, upper, strict=True):
-        ax = sum([a * b for a, b in zip(row, xs)])
+        ax = sum([a * b for a, b in zip(row, xs, strict=True)])
         primal = max(primal, lo - ax, ax - up)
         if yi > 0.0:
             comp = max(comp, yi * (up - ax))
@@ -61,7 +61,7 @@ def kkt_residuals(problem: QpProblem, x: FloatArray, y: FloatArray) -> KktResidu
         if yi != 0.0:
             for j in range(n):
                 aty[j] += row[j] * yi
-    mx = [sum([a * b for a, b in zip(row, xs)]) for row in problem.M.tolist()]
+    mx = [sum([a * b for a, b in zip(row, xs, strict=True)]) for row in problem.M.tolist()]
     cs = problem.c.tolist()
     stat = max(abs(a + b + c) for a, b, c in zip(mx, cs, aty, strict=True))
     scale = max(1.0, max(map(abs, mx)), max(map(abs, cs)), max(map(abs, aty)))

@@ -53,7 +53,9 @@ class RawSolution:
     solve_time_s: float
 
 
-def _pattern() -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def _pattern() -> tuple[
+    tuple[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]
+]:
     """(rows, cols, indptr) of triu(M) and of A, in CSC (column-major) order."""
     p_rows, p_cols, p_ptr = [], [], [0]
     for j in range(N_DOF):

@@ -40,7 +40,9 @@ def guess_active_set(
     lo = []
     for a, yi, low, high in zip(ax, ys, problem.l.tolist(), problem.u.tolist(), strict=True):
         is_up = yi > y_floor or (high - a <= slack_tol * (1.0 + abs(high)) and yi >= 0.0)
-        is_lo = not is_up and (yi < -y_floor or (a - low <= slack_tol * (1.0 + abs(low)) and yi <= 0.0))
+        is_lo = not is_up and (
+            yi < -y_floor or (a - low <= slack_tol * (1.0 + abs(low)) and yi <= 0.0)
+        )
         up.append(is_up)
         lo.append(is_lo)
     return np.array(up), np.array(lo)

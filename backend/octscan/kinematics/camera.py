@@ -62,7 +62,11 @@ class PinholeCamera:
     def ray(self, uv_px: FloatArray) -> FloatArray:
         """Unit direction, in the camera frame, of the ray through a pixel, shape (2,)->(3,)."""
         d = np.array(
-            [(float(uv_px[0]) - self.cx_px) / self.fx_px, (float(uv_px[1]) - self.cy_px) / self.fy_px, 1.0]
+            [
+                (float(uv_px[0]) - self.cx_px) / self.fx_px,
+                (float(uv_px[1]) - self.cy_px) / self.fy_px,
+                1.0,
+            ]
         )
         return d / np.linalg.norm(d)
 

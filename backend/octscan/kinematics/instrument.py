@@ -113,9 +113,9 @@ def point_in_channel(
     return t, jac
 
 
-def direction_in_channel(q_ins: FloatArray, sigma_mm: float, s_mm: float) -> tuple[
-    FloatArray, FloatArray
-]:
+def direction_in_channel(
+    q_ins: FloatArray, sigma_mm: float, s_mm: float
+) -> tuple[FloatArray, FloatArray]:
     """Unit tangent of the instrument at arc length sigma, in F_ch, and d/d[alpha, beta].
 
     For a point on the probe (sigma >= s) this is the probe direction n of Section III-B.

@@ -36,18 +36,20 @@ class JointMapping:
         if jc.shape != (3, 2) or not np.all(np.isfinite(jc)):
             raise ConfigError("robot.J_c", "must be a finite 3 x 2 matrix")
         if abs(np.linalg.det(jc[:2, :])) < 1e-9:
-            raise ConfigError("robot.J_c", "its x-y block is singular: tendons cannot move the camera")
+            raise ConfigError(
+                "robot.J_c", "its x-y block is singular: tendons cannot move the camera"
+            )
         if not self.bending_tendon_offset_mm > 0:
             raise ConfigError("robot.bending_tendon_offset_mm", "must be > 0")
 
     def to_joints(self, q: FloatArray) -> FloatArray:
-        """x from q, shape (5,) -> (5,)."""
+        """X from q, shape (5,) -> (5,)."""
         q = np.asarray(q, dtype=float)
         q_m = np.linalg.solve(np.asarray(self.J_c)[:2, :], q[3:5])
         return np.array([q[0], self.bending_tendon_offset_mm * q[1], q[2], q_m[0], q_m[1]])
 
     def to_configuration(self, x: FloatArray) -> FloatArray:
-        """q from x (the inverse of :meth:`to_joints`), shape (5,) -> (5,)."""
+        """Q from x (the inverse of :meth:`to_joints`), shape (5,) -> (5,)."""
         x = np.asarray(x, dtype=float)
         t = np.asarray(self.J_c) @ x[3:5]
         return np.array([x[0], x[1] / self.bending_tendon_offset_mm, x[2], t[0], t[1]])

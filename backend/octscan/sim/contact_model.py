@@ -20,7 +20,9 @@ from octscan.sim.scene import TissuePlane
 from octscan.types import FloatArray
 
 
-def oct_gap_mm(t_c0: FloatArray, n: FloatArray, plane: TissuePlane, sheath_radius_mm: float) -> float:
+def oct_gap_mm(
+    t_c0: FloatArray, n: FloatArray, plane: TissuePlane, sheath_radius_mm: float
+) -> float:
     """Signed gap between sheath and tissue in the imaging plane [mm]; inf if they never meet."""
     h = plane.signed_height_mm(t_c0)
     cos_nm = float(n @ plane.m)

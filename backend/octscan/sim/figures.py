@@ -47,8 +47,11 @@ def write_figures(result: ScanResult, out_dir: Path) -> list[Path]:
 
     axi = fig.add_subplot(2, 2, 2)
     u0, v0, u1, v1 = sc.controller.visibility_rect_px
-    axi.add_patch(plt.Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec="red", lw=1.5,
-                                label="visibility rectangle"))
+    axi.add_patch(
+        plt.Rectangle(
+            (u0, v0), u1 - u0, v1 - v0, fill=False, ec="red", lw=1.5, label="visibility rectangle"
+        )
+    )
     axi.plot(col("pd_u_px"), col("pd_v_px"), "r.", ms=2, label="desired (current image)")
     axi.plot(col("s_u_px"), col("s_v_px"), "b-", lw=0.8, label="probe (current image)")
     axi.set_xlim(0, sc.camera.width_px)
@@ -70,8 +73,15 @@ def write_figures(result: ScanResult, out_dir: Path) -> list[Path]:
 
     axe = fig.add_subplot(2, 2, 4)
     positioning = mode == "positioning"
-    axe.fill_between(steps, 0, 1, where=positioning, transform=axe.get_xaxis_transform(),
-                     color="0.9", label="positioning")
+    axe.fill_between(
+        steps,
+        0,
+        1,
+        where=positioning,
+        transform=axe.get_xaxis_transform(),
+        color="0.9",
+        label="positioning",
+    )
     axe.plot(steps, 10.0 * col("orientation_err"), label="10 x orientation |n.m|")
     axe.plot(steps, col("image_err_px"), label="image [px]")
     axe.plot(steps, col("depth_err_mm"), label="depth [mm]")

@@ -70,7 +70,9 @@ class KinematicSim:
         cfg = scenario.config.sim
         self.scenario = scenario
         self.rng = np.random.default_rng(cfg.seed)
-        true_jc = rotated_scaled_jc(scenario.mapping.J_c, cfg.jc_scale_error, cfg.jc_rotation_error_deg)
+        true_jc = rotated_scaled_jc(
+            scenario.mapping.J_c, cfg.jc_scale_error, cfg.jc_rotation_error_deg
+        )
         self.robot = TrueRobot(
             scenario.model,
             scenario.mapping,
@@ -111,7 +113,7 @@ class KinematicSim:
         return self.scenario.camera.project(t_d - self.camera_position())
 
     def normal_estimate(self) -> FloatArray:
-        """m as the controller gets it: the true m disturbed within the cone psi (Table I)."""
+        """M as the controller gets it: the true m disturbed within the cone psi (Table I)."""
         sc = self.scenario
         cfg = sc.config.sim
         return perturb_in_cone(
@@ -126,7 +128,9 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
     """Run Algorithm 1 on the kinematic simulation until the path is done or max_steps."""
     cfg = scenario.config
     sim = KinematicSim(scenario)
-    controller = Controller(scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances))
+    controller = Controller(
+        scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
+    )
     path = scenario.path_axis_mm
     progress = ScanProgress(len(path), scenario.thresholds, cfg.control.initial_positioning_steps)
     m_true = scenario.plane.m
@@ -184,9 +188,13 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
             ("pushed_mm", pushed_mm),
         ):
             row[name].append(value)
-        for name, value in zip(("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm"), q_cmd, strict=True):
+        for name, value in zip(
+            ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm"), q_cmd, strict=True
+        ):
             row[name].append(float(value))
-        for name, value in zip(("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm"), out.dq, strict=True):
+        for name, value in zip(
+            ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm"), out.dq, strict=True
+        ):
             row[name].append(float(value))
         row["true_qx_mm"].append(float(sim.robot.q[3]))
         row["true_qy_mm"].append(float(sim.robot.q[4]))

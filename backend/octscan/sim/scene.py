@@ -72,7 +72,9 @@ def circle_path(plane: TissuePlane, radius_mm: float, spacing_mm: float) -> Floa
     return origin[None, :] + a[:, None] * u[None, :] + b[:, None] * v[None, :]
 
 
-def back_project(camera: PinholeCamera, plane: TissuePlane, uv_px: FloatArray, index: int) -> FloatArray:
+def back_project(
+    camera: PinholeCamera, plane: TissuePlane, uv_px: FloatArray, index: int
+) -> FloatArray:
     """The point of ``plane`` seen at pixel uv by the camera at the origin of F_c0."""
     ray = camera.ray(uv_px)
     denom = float(plane.m @ ray)
@@ -111,6 +113,9 @@ def image_polyline_path(
     if not image_points_px:
         raise PathError("path.image_points", "is empty")
     pts = np.array(
-        [back_project(camera, plane, np.asarray(p, dtype=float), i) for i, p in enumerate(image_points_px)]
+        [
+            back_project(camera, plane, np.asarray(p, dtype=float), i)
+            for i, p in enumerate(image_points_px)
+        ]
     )
     return resample_polyline(pts, spacing_mm)

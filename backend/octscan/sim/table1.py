@@ -63,7 +63,11 @@ def table1_rows(base: Config, seeds: int) -> list[dict[str, Any]]:
 
 def table1_markdown(rows: list[dict[str, Any]]) -> str:
     """The table as Markdown: ours beside the paper's, 'average (max)' as in Table I."""
-    head = "| psi (deg) | " + " | ".join(f"{name} ours | {name} paper" for name, _ in ERROR_COLUMNS) + " |"
+    head = (
+        "| psi (deg) | "
+        + " | ".join(f"{name} ours | {name} paper" for name, _ in ERROR_COLUMNS)
+        + " |"
+    )
     sep = "|" + "---|" * (1 + 2 * len(ERROR_COLUMNS))
     lines = [head, sep]
     for row in rows:

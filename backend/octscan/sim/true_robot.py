@@ -51,7 +51,9 @@ class TrueRobot:
 
     def _configuration(self, x: FloatArray) -> FloatArray:
         t_cam = self.true_J_c @ x[3:5]
-        return np.array([x[0], x[1] / self.mapping.bending_tendon_offset_mm, x[2], t_cam[0], t_cam[1]])
+        return np.array(
+            [x[0], x[1] / self.mapping.bending_tendon_offset_mm, x[2], t_cam[0], t_cam[1]]
+        )
 
     def command(self, q_cmd: FloatArray) -> None:
         """Move to the joints of ``q_cmd`` (low-level position control reaches them each step)."""

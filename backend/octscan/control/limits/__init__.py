@@ -1,1 +1,1 @@
-"""The QP's constraints, one per file: the visibility constraint (eq. 20) and the actuators (eq. 8)."""
+"""The QP's constraints, one per file: visibility (eq. 20) and the actuators (eq. 8)."""
