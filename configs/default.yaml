@@ -33,10 +33,10 @@ control:
   initial_positioning_steps: 30
   max_steps: 3000
   solver:
-    eps_abs: 1.0e-7
-    eps_rel: 1.0e-7
-    max_iter: 400
-    check_termination: 5
+    eps_abs: 1.0e-4                # osqp only has to find the active set: the answer is
+    eps_rel: 1.0e-4                # polished and KKT-checked (docs/controller.md)
+    max_iter: 60
+    check_termination: 10
     primal_tol: 1.0e-7
     dual_tol: 1.0e-9
     active_slack: 1.0e-3

@@ -35,10 +35,10 @@ class OsqpSettings:
     at its iteration limit, and then checks it (:mod:`octscan.control.kkt`).
     """
 
-    eps_abs: float = 1e-7
-    eps_rel: float = 1e-7
-    max_iter: int = 400
-    check_termination: int = 5
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 60
+    check_termination: int = 10
 
 
 @dataclass(frozen=True)

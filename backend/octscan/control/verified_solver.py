@@ -83,8 +83,7 @@ class VerifiedQpSolver:
         if raw.ok:
             polished = polish(problem, raw.x, raw.y, tol.active_slack, tol.primal)
             if polished is not None:
-                x, y = polished
-                kkt = kkt_residuals(problem, x, y)
+                x, y, kkt = polished
                 if kkt.within(tol.primal, tol.dual):
                     self.counts.osqp += 1
                     return self._accept(problem, x, y, "osqp", raw.status, raw.iterations, kkt, t0)

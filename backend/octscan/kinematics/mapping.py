@@ -7,8 +7,9 @@ motors are position-controlled on):
 - rotation and insertion are driven directly;
 - the bending section is driven by an antagonistic tendon pair at ``bending_tendon_offset_mm``
   from its neutral axis: a constant-curvature bend of beta needs a tendon pull r * beta;
-- the endoscope's two tendon pairs q_m = [q_c1, q_c2] move the camera by J_c q_m (eq. 1), so
-  q_m = pinv(J_c) [q_x, q_y, 0].
+- the endoscope's two tendon pairs q_m = [q_c1, q_c2] move the camera by J_c q_m (eq. 1). The
+  camera's depth change is neglected (Section III-A), so q_m solves the x-y rows of J_c:
+  q_m = J_c[:2]^-1 [q_x, q_y], and the third row of J_c (the depth) is not used.
 """
 
 from __future__ import annotations
@@ -32,14 +33,17 @@ class JointMapping:
     """(3, 2) [mm/mm]; its top 2 x 2 block must be invertible."""
 
     def __post_init__(self) -> None:
-        jc = np.asarray(self.J_c, dtype=float)
+        try:
+            jc = np.asarray(self.J_c, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError("robot.J_c", "must be a finite 3 x 2 matrix") from exc
         if jc.shape != (3, 2) or not np.all(np.isfinite(jc)):
             raise ConfigError("robot.J_c", "must be a finite 3 x 2 matrix")
-        if abs(np.linalg.det(jc[:2, :])) < 1e-9:
+        if np.linalg.cond(jc[:2, :]) > 1e9:
             raise ConfigError(
                 "robot.J_c", "its x-y block is singular: tendons cannot move the camera"
             )
-        if not self.bending_tendon_offset_mm > 0:
+        if not 0 < self.bending_tendon_offset_mm < np.inf:
             raise ConfigError("robot.bending_tendon_offset_mm", "must be > 0")
 
     def to_joints(self, q: FloatArray) -> FloatArray:
