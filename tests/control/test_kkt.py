@@ -95,12 +95,13 @@ def on_visibility_bound() -> tuple[QpProblem, np.ndarray, dict[int, int]]:
 
 
 def on_corner() -> tuple[QpProblem, None, dict[int, int]]:
-    # Pulled far out in several directions: box lower on beta and q_y, upper on q_x,
-    # and the second visibility row at its lower bound.
+    # Pulled far out in several directions: the second visibility row at its lower bound, the
+    # box at alpha's lower, q_x's upper and q_y's lower bound (four active rows; the active set
+    # is confirmed independently by the comparison with quadprog).
     M = _spd(7)
     x_unc = np.array([0.1, -3.0, 0.2, 9.0, -9.0])
     prob = make_problem(M, -M @ x_unc, A_VIS, np.array([-80.0, -20.0]), WIDE, -BOX, BOX)
-    return prob, None, {1: -1, 5: +1, 6: -1}
+    return prob, None, {1: -1, 2: -1, 5: +1, 6: -1}
 
 
 def weakly_active() -> tuple[QpProblem, None, dict[int, int]]:
@@ -281,3 +282,37 @@ def test_kkt_residuals_are_infinite_for_nan():
         assert math.isinf(res.primal) and math.isinf(res.stationarity_rel)
         assert math.isinf(res.complementarity_rel)
         assert not res.within(1e-7, 1e-9)
+
+
+def test_polish_keeps_the_exact_optimum(closed_loop_runs, exact_qp):
+    # Started from the exact optimum (quadprog's x, duals recovered by daqp), polishing must
+    # return that optimum: the active-set solve is exact, not a further approximation.
+    from octscan.control.exact_solver import solve_exact
+    from octscan.control.polish import polish
+
+    tol = closed_loop_runs[0].scenario.tolerances
+    for run in closed_loop_runs[::4]:
+        for rec in run.steps[::5]:
+            p = rec.problem
+            exact = solve_exact(p)
+            out = polish(p, exact.x, exact.y, tol.active_slack, tol.primal)
+            assert out is not None
+            x_ref, _ = exact_qp(p)
+            assert np.max(np.abs(p.M @ (out[0] - x_ref))) <= 1e-6 * max(1.0, np.max(np.abs(p.M @ x_ref)))
+            r = kkt_residuals(p, out[0], out[1])
+            assert r.within(tol.primal, tol.dual), r
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG octscan/control/osqp_solver.py: OSQP_MAX_ITER_REACHED = -2 is osqp 0.6's code; "
+    "osqp >= 1.0 reports 7, so an iterate stopped at max_iter is never polished",
+)
+def test_iterate_stopped_at_max_iter_is_polished():
+    # The module promises that polishing 'also works when osqp stops at its iteration limit'.
+    from octscan.control.osqp_solver import OsqpQpSolver
+
+    problem, _, _ = on_visibility_bound()
+    raw = OsqpQpSolver(OsqpSettings(max_iter=1, check_termination=1)).solve(problem)
+    assert raw.status == "maximum iterations reached"
+    assert raw.ok, "a max-iter iterate is declared unusable and goes straight to the fallback"

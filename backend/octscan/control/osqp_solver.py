@@ -19,10 +19,15 @@ from octscan.control.qp import N_ROWS, N_VISIBILITY_ROWS, QpProblem
 from octscan.control.tasks.base import N_DOF
 from octscan.types import FloatArray
 
-OSQP_SOLVED = 1
-OSQP_SOLVED_INACCURATE = 2
-OSQP_MAX_ITER_REACHED = -2
-_USABLE = (OSQP_SOLVED, OSQP_SOLVED_INACCURATE, OSQP_MAX_ITER_REACHED)
+_USABLE = tuple(
+    osqp.constant(name)
+    for name in (
+        "OSQP_SOLVED",
+        "OSQP_SOLVED_INACCURATE",
+        "OSQP_MAX_ITER_REACHED",
+        "OSQP_TIME_LIMIT_REACHED",
+    )
+)
 """Statuses whose iterate is worth polishing (infeasibility certificates are not)."""
 
 

@@ -1,0 +1,81 @@
+"""The command line as a script uses it: JSON last, files written, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+CLI = [sys.executable, "-m", "octscan.cli"]
+METRIC_KEYS = {
+    "steps", "tracking_steps", "orientation_err_mean", "orientation_err_max",
+    "image_err_px_mean", "image_err_px_max", "depth_err_mm_mean", "depth_err_mm_max",
+    "err3d_mm_mean", "err3d_mm_max", "contact_ratio", "path_coverage", "step_ms_p50",
+    "step_ms_p99",
+}  # fmt: skip
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_sim_run_prints_the_metrics_json_last_and_writes_its_files(tmp_path):
+    out = tmp_path / "scan"
+    proc = run("sim", "run", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert METRIC_KEYS <= metrics.keys()
+    assert metrics["path_coverage"] == 1.0
+    assert json.loads((out / "metrics.json").read_text()) == metrics
+    header = (out / "timeline.csv").read_text().splitlines()[0].split(",")
+    assert {"step", "mode", "k", "image_err_px", "depth_err_mm"} <= set(header)
+    assert (out / "scan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_config_show_resolves_overrides_and_normalizes_the_normal():
+    proc = run("config", "show", "--set", "scene.normal=[0,0,-2]", "--set", "sim.seed=7")
+    assert proc.returncode == 0, proc.stderr
+    config = json.loads(proc.stdout)
+    assert config["scene"]["normal"] == [0.0, 0.0, -1.0]
+    assert config["sim"]["seed"] == 7
+    assert config["camera"]["width_px"] == 640
+
+
+@pytest.mark.parametrize(
+    ("override", "key", "problem"),
+    [
+        ("sim.nosuchkey=1", "sim.nosuchkey", "unknown key"),
+        ("camera.width_px=wide", "camera.width_px", "integer"),
+        ("scene.normal=[0,0,0]", "scene.normal", "zero vector"),
+        ("scene.normal=[.nan,0,-1]", "scene.normal", "finite"),
+        ("scene.normal=[0,0,1]", "scene.normal", "towards the camera"),
+        ("path.image_points=[[10,10],[900,10]]", "path.image_points[1]", "outside"),
+        ("path.image_points=[]", "path.image_points", "empty"),
+    ],
+)
+def test_a_bad_config_exits_nonzero_with_one_line_naming_the_key(override, key, problem):
+    extra = ["--set", "path.kind=image_polyline"] if override.startswith("path") else []
+    proc = run("sim", "run", *extra, "--set", override)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert key in lines[0] and problem in lines[0]
+    assert proc.stdout == ""
+
+
+def test_an_unreadable_config_file_is_one_line(tmp_path):
+    proc = run("sim", "run", "--config", str(tmp_path / "missing.yaml"))
+    assert proc.returncode == 2
+    assert "cannot read config file" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_table1_writes_a_list_of_rows(tmp_path):
+    proc = run("sim", "table1", "--seeds", "1", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((tmp_path / "table1.json").read_text())
+    assert [row["psi_deg"] for row in rows] == [0.0, 33.0, 62.0, 84.0]
+    assert METRIC_KEYS - {"steps"} <= rows[0].keys()
+    assert "| psi (deg) |" in proc.stdout
