@@ -19,13 +19,13 @@ from octscan.control.qp import N_ROWS, N_VISIBILITY_ROWS, QpProblem
 from octscan.control.tasks.base import N_DOF
 from octscan.types import FloatArray
 
-_USABLE = tuple(
-    osqp.constant(name)
-    for name in (
-        "OSQP_SOLVED",
-        "OSQP_SOLVED_INACCURATE",
-        "OSQP_MAX_ITER_REACHED",
-        "OSQP_TIME_LIMIT_REACHED",
+_USABLE = frozenset(
+    int(status)
+    for status in (
+        osqp.SolverStatus.OSQP_SOLVED,
+        osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+        osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
+        osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED,
     )
 )
 """Statuses whose iterate is worth polishing (infeasibility certificates are not)."""
@@ -40,9 +40,9 @@ class OsqpSettings:
     at its iteration limit, and then checks it (:mod:`octscan.control.kkt`).
     """
 
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
-    max_iter: int = 60
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 100
     check_termination: int = 10
 
 
