@@ -39,6 +39,7 @@ control:
     check_termination: 10
     primal_tol: 1.0e-7
     dual_tol: 1.0e-9
+    x_correction_tol: 1.0e-6       # largest refinement correction of a polished answer
     active_slack: 1.0e-3
 oct:
   perception_depth_mm: 3.0

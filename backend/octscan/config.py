@@ -118,6 +118,7 @@ class SolverConfig(_Model):
     check_termination: int = Field(10, gt=0)
     primal_tol: float = Field(1e-7, gt=0)
     dual_tol: float = Field(1e-9, gt=0)
+    x_correction_tol: float = Field(1e-6, gt=0)
     active_slack: float = Field(1e-3, gt=0)
 
 

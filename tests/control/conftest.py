@@ -154,3 +154,9 @@ def record_run(overrides: tuple[str, ...], max_steps: int = MAX_STEPS) -> Record
 @pytest.fixture(scope="session")
 def closed_loop_runs() -> list[RecordedRun]:
     return [record_run(overrides) for overrides in RUNS]
+
+
+@pytest.fixture(scope="session")
+def record_scan() -> Callable[..., RecordedRun]:
+    """:func:`record_run`, for tests that need a run of their own."""
+    return record_run

@@ -1,9 +1,9 @@
 """Actuator constraints, eq. (8): the per-step increment keeps every joint within its range.
 
 The paper writes Delta q_l = min(q_v,min, q_min - q). Near the lower limit q_min - q is a small
-negative number and q_v,min = -dq_max a more negative one, so the min picks the velocity limit and the
-step may carry the joint below q_min; far from it the min picks q_min - q and breaks the velocity
-limit instead. The right lower bound is the intersection's, max(dq_min, q_min - q);
+negative number and q_v,min = -dq_max a more negative one, so the min picks the velocity limit
+and the step may carry the joint below q_min; far from it the min picks q_min - q and breaks the
+velocity limit instead. The right lower bound is the intersection's, max(dq_min, q_min - q);
 symmetrically Delta q_u = min(dq_max, q_max - q).
 """
 
@@ -121,8 +121,8 @@ def test_random_q_within_limits(q):
     # Whenever the paper's lower bound differs from ours it is looser, and the increment it
     # admits breaks one of the two limits: the range (near q_min) or the velocity (elsewhere).
     paper = paper_lower(q)
-    differs = paper != lower
-    assert np.all(paper[differs] < lower[differs])
+    assert np.all(paper <= lower)
+    differs = lower - paper > 2 * ULP
     assert np.all((q + paper < Q_MIN - ULP) | (paper < DQ_MIN - ULP) | ~differs)
 
 

@@ -25,7 +25,8 @@ def test_collected_enough_instances(closed_loop_runs):
     assert n >= MIN_INSTANCES, f"only {n} closed-loop QPs collected"
 
 
-def test_verified_solutions_match_exact_reference(closed_loop_runs, exact_qp, report):
+def compare_with_exact(runs, exact_qp) -> tuple[Counter, Counter, Counter, list[str]]:
+    """Replay each run's QPs through a fresh solver; (outcomes, worst errors, active, failures)."""
     counts = Counter()
     worst = Counter()
     active = Counter()
@@ -36,7 +37,7 @@ def test_verified_solutions_match_exact_reference(closed_loop_runs, exact_qp, re
         if not value <= tol:  # also catches NaN
             failures.append(f"{where}: {name} = {value:.3e} > {tol:.0e}")
 
-    for run in closed_loop_runs:
+    for run in runs:
         sc = run.scenario
         solver = VerifiedQpSolver(sc.osqp, sc.tolerances)
         for i, rec in enumerate(run.steps):
@@ -50,8 +51,9 @@ def test_verified_solutions_match_exact_reference(closed_loop_runs, exact_qp, re
             # Replaying the sequence reproduces what the controller applied in the loop.
             check("replay |dq - dq_loop|", float(np.max(np.abs(dq - rec.dq_applied))), 1e-12, where)
 
-            # Objective of eq. (6). f(0) = 0 is feasible, so f_ref <= 0; near-zero optima are
-            # compared absolutely at 1e-9 (max(1, |f_ref|)), the rest relatively.
+            # Objective of eq. (6). f(0) = 0, so f_ref <= 0 whenever holding still is feasible;
+            # near-zero optima are compared absolutely at 1e-9 (max(1, |f_ref|)), the rest
+            # relatively. No constant is needed: the pure relative bound holds on its own.
             f = p.objective(dq)
             check("objective", abs(f - f_ref) / max(1.0, abs(f_ref)), OBJ_REL, where)
             check("f - f_ref (optimality)", f - f_ref, OBJ_REL * max(1.0, abs(f_ref)), where)
@@ -72,7 +74,8 @@ def test_verified_solutions_match_exact_reference(closed_loop_runs, exact_qp, re
 
             # Constraints (20) and (8): never violated; the box exactly.
             ax = p.A @ dq
-            check("bound violation", float(np.max(np.maximum(ax - p.u, p.l - ax))), BOUND_TOL, where)
+            violation = float(np.max(np.maximum(ax - p.u, p.l - ax)))
+            check("bound violation", violation, BOUND_TOL, where)
             box_out = np.maximum(dq - p.box_upper, p.box_lower - dq)
             check("box violation (exact)", max(0.0, float(np.max(box_out))), 0.0, where)
 
@@ -84,7 +87,11 @@ def test_verified_solutions_match_exact_reference(closed_loop_runs, exact_qp, re
             active["visibility"] += bool(at_bound[:2].any())
             active["box"] += bool(at_bound[2:].any())
             active["none"] += bool(not at_bound.any())
+    return counts, worst, active, failures
 
+
+def test_verified_solutions_match_exact_reference(closed_loop_runs, exact_qp, report):
+    counts, worst, active, failures = compare_with_exact(closed_loop_runs, exact_qp)
     n = sum(counts.values())
     report(
         f"closed-loop QPs vs quadprog: {n} instances; osqp+polish {counts['osqp']}, "
@@ -98,3 +105,16 @@ def test_verified_solutions_match_exact_reference(closed_loop_runs, exact_qp, re
     assert counts["osqp"] + counts["exact"] == n
     # The comparison covers the interesting cases, not only interior optima.
     assert active["visibility"] > 0 and active["box"] > 0 and active["none"] > 0, active
+
+
+def test_heavier_image_weight_is_solved_exactly_without_holds(record_scan, exact_qp, report):
+    # chi_i = 100 still satisfies Section IV-H (chi_a < chi_c << chi_i) but makes M worse
+    # conditioned (cond ~2.5e11 against ~5e9 with the defaults).
+    run = record_scan(("control.weights.image=100",), max_steps=220)
+    counts, worst, _, failures = compare_with_exact([run], exact_qp)
+    report(
+        f"chi_i = 100: {sum(counts.values())} QPs; osqp+polish {counts['osqp']}, "
+        f"exact fallback {counts['exact']}, held {counts['hold']}"
+    )
+    assert counts["hold"] == 0, f"{counts['hold']} feasible QPs held: the scan stalls"
+    assert not failures, f"{len(failures)} failures, first ones:\n" + "\n".join(failures[:10])

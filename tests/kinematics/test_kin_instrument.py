@@ -34,8 +34,9 @@ def test_quarter_bend_in_x_z_plane():
     so the lens is at (2s/pi + 25, 0, d + 2s/pi)."""
     d = 12.0
     r = 2.0 * S / math.pi
-    np.testing.assert_allclose(point_in_channel(np.array([0.0, math.pi / 2, d]), S, GEO)[0],
-                               [r, 0.0, d + r], atol=1e-12)
+    np.testing.assert_allclose(
+        point_in_channel(np.array([0.0, math.pi / 2, d]), S, GEO)[0], [r, 0.0, d + r], atol=1e-12
+    )
     np.testing.assert_allclose(_lens(0.0, math.pi / 2, d), [r + 25.0, 0.0, d + r], atol=1e-12)
     n, _ = direction_in_channel(np.array([0.0, math.pi / 2]), LENS, S)
     np.testing.assert_allclose(n, [1.0, 0.0, 0.0], atol=1e-15)

@@ -21,8 +21,9 @@ def test_round_trip_q_to_x_to_q(mapping, random_q):
     for q in random_q:
         x = mapping.to_joints(q)
         np.testing.assert_allclose(mapping.to_configuration(x), q, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(mapping.to_joints(mapping.to_configuration(x)), x,
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            mapping.to_joints(mapping.to_configuration(x)), x, rtol=1e-12, atol=1e-12
+        )
 
 
 def test_round_trip_with_a_general_invertible_jc(random_q):

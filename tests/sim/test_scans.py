@@ -12,7 +12,9 @@ POLYLINE = "path.image_points=[[200,150],[420,180],[450,330],[250,350]]"
 
 
 def _q_and_dq(result):
-    q = np.column_stack([result.column(c) for c in ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")])
+    q = np.column_stack(
+        [result.column(c) for c in ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")]
+    )
     dq = np.column_stack(
         [result.column(c) for c in ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm")]
     )
@@ -38,9 +40,7 @@ def test_the_first_steps_hold_the_first_point(make_scenario):
     assert result.column("err3d_mm")[29] < 0.5
 
 
-@pytest.mark.parametrize(
-    "normal", ["[0.3,-0.2,-0.93]", "[0.0,0.5,-0.866]", "[-0.3,0.3,-0.9]"]
-)
+@pytest.mark.parametrize("normal", ["[0.3,-0.2,-0.93]", "[0.0,0.5,-0.866]", "[-0.3,0.3,-0.9]"])
 def test_a_polyline_drawn_on_the_image_is_scanned_on_another_tissue(make_scenario, normal):
     sc = make_scenario("path.kind=image_polyline", POLYLINE, f"scene.normal={normal}")
     result = run_scan(sc)

@@ -1,8 +1,7 @@
-"""The exact dense solver: daqp's dual active-set method (Arnstrom, Bemporad, Axehill).
+"""The exact fallback: a dense dual active-set solve with daqp (Arnstrom et al.).
 
-Used two ways by :mod:`octscan.control.verified_solver`: warm-started on the active set that
-osqp identified (the polish: with the right set daqp only confirms it, in one iteration), and
-cold when osqp gives nothing usable.
+Its answer is then polished like osqp's (:mod:`octscan.control.polish`): the KKT system on its
+active set is solved and refined, which both checks it and removes daqp's own tolerances.
 """
 
 from __future__ import annotations
@@ -18,38 +17,29 @@ from octscan.control.tasks.base import N_DOF
 
 _DAQP_OPTIMAL = (1, 2)
 """daqp exit flags of an optimal solution (2: optimal, with a soft constraint touched)."""
-_ACTIVE, _LOWER = 1, 2
-"""daqp's constraint-state bits (``sense``): active, and active at its lower bound."""
-_ORDER = np.r_[N_VISIBILITY_ROWS : N_VISIBILITY_ROWS + N_DOF, 0:N_VISIBILITY_ROWS]
-"""Our rows in daqp's order: simple bounds first (our identity rows), then the general rows."""
 
 
-def solve_exact(
-    problem: QpProblem,
-    upper_active: np.ndarray | None = None,
-    lower_active: np.ndarray | None = None,
-) -> RawSolution:
-    """Solve ``problem`` with daqp, optionally warm-started on an active set (masks of 7 rows).
+def solve_exact(problem: QpProblem) -> RawSolution:
+    """Solve ``problem`` with daqp; duals returned with osqp's sign convention.
 
-    Duals are returned in our row order with osqp's sign convention (y > 0 at an upper bound).
-    ``iterations`` <= 1 means that the warm-start set was already optimal.
+    daqp takes the simple bounds first (the last five rows of our A are the identity), then the
+    general rows.
     """
     t0 = time.perf_counter()
-    sense = np.zeros(problem.l.size, dtype=np.int32)
-    if upper_active is not None and lower_active is not None:
-        sense[upper_active[_ORDER]] = _ACTIVE
-        sense[lower_active[_ORDER]] = _ACTIVE | _LOWER
+    A_general = np.ascontiguousarray(problem.A[:N_VISIBILITY_ROWS])
+    upper = np.concatenate([problem.box_upper, problem.u[:N_VISIBILITY_ROWS]])
+    lower = np.concatenate([problem.box_lower, problem.l[:N_VISIBILITY_ROWS]])
+    sense = np.zeros(upper.size, dtype=np.int32)
     x, _fval, exitflag, info = daqp.solve(
         np.ascontiguousarray(problem.M),
         np.ascontiguousarray(problem.c),
-        np.ascontiguousarray(problem.A[:N_VISIBILITY_ROWS]),
-        np.ascontiguousarray(problem.u[_ORDER]),
-        np.ascontiguousarray(problem.l[_ORDER]),
+        A_general,
+        upper,
+        lower,
         sense,
     )
     lam = np.asarray(info["lam"], dtype=float)
-    y = np.empty(problem.l.size)
-    y[_ORDER] = lam
+    y = np.concatenate([lam[N_DOF:], lam[:N_DOF]])
     return RawSolution(
         x=np.asarray(x, dtype=float),
         y=y,

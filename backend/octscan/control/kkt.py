@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from octscan.control.qp import QpProblem
 from octscan.types import FloatArray
 
@@ -27,13 +29,17 @@ class KktResiduals:
     primal: float
     stationarity_rel: float
     complementarity_rel: float
+    x_correction: float = 0.0
+    """Size of the iterative-refinement correction of x, when the solution came from a KKT
+    solve (:mod:`octscan.control.polish`); 0 when not measured."""
 
-    def within(self, primal_tol: float, dual_tol: float) -> bool:
+    def within(self, primal_tol: float, dual_tol: float, x_tol: float = np.inf) -> bool:
         """Whether all residuals are below the tolerances (NaN never is)."""
         return bool(
             self.primal <= primal_tol
             and self.stationarity_rel <= dual_tol
             and self.complementarity_rel <= dual_tol
+            and self.x_correction <= x_tol
         )
 
 

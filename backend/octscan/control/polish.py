@@ -1,30 +1,34 @@
-"""Polishing: from osqp's approximate iterate to the exact optimum it points at.
+"""Active-set polishing: turn an approximate QP solution into the exact one it points at.
 
 osqp's ADMM iterates identify which constraints bind long before they are accurate to the
 precision this badly-conditioned QP needs (image terms ~1e5 px^2/mm^2 against the 1e-6
-regularization). Polishing fixes that set W and solves the equality-constrained KKT system
+regularization). Given a guess of the active set W, the optimum solves the equality-constrained
+KKT system
 
     [ M    A_W^T ] [ x   ]   [ -c  ]
     [ A_W  0     ] [ y_W ] = [ b_W ]
 
-exactly. octscan does it with the dense active-set solver (daqp) warm-started on W: when W is
-right, daqp confirms it in one iteration and returns the solution of that system; when osqp got
-W wrong (typically a weakly active visibility row, whose multiplier is ~1e-6 because the cheap
-camera/regularization directions can satisfy it), daqp moves to the right set, and the step is
-counted as an exact fallback rather than an osqp success. Either way the KKT check
-(:mod:`octscan.control.kkt`) has the last word.
+with b_W the active bound of each row in W. Its solution is exact up to round-off. A guess can be
+off by a weakly active row (a visibility bound whose multiplier is ~1e-6, because the cheap
+camera/regularization directions can satisfy it), so the guess is corrected a few times, as a
+primal active-set method does: the most violated row joins W, rows whose dual has the wrong sign
+leave it. The full KKT check (:mod:`octscan.control.kkt`) has the last word.
+
+The linear solve calls LAPACK's dgesv directly: at this size (at most 12 x 12) numpy's
+per-call checks cost more than the factorization.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+from scipy.linalg import lapack
 
-from octscan.control.exact_solver import solve_exact
-from octscan.control.kkt import KktResiduals, kkt_residuals
+from octscan.control.kkt import KktResiduals
 from octscan.control.qp import QpProblem
 from octscan.types import FloatArray
+
+MAX_ROUNDS = 6
+"""Corrections before giving up on osqp's active set and calling the exact solver."""
 
 
 def guess_active_set(
@@ -42,30 +46,83 @@ def guess_active_set(
     return up, lo & ~up
 
 
-@dataclass(frozen=True)
-class Polished:
-    """An exact optimum, its residuals, and whether osqp's active set was already right."""
+def solve_on_active_set(
+    problem: QpProblem, upper_active: np.ndarray, lower_active: np.ndarray
+) -> tuple[FloatArray, FloatArray, float] | None:
+    """Exact (x, y) for the given active set, and the size of its refinement correction.
 
-    x: FloatArray
-    y: FloatArray
-    kkt: KktResiduals
-    osqp_set_was_optimal: bool
-
-
-def polish_active_set(problem: QpProblem, up: np.ndarray, lo: np.ndarray) -> Polished | None:
-    """The exact optimum, starting from the active set (up, lo); None if daqp fails."""
-    exact = solve_exact(problem, up, lo)
-    if not exact.ok:
+    The KKT system is solved once (LU with partial pivoting), then refined once with the same
+    factors: x <- x - K^-1 (K x - b). The size of that correction, ||dx||_inf in the units of
+    Delta q, estimates the error left by the first solve; a large one means the system is too
+    ill-conditioned for the answer to be trusted. Returns None if K is singular.
+    """
+    rows = np.flatnonzero(upper_active | lower_active)
+    n = problem.M.shape[0]
+    k = rows.size
+    kkt = np.zeros((n + k, n + k))
+    kkt[:n, :n] = problem.M
+    rhs = np.empty(n + k)
+    rhs[:n] = -problem.c
+    if k:
+        a_w = problem.A[rows]
+        kkt[:n, n:] = a_w.T
+        kkt[n:, :n] = a_w
+        rhs[n:] = np.where(upper_active[rows], problem.u[rows], problem.l[rows])
+    lu, piv, sol, info = lapack.dgesv(kkt, rhs)
+    if info != 0:
         return None
-    return Polished(exact.x, exact.y, kkt_residuals(problem, exact.x, exact.y), exact.iterations <= 1)
+    delta, info = lapack.dgetrs(lu, piv, kkt @ sol - rhs)
+    if info != 0:
+        return None
+    sol = sol - delta
+    y = np.zeros(problem.l.size)
+    y[rows] = sol[n:]
+    return sol[:n], y, float(np.abs(delta[:n]).max())
 
 
 def polish(
     problem: QpProblem, x0: FloatArray, y0: FloatArray, slack_tol: float, primal_tol: float
 ) -> tuple[FloatArray, FloatArray, KktResiduals] | None:
-    """The exact optimum near (x0, y0) and its KKT residuals, or None if not found."""
+    """The exact optimum near (x0, y0) and its KKT residuals, or None if not found.
+
+    The final pass is the KKT check of :mod:`octscan.control.kkt`, done in place: the primal
+    violation and the dual signs are what the loop tests, complementarity is exact by
+    construction (inactive rows carry y = 0, active rows sit on their bound), the stationarity
+    residual M x + c + A^T y measures the round-off of the linear solve, and the refinement
+    correction bounds the error of x itself (a relative stationarity residual alone does not:
+    along a direction of curvature 1e-6 a tiny residual allows a large error).
+    """
     up, lo = guess_active_set(problem, x0, y0, slack_tol)
-    out = polish_active_set(problem, up, lo)
-    if out is None or out.kkt.primal > primal_tol:
-        return None
-    return out.x, out.y, out.kkt
+    for _ in range(MAX_ROUNDS):
+        sol = solve_on_active_set(problem, up, lo)
+        if sol is None:
+            return None
+        x, y, correction = sol
+        ax = problem.A @ x
+        over = ax - problem.u
+        under = problem.l - ax
+        violation = np.maximum(over, under)
+        worst = int(violation.argmax())
+        primal = max(0.0, float(violation[worst]))
+        wrong = (up & (y < 0.0)) | (lo & (y > 0.0))
+        if primal <= primal_tol and not wrong.any():
+            mx = problem.M @ x
+            aty = problem.A.T @ y
+            residual = float(np.abs(mx + problem.c + aty).max())
+            scale = max(
+                1.0,
+                float(np.abs(mx).max()),
+                float(np.abs(problem.c).max()),
+                float(np.abs(aty).max()),
+            )
+            if not (np.isfinite(residual) and np.isfinite(correction)):
+                return None
+            return x, y, KktResiduals(primal, residual / scale, 0.0, correction)
+        up &= ~wrong
+        lo &= ~wrong
+        if primal > primal_tol:
+            if over[worst] > under[worst]:
+                up[worst], lo[worst] = True, False
+            else:
+                up[worst], lo[worst] = False, True
+    return None

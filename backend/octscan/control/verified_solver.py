@@ -1,13 +1,12 @@
 """Never move on an unverified QP solution.
 
-Each step: osqp (warm-started from the previous step) first; its iterate is polished on the
-active set it identifies (:mod:`octscan.control.polish`) and kept only if the KKT residuals of
-the polished point (:mod:`octscan.control.kkt`) are within tolerance. A step counts as solved by
-osqp when its active set was the optimal one; as an exact fallback when osqp stopped without a
-usable iterate or its active set had to be corrected by the exact dense solver (daqp). If no
-verified solution comes out, the step holds (Delta q = 0, which is feasible whenever the probe
-is inside its visibility rectangle and the joints inside their ranges). Each outcome is
-counted.
+Each step: osqp (warm-started) first; its iterate is polished on the active set it identifies
+(:mod:`octscan.control.polish`) and kept only if the KKT residuals of the polished point
+(:mod:`octscan.control.kkt`) and its refinement correction are within tolerance. Otherwise the
+exact dense solver (daqp) solves the same problem; its answer is polished and checked the same
+way. If that fails
+too the step holds (Delta q = 0, which is feasible whenever the probe is inside its visibility
+rectangle and the joints inside their ranges). Each outcome is counted.
 """
 
 from __future__ import annotations
@@ -17,16 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from octscan.control.kkt import KktResiduals
+from octscan.control.exact_solver import solve_exact
+from octscan.control.kkt import KktResiduals, kkt_residuals
 from octscan.control.osqp_solver import OsqpQpSolver, OsqpSettings
-from octscan.control.polish import guess_active_set, polish_active_set
+from octscan.control.polish import polish
 from octscan.control.qp import QpProblem
 from octscan.control.tasks.base import N_DOF
 from octscan.types import FloatArray
-
-
-_NO_ACTIVE_SET = (np.zeros(7, dtype=bool), np.zeros(7, dtype=bool))
-_NOT_SOLVED = KktResiduals(np.inf, np.inf, np.inf)
 
 
 @dataclass
@@ -66,6 +62,8 @@ class Tolerances:
     """Largest constraint violation [px, rad or mm]."""
     dual: float = 1e-9
     """Largest relative stationarity and complementarity residual."""
+    x_correction: float = 1e-6
+    """Largest refinement correction of Delta q accepted [rad or mm] (see polish.py)."""
     active_slack: float = 1e-3
     """A row within this (relative) slack of a bound is taken as active when polishing."""
 
@@ -85,22 +83,24 @@ class VerifiedQpSolver:
         t0 = time.perf_counter()
         tol = self.tolerances
         raw = self._osqp.solve(problem)
-        polished = None
         if raw.ok:
-            up, lo = guess_active_set(problem, raw.x, raw.y, tol.active_slack)
-            polished = polish_active_set(problem, up, lo)
-        if polished is None:
-            polished = polish_active_set(problem, *_NO_ACTIVE_SET)
-        if polished is not None and polished.kkt.within(tol.primal, tol.dual):
-            source = "osqp" if raw.ok and polished.osqp_set_was_optimal else "exact"
-            if source == "osqp":
-                self.counts.osqp += 1
-            else:
-                self.counts.exact_fallback += 1
-            return self._accept(
-                problem, polished.x, polished.y, source, raw.status, raw.iterations, polished.kkt, t0
-            )
-        kkt_exact = polished.kkt if polished is not None else _NOT_SOLVED
+            polished = polish(problem, raw.x, raw.y, tol.active_slack, tol.primal)
+            if polished is not None:
+                x, y, kkt = polished
+                if kkt.within(tol.primal, tol.dual, tol.x_correction):
+                    self.counts.osqp += 1
+                    return self._accept(problem, x, y, "osqp", raw.status, raw.iterations, kkt, t0)
+        exact = solve_exact(problem)
+        kkt_exact = kkt_residuals(problem, exact.x, exact.y)
+        if exact.ok:
+            polished = polish(problem, exact.x, exact.y, tol.active_slack, tol.primal)
+            if polished is not None:
+                x, y, kkt_exact = polished
+                if kkt_exact.within(tol.primal, tol.dual, tol.x_correction):
+                    self.counts.exact_fallback += 1
+                    return self._accept(
+                        problem, x, y, "exact", raw.status, raw.iterations, kkt_exact, t0
+                    )
         self.counts.held += 1
         return VerifiedSolution(
             dq=np.zeros(N_DOF),

@@ -104,6 +104,11 @@ def build_scenario(config: Config) -> Scenario:
         controller=controller,
         thresholds=Thresholds(c.orientation_threshold, c.image_threshold_px, c.use_thresholds),
         osqp=OsqpSettings(s.eps_abs, s.eps_rel, s.max_iter, s.check_termination),
-        tolerances=Tolerances(s.primal_tol, s.dual_tol, s.active_slack),
+        tolerances=Tolerances(
+            primal=s.primal_tol,
+            dual=s.dual_tol,
+            x_correction=s.x_correction_tol,
+            active_slack=s.active_slack,
+        ),
         q_initial=np.array(r.q_initial),
     )
