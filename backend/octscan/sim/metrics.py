@@ -55,6 +55,7 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["solve_us_p99"] = _stat(solve_us, lambda v: np.percentile(v, 99))
     out["path_points"] = int(len(sc.path_axis_mm))
     out["done"] = bool(result.done)
+    out["stopped_by"] = result.stopped_by
     out["solver_osqp"] = result.counts.osqp
     out["solver_exact_fallback"] = result.counts.exact_fallback
     out["solver_held"] = result.counts.held

@@ -17,6 +17,7 @@ from octscan.control.algorithm1 import Mode, ScanProgress
 from octscan.control.contact_state import ContactState
 from octscan.control.controller import Controller, Observation
 from octscan.control.verified_solver import SolveCounts, VerifiedQpSolver
+from octscan.errors import SolverError
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
 from octscan.sim.disturbance import perturb_in_cone
@@ -48,6 +49,8 @@ class ScanResult:
     done: bool = False
     problems: list[object] = field(default_factory=list)
     """The QPs of the scan, when ``keep_problems`` was asked (for solver tests)."""
+    stopped_by: str = ""
+    """Why the scan stopped before its path was done or max_steps reached ('' if it did not)."""
 
     def column(self, name: str) -> np.ndarray:
         return np.asarray(self.timeline[name])
@@ -153,7 +156,13 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
             m=m_est,
             contact=meas.contact,
         )
-        out = controller.step(obs)
+        try:
+            out = controller.step(obs)
+        except SolverError as exc:
+            # Nothing moves on a QP that could not be built from finite data; the steps run so
+            # far are kept and the reason is reported.
+            result.stopped_by = str(exc)
+            break
         if keep_problems:
             result.problems.append(out.problem)
         q_cmd = q_cmd + out.dq

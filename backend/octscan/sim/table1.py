@@ -52,7 +52,7 @@ def table1_rows(base: Config, seeds: int) -> list[dict[str, Any]]:
             runs.append(scan_metrics(run_scan(build_scenario(cfg))))
         row: dict[str, Any] = {"psi_deg": psi, "seeds": seeds}
         for key, value in runs[0].items():
-            if isinstance(value, bool) or key in ("seed", "normal_noise_cone_deg"):
+            if isinstance(value, (bool, str)) or key in ("seed", "normal_noise_cone_deg"):
                 continue
             if isinstance(value, (int, float)):
                 row[key] = float(np.mean([r[key] for r in runs]))
