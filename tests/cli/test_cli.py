@@ -79,3 +79,13 @@ def test_table1_writes_a_list_of_rows(tmp_path):
     assert [row["psi_deg"] for row in rows] == [0.0, 33.0, 62.0, 84.0]
     assert METRIC_KEYS - {"steps"} <= rows[0].keys()
     assert "| psi (deg) |" in proc.stdout
+
+
+def test_overrides_take_yaml_values_with_scientific_notation():
+    proc = run(
+        "config", "show", "--set", "control.weights.camera=1e-4", "--set", "scene.normal=[1e-3,0,-1]"
+    )
+    assert proc.returncode == 0, proc.stderr
+    config = json.loads(proc.stdout)
+    assert config["control"]["weights"]["camera"] == 1e-4
+    assert config["scene"]["normal"][2] < -0.99
