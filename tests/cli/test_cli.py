@@ -83,7 +83,12 @@ def test_table1_writes_a_list_of_rows(tmp_path):
 
 def test_overrides_take_yaml_values_with_scientific_notation():
     proc = run(
-        "config", "show", "--set", "control.weights.camera=1e-4", "--set", "scene.normal=[1e-3,0,-1]"
+        "config",
+        "show",
+        "--set",
+        "control.weights.camera=1e-4",
+        "--set",
+        "scene.normal=[1e-3,0,-1]",
     )
     assert proc.returncode == 0, proc.stderr
     config = json.loads(proc.stdout)
