@@ -120,10 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         ("sim", "table1"): _cmd_sim_table1,
         ("config", "show"): _cmd_config_show,
     }
-    key = (
-        args.command,
-        getattr(args, "sim_command", None) or getattr(args, "config_command", None),
-    )
+    sub = getattr(args, "sim_command", None) or getattr(args, "config_command", None)
+    key = (str(args.command), str(sub))
     try:
         return handlers[key](args)
     except OctscanError as exc:

@@ -213,8 +213,14 @@ def test_visibility_rows(scenario):
         # The camera columns are zero; the instrument columns are J_m,ins (eq. 18).
         np.testing.assert_array_equal(rows.A_c[:, 3:], np.zeros((2, 2)))
         np.testing.assert_array_equal(rows.A_c[:, :3], model.J_m_ins)
-        np.testing.assert_allclose(rows.lower_px, (np.array(rect[:2]) - s_m) / N, rtol=1e-15)
-        np.testing.assert_allclose(rows.upper_px, (np.array(rect[2:]) - s_m) / N, rtol=1e-15)
+        # Eq. (20), widened to include 0 when s_m is already outside: never further out.
+        lower = np.minimum((np.array(rect[:2]) - s_m) / N, 0.0)
+        upper = np.maximum((np.array(rect[2:]) - s_m) / N, 0.0)
+        np.testing.assert_allclose(rows.lower_px, lower, rtol=1e-15)
+        np.testing.assert_allclose(rows.upper_px, upper, rtol=1e-15)
+        if not (np.all(np.array(rect[:2]) <= s_m) and np.all(s_m <= np.array(rect[2:]))):
+            assert np.all(rows.lower_px <= 0.0) and np.all(rows.upper_px >= 0.0)
+            continue
         # Meaning of (20): repeating the step N times keeps the predicted s_m in the rectangle.
         for dq in _dqs(rng):
             a = rows.A_c @ dq
@@ -250,8 +256,8 @@ def test_controller_assembles_rows_and_bounds(scenario):
         np.testing.assert_array_equal(problem.A[:2, :3], model.J_m_ins)
         np.testing.assert_array_equal(problem.A[:2, 3:], 0.0)
         np.testing.assert_array_equal(problem.A[2:], np.eye(5))
-        np.testing.assert_allclose(problem.l[:2], (rect[:2] - s_m) / N, rtol=1e-15)
-        np.testing.assert_allclose(problem.u[:2], (rect[2:] - s_m) / N, rtol=1e-15)
+        np.testing.assert_allclose(problem.l[:2], np.minimum((rect[:2] - s_m) / N, 0), rtol=1e-15)
+        np.testing.assert_allclose(problem.u[:2], np.maximum((rect[2:] - s_m) / N, 0), rtol=1e-15)
         lo, up = increment_bounds(model.q, lim.q_min, lim.q_max, lim.dq_min, lim.dq_max)
         np.testing.assert_array_equal(problem.box_lower, lo)
         np.testing.assert_array_equal(problem.box_upper, up)

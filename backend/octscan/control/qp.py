@@ -80,20 +80,18 @@ def build_qp(
     dq_upper: FloatArray,
 ) -> QpProblem:
     """Eq. (6): M = sum chi_j M_j, c = sum chi_j c_j, with constraints (20) and (8)."""
-    M = (
-        weights.orientation * terms.orientation.M
-        + weights.image * terms.image.M
-        + weights.depth * terms.depth.M
-        + weights.camera * terms.camera.M
-        + weights.regularization * terms.regularization.M
+    weighted = (
+        (weights.orientation, terms.orientation),
+        (weights.image, terms.image),
+        (weights.depth, terms.depth),
+        (weights.camera, terms.camera),
+        (weights.regularization, terms.regularization),
     )
-    c = (
-        weights.orientation * terms.orientation.c
-        + weights.image * terms.image.c
-        + weights.depth * terms.depth.c
-        + weights.camera * terms.camera.c
-        + weights.regularization * terms.regularization.c
-    )
+    M = np.zeros((N_DOF, N_DOF))
+    c = np.zeros(N_DOF)
+    for chi, term in weighted:
+        M += chi * term.M
+        c += chi * term.c
     A = np.vstack([visibility.A_c, np.eye(N_DOF)])
     lower = np.concatenate([visibility.lower_px, dq_lower])
     upper = np.concatenate([visibility.upper_px, dq_upper])

@@ -17,12 +17,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from octscan.control.exact_solver import solve_exact
-from octscan.control.kkt import KktResiduals, kkt_residuals
-from octscan.control.osqp_solver import OsqpQpSolver, OsqpSettings
+from octscan.control.kkt import KktResiduals
+from octscan.control.osqp_solver import OsqpQpSolver, OsqpSettings, RawSolution
 from octscan.control.polish import polish
 from octscan.control.qp import QpProblem
 from octscan.control.tasks.base import N_DOF
 from octscan.types import FloatArray
+
+_NOT_VERIFIED = KktResiduals(np.inf, np.inf, np.inf)
 
 
 @dataclass
@@ -81,57 +83,47 @@ class VerifiedQpSolver:
 
     def solve(self, problem: QpProblem) -> VerifiedSolution:
         t0 = time.perf_counter()
-        tol = self.tolerances
         raw = self._osqp.solve(problem)
-        if raw.ok:
-            polished = polish(problem, raw.x, raw.y, tol.active_slack, tol.primal)
-            if polished is not None:
-                x, y, kkt = polished
-                if kkt.within(tol.primal, tol.dual, tol.x_correction):
-                    self.counts.osqp += 1
-                    return self._accept(problem, x, y, "osqp", raw.status, raw.iterations, kkt, t0)
-        exact = solve_exact(problem)
-        kkt_exact = kkt_residuals(problem, exact.x, exact.y)
-        if exact.ok:
-            polished = polish(problem, exact.x, exact.y, tol.active_slack, tol.primal)
-            if polished is not None:
-                x, y, kkt_exact = polished
-                if kkt_exact.within(tol.primal, tol.dual, tol.x_correction):
-                    self.counts.exact_fallback += 1
-                    return self._accept(
-                        problem, x, y, "exact", raw.status, raw.iterations, kkt_exact, t0
-                    )
-        self.counts.held += 1
-        return VerifiedSolution(
-            dq=np.zeros(N_DOF),
-            y=np.zeros(problem.l.size),
-            source="hold",
-            osqp_status=raw.status,
-            osqp_iterations=raw.iterations,
-            kkt=kkt_exact,
-            solve_time_s=time.perf_counter() - t0,
-        )
-
-    @staticmethod
-    def _accept(
-        problem: QpProblem,
-        x: FloatArray,
-        y: FloatArray,
-        source: str,
-        status: str,
-        iterations: int,
-        kkt: KktResiduals,
-        t0: float,
-    ) -> VerifiedSolution:
+        source = "osqp"
+        verified = self._polish_and_check(problem, raw) if raw.ok else None
+        if verified is None:
+            source = "exact"
+            exact = solve_exact(problem)
+            verified = self._polish_and_check(problem, exact) if exact.ok else None
+        if verified is None:
+            self.counts.held += 1
+            return VerifiedSolution(
+                dq=np.zeros(N_DOF),
+                y=np.zeros(problem.l.size),
+                source="hold",
+                osqp_status=raw.status,
+                osqp_iterations=raw.iterations,
+                kkt=_NOT_VERIFIED,
+                solve_time_s=time.perf_counter() - t0,
+            )
+        x, y, kkt = verified
+        if source == "osqp":
+            self.counts.osqp += 1
+        else:
+            self.counts.exact_fallback += 1
         # Remove the (verified, tiny) violations of the box so that no joint bound is ever
         # crossed, even by round-off.
-        dq = np.clip(x, problem.box_lower, problem.box_upper)
         return VerifiedSolution(
-            dq=dq,
+            dq=np.clip(x, problem.box_lower, problem.box_upper),
             y=y,
             source=source,
-            osqp_status=status,
-            osqp_iterations=iterations,
+            osqp_status=raw.status,
+            osqp_iterations=raw.iterations,
             kkt=kkt,
             solve_time_s=time.perf_counter() - t0,
         )
+
+    def _polish_and_check(
+        self, problem: QpProblem, candidate: RawSolution
+    ) -> tuple[FloatArray, FloatArray, KktResiduals] | None:
+        """The polished candidate if it passes the KKT check, else None."""
+        tol = self.tolerances
+        polished = polish(problem, candidate.x, candidate.y, tol.active_slack, tol.primal)
+        if polished is None or not polished[2].within(tol.primal, tol.dual, tol.x_correction):
+            return None
+        return polished

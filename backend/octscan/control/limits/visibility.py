@@ -29,6 +29,10 @@ def visibility_rows(
     The camera columns are zero: the probe moves with the camera, so a camera motion does not
     move it in the current image (Section IV-F).
 
+    If the probe is already outside the rectangle, eq. (20) would demand a minimum motion
+    inwards, which the velocity bounds may make infeasible. The bounds are then widened to
+    include 0: the probe may stay or move back in, never further out.
+
     Args:
         J_m_ins: L_s J_ins in the current image (2, 3), eq. (18).
         s_m_px: the probe's current image position s_m,k (2,) [px].
@@ -41,6 +45,6 @@ def visibility_rows(
     s_max = np.array([rect_px[2], rect_px[3]])
     return VisibilityRows(
         A_c=A_c,
-        lower_px=(s_min - s_m_px) / horizon_steps,
-        upper_px=(s_max - s_m_px) / horizon_steps,
+        lower_px=np.minimum((s_min - s_m_px) / horizon_steps, 0.0),
+        upper_px=np.maximum((s_max - s_m_px) / horizon_steps, 0.0),
     )
