@@ -23,6 +23,7 @@ import numpy as np
 from octscan.config import load_config
 from octscan.control.exact_solver import solve_exact
 from octscan.control.osqp_solver import OsqpQpSolver
+from octscan.control.verified_solver import VerifiedQpSolver
 from octscan.sim.runner import run_scan
 from octscan.sim.scenario import build_scenario
 
@@ -53,17 +54,25 @@ def main() -> None:
         for s in result.timeline["solver"]:
             sources[str(s)] += 1
 
-    # Same QPs, in the same order: osqp alone (warm-started) and daqp alone (the baseline).
-    osqp_us, daqp_us = [], []
-    solver = OsqpQpSolver(build_scenario(load_config()).osqp)
+    # The same QPs replayed in order, each through three solvers one after the other, so that
+    # all three see the machine in the same state: the verified solve (osqp + polish + KKT
+    # check + fallback), osqp alone (both warm-started along the sequence), and daqp alone
+    # (the baseline).
+    scenario = build_scenario(load_config())
+    verified = VerifiedQpSolver(scenario.osqp, scenario.tolerances)
+    solver = OsqpQpSolver(scenario.osqp)
+    replay_us, osqp_us, daqp_us = [], [], []
     for p in problems:
         t0 = time.perf_counter()
-        solver.solve(p)
+        verified.solve(p)
         t1 = time.perf_counter()
-        solve_exact(p)
+        solver.solve(p)
         t2 = time.perf_counter()
-        osqp_us.append(1e6 * (t1 - t0))
-        daqp_us.append(1e6 * (t2 - t1))
+        solve_exact(p)
+        t3 = time.perf_counter()
+        replay_us.append(1e6 * (t1 - t0))
+        osqp_us.append(1e6 * (t2 - t1))
+        daqp_us.append(1e6 * (t3 - t2))
 
     wall = []
     for _ in range(args.wall_runs):
@@ -76,7 +85,8 @@ def main() -> None:
         "steps": len(step_ms),
         "solver_sources": sources,
         "controller_step_ms": pct(np.array(step_ms)),
-        "verified_solve_us": pct(np.array(solve_us)),
+        "verified_solve_in_loop_us": pct(np.array(solve_us)),
+        "verified_solve_replay_us": pct(np.array(replay_us)),
         "osqp_alone_us": pct(np.array(osqp_us)),
         "daqp_alone_us_baseline": pct(np.array(daqp_us)),
         "circle_scan_wall_s": {
@@ -85,12 +95,16 @@ def main() -> None:
             "runs": len(wall),
         },  # fmt: skip
     }
-    report["ratio_verified_solve_to_daqp_p50"] = (
-        report["verified_solve_us"]["p50"] / report["daqp_alone_us_baseline"]["p50"]
-    )
+    base = report["daqp_alone_us_baseline"]
+    for name in ("verified_solve_replay_us", "osqp_alone_us"):
+        for q in ("p50", "p99"):
+            report[f"ratio_{name.removesuffix('_us')}_to_daqp_{q}"] = report[name][q] / base[q]
     report["targets"] = {
         "step_ms_p99 <= 1.0": report["controller_step_ms"]["p99"] <= TARGETS["step_ms_p99"],
-        "solve_us_p99 <= 150": report["verified_solve_us"]["p99"] <= TARGETS["solve_us_p99"],
+        "osqp solve alone p99 <= 150 us": report["osqp_alone_us"]["p99"] <= TARGETS["solve_us_p99"],
+        "verified solve (replay) p99 <= 150 us": (
+            report["verified_solve_replay_us"]["p99"] <= TARGETS["solve_us_p99"]
+        ),
         "circle_scan_wall_s <= 3": report["circle_scan_wall_s"]["max"]
         <= TARGETS["circle_scan_wall_s"],
     }

@@ -20,6 +20,8 @@ per-call checks cost more than the factorization.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import lapack
 
@@ -38,12 +40,21 @@ def guess_active_set(
 
     A row is active at a bound if its dual has that bound's sign and is not negligible, or if
     the iterate sits within ``slack_tol`` (relative) of the bound without a dual pointing away.
+    (Seven rows: a Python loop costs less here than a dozen numpy calls.)
     """
-    ax = problem.A @ x
-    y_floor = 1e-9 * max(1.0, float(np.abs(y).max()))
-    up = (y > y_floor) | ((problem.u - ax <= slack_tol * (1.0 + np.abs(problem.u))) & (y >= 0.0))
-    lo = (y < -y_floor) | ((ax - problem.l <= slack_tol * (1.0 + np.abs(problem.l))) & (y <= 0.0))
-    return up, lo & ~up
+    ys = y.tolist()
+    y_floor = 1e-9 * max(1.0, max(map(abs, ys)))
+    up: list[bool] = []
+    lo: list[bool] = []
+    for a, yi, low, high in zip(
+        (problem.A @ x).tolist(), ys, problem.l.tolist(), problem.u.tolist(), strict=True
+    ):
+        is_up = yi > y_floor or (high - a <= slack_tol * (1.0 + abs(high)) and yi >= 0.0)
+        up.append(is_up)
+        lo.append(
+            not is_up and (yi < -y_floor or (a - low <= slack_tol * (1.0 + abs(low)) and yi <= 0.0))
+        )
+    return np.array(up), np.array(lo)
 
 
 def solve_on_active_set(
@@ -81,7 +92,11 @@ def solve_on_active_set(
 
 
 def polish(
-    problem: QpProblem, x0: FloatArray, y0: FloatArray, slack_tol: float, primal_tol: float
+    problem: QpProblem,
+    x0: FloatArray,
+    y0: FloatArray,
+    slack_tol: float,
+    primal_tol: float,
 ) -> tuple[FloatArray, FloatArray, KktResiduals] | None:
     """The exact optimum near (x0, y0) and its KKT residuals, or None if not found.
 
@@ -93,21 +108,29 @@ def polish(
     along a direction of curvature 1e-6 a tiny residual allows a large error).
     """
     up, lo = guess_active_set(problem, x0, y0, slack_tol)
+    lower = problem.l.tolist()
+    upper = problem.u.tolist()
     for _ in range(MAX_ROUNDS):
         sol = solve_on_active_set(problem, up, lo)
         if sol is None:
             return None
         x, y, correction = sol
-        ax = problem.A @ x
-        over = ax - problem.u
-        under = problem.l - ax
-        violation = np.maximum(over, under)
-        worst = int(violation.argmax())
-        primal = max(0.0, float(violation[worst]))
-        wrong = (up & (y < 0.0)) | (lo & (y > 0.0))
-        if primal <= primal_tol and not wrong.any():
+        ys = y.tolist()
+        worst, worst_violation, worst_is_up, wrong = -1, primal_tol, False, False
+        primal = 0.0
+        for i, a in enumerate((problem.A @ x).tolist()):
+            over, under = a - upper[i], lower[i] - a
+            primal = max(primal, over, under)
+            if over > worst_violation:
+                worst, worst_violation, worst_is_up = i, over, True
+            elif under > worst_violation:
+                worst, worst_violation, worst_is_up = i, under, False
+            if (up[i] and ys[i] < 0.0) or (lo[i] and ys[i] > 0.0):
+                up[i] = lo[i] = False
+                wrong = True
+        if worst < 0 and not wrong:
             mx = problem.M @ x
-            aty = problem.A.T @ y
+            aty = y @ problem.A
             residual = float(np.abs(mx + problem.c + aty).max())
             scale = max(
                 1.0,
@@ -115,14 +138,10 @@ def polish(
                 float(np.abs(problem.c).max()),
                 float(np.abs(aty).max()),
             )
-            if not (np.isfinite(residual) and np.isfinite(correction)):
+            if not (math.isfinite(residual) and math.isfinite(correction)):
                 return None
             return x, y, KktResiduals(primal, residual / scale, 0.0, correction)
-        up &= ~wrong
-        lo &= ~wrong
-        if primal > primal_tol:
-            if over[worst] > under[worst]:
-                up[worst], lo[worst] = True, False
-            else:
-                up[worst], lo[worst] = False, True
+        if worst >= 0:
+            up[worst] = worst_is_up
+            lo[worst] = not worst_is_up
     return None
