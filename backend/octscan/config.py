@@ -83,12 +83,12 @@ class RobotConfig(_Model):
     def _check_ranges(self) -> RobotConfig:
         lo, hi = np.array(self.q_min), np.array(self.q_max)
         if np.any(lo >= hi):
-            raise ValueError("q_min must be below q_max for every joint")
+            raise ValueError("q_min: must be below q_max for every joint")
         if np.any(np.array(self.dq_max) <= 0):
-            raise ValueError("dq_max must be > 0 for every joint")
+            raise ValueError("dq_max: must be > 0 for every joint")
         q0 = np.array(self.q_initial)
         if np.any(q0 < lo) or np.any(q0 > hi):
-            raise ValueError("q_initial must lie within [q_min, q_max]")
+            raise ValueError("q_initial: must lie within [q_min, q_max]")
         return self
 
 
@@ -308,8 +308,11 @@ def _from_validation_error(exc: ValidationError) -> ConfigError:
     if err["type"] == "extra_forbidden":
         msg = "unknown key"
     msg = msg.removeprefix("Value error, ")
-    if not key and ": " in msg and not msg.startswith(" "):
-        key, msg = msg.split(": ", 1)
+    # Model-level validators name their field first ("q_initial: ..."): complete the key.
+    named = re.match(r"^([A-Za-z_][\w.\[\]]*): (.*)$", msg)
+    if named:
+        key = f"{key}.{named.group(1)}" if key else named.group(1)
+        msg = named.group(2)
     return ConfigError(key, msg)
 
 

@@ -53,6 +53,8 @@ def test_config_show_resolves_overrides_and_normalizes_the_normal():
         ("scene.normal=[0,0,1]", "scene.normal", "towards the camera"),
         ("path.image_points=[[10,10],[900,10]]", "path.image_points[1]", "outside"),
         ("path.image_points=[]", "path.image_points", "empty"),
+        ("robot.q_initial=[0,0,200,0,0]", "robot.q_initial", "within"),
+        ("robot.q_min=[1,2]", "robot.q_min", "needs 5 values"),
     ],
 )
 def test_a_bad_config_exits_nonzero_with_one_line_naming_the_key(override, key, problem):

@@ -51,8 +51,7 @@ def test_limits_and_visibility_hold_on_any_drawn_path(points, normal, seed, psi_
     sc = build_scenario(config)
     result = run_scan(sc)
     col = result.column
-    q = np.column_stack([col(c) for c in ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")])
-    dq = np.column_stack([col(c) for c in ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm")])
+    q, dq = result.q(), result.dq()
     lim = sc.controller.limits
     assert np.all(q >= lim.q_min) and np.all(q <= lim.q_max)
     assert np.all(np.abs(dq) <= lim.dq_max)

@@ -12,13 +12,7 @@ POLYLINE = "path.image_points=[[200,150],[420,180],[450,330],[250,350]]"
 
 
 def _q_and_dq(result):
-    q = np.column_stack(
-        [result.column(c) for c in ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")]
-    )
-    dq = np.column_stack(
-        [result.column(c) for c in ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm")]
-    )
-    return q, dq
+    return result.q(), result.dq()
 
 
 def test_the_circle_scan_covers_the_whole_path_in_contact(make_scenario):

@@ -17,6 +17,7 @@ from octscan.control.tasks.image_position import image_position_term
 from octscan.control.tasks.orientation import orientation_term
 from octscan.control.tasks.regularization import regularization_term
 from octscan.control.verified_solver import VerifiedQpSolver, VerifiedSolution
+from octscan.errors import SolverError
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.types import FloatArray
 
@@ -110,7 +111,10 @@ class Controller:
         problem, eta = self.build(obs)
         t1 = time.perf_counter()
         if not _finite(problem):
-            raise_non_finite(problem)
+            # A lost probe or a NaN measurement: refuse to solve rather than move on garbage.
+            raise SolverError(
+                "QP data is not finite (a measurement or the model gave NaN/inf)", problem
+            )
         solution = self.solver.solve(problem)
         t2 = time.perf_counter()
         return ControlStep(
@@ -131,10 +135,3 @@ def _finite(problem: QpProblem) -> bool:
         and not np.any(np.isnan(problem.l))
         and not np.any(np.isnan(problem.u))
     )
-
-
-def raise_non_finite(problem: QpProblem) -> None:
-    """Refuse a QP built from non-finite inputs (a lost probe, a NaN measurement)."""
-    from octscan.errors import SolverError
-
-    raise SolverError("QP data is not finite (a measurement or the model gave NaN/inf)", problem)

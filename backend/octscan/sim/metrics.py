@@ -59,29 +59,16 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["solver_osqp"] = result.counts.osqp
     out["solver_exact_fallback"] = result.counts.exact_fallback
     out["solver_held"] = result.counts.held
-    q = np.column_stack(
-        [result.column(c) for c in ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")]
-    )
-    dq = np.column_stack(
-        [result.column(c) for c in ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm")]
-    )
+    q, dq = result.q(), result.dq()
     lim = sc.controller.limits
-    out["joint_limit_violations"] = (
-        int(
-            np.sum(np.any((q < lim.q_min - 1e-12) | (q > lim.q_max + 1e-12), axis=1))
-            + np.sum(np.any(np.abs(dq) > lim.dq_max + 1e-12, axis=1))
-        )
-        if len(q)
-        else 0
+    out["joint_limit_violations"] = int(
+        np.sum(np.any((q < lim.q_min - 1e-12) | (q > lim.q_max + 1e-12), axis=1))
+        + np.sum(np.any(np.abs(dq) > lim.dq_max + 1e-12, axis=1))
     )
-    rect = sc.controller.visibility_rect_px
+    u0, v0, u1, v1 = sc.controller.visibility_rect_px
     u, v = result.column("s_u_px"), result.column("s_v_px")
-    outside = (
-        np.maximum.reduce([rect[0] - u, u - rect[2], rect[1] - v, v - rect[3], np.zeros_like(u)])
-        if len(u)
-        else np.zeros(0)
-    )
-    out["visibility_excursion_px_max"] = _stat(outside, np.max) if len(u) else 0.0
+    outside = np.maximum.reduce([u0 - u, u - u1, v0 - v, v - v1, np.zeros_like(u)])
+    out["visibility_excursion_px_max"] = _stat(outside, np.max) if outside.size else 0.0
     cam = np.hypot(result.column("true_qx_mm"), result.column("true_qy_mm"))
     out["camera_travel_mm_max"] = _stat(cam, np.max)
     out["seed"] = cfg.sim.seed

@@ -38,6 +38,11 @@ TIMELINE_COLUMNS = (
 )  # fmt: skip
 """Columns of the per-step timeline (each step measured after its motion)."""
 
+Q_COLUMNS = ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")
+"""The commanded configuration q after the step."""
+DQ_COLUMNS = ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm")
+"""The step's increment Delta q."""
+
 
 @dataclass
 class ScanResult:
@@ -54,6 +59,14 @@ class ScanResult:
 
     def column(self, name: str) -> np.ndarray:
         return np.asarray(self.timeline[name])
+
+    def q(self) -> FloatArray:
+        """The commanded configuration after each step (steps, 5)."""
+        return np.column_stack([self.column(c) for c in Q_COLUMNS]).reshape(-1, 5)
+
+    def dq(self) -> FloatArray:
+        """The increment of each step (steps, 5)."""
+        return np.column_stack([self.column(c) for c in DQ_COLUMNS]).reshape(-1, 5)
 
 
 @dataclass
@@ -178,45 +191,40 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
         # Ground truth for the metrics.
         true, pushed_mm = sim.true_probe()
         err = true.t_c0_oct - t_d
-        for name, value in (
-            ("step", step),
-            ("mode", mode.value),
-            ("k", k),
-            ("contact_state", int(meas.contact)),
-            ("eta_mm", out.eta_mm),
-            ("thresholds_held", int(held)),
-            ("solver", out.solution.source),
-            ("osqp_iterations", out.solution.osqp_iterations),
-            ("step_ms", out.step_time_s * 1e3),
-            ("solve_ms", out.solution.solve_time_s * 1e3),
-            ("orientation_err", abs(float(true.n @ m_true))),
-            ("image_err_px", float(np.linalg.norm(true.s_ck_px - p_d_now))),
-            ("depth_err_mm", abs(float(m_true @ err))),
-            ("err3d_mm", float(np.linalg.norm(err))),
-            ("gap_mm", meas.gap_mm),
-            ("pushed_mm", pushed_mm),
+        values: dict[str, float | int | str] = {
+            "step": step,
+            "mode": mode.value,
+            "k": k,
+            "contact_state": int(meas.contact),
+            "eta_mm": out.eta_mm,
+            "thresholds_held": int(held),
+            "solver": out.solution.source,
+            "osqp_iterations": out.solution.osqp_iterations,
+            "step_ms": out.step_time_s * 1e3,
+            "solve_ms": out.solution.solve_time_s * 1e3,
+            "orientation_err": abs(float(true.n @ m_true)),
+            "image_err_px": float(np.linalg.norm(true.s_ck_px - p_d_now)),
+            "depth_err_mm": abs(float(m_true @ err)),
+            "err3d_mm": float(np.linalg.norm(err)),
+            "gap_mm": meas.gap_mm,
+            "pushed_mm": pushed_mm,
+            "true_qx_mm": float(sim.robot.q[3]),
+            "true_qy_mm": float(sim.robot.q[4]),
+            "s_u_px": float(true.s_ck_px[0]),
+            "s_v_px": float(true.s_ck_px[1]),
+            "pd_u_px": float(p_d_now[0]),
+            "pd_v_px": float(p_d_now[1]),
+        }
+        for names, vector in (
+            (Q_COLUMNS, q_cmd),
+            (DQ_COLUMNS, out.dq),
+            (("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_oct),
+            (("td_x_mm", "td_y_mm", "td_z_mm"), t_d),
+            (("n_x", "n_y", "n_z"), true.n),
         ):
-            row[name].append(value)
-        for name, value in zip(
-            ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm"), q_cmd, strict=True
-        ):
-            row[name].append(float(value))
-        for name, value in zip(
-            ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm"), out.dq, strict=True
-        ):
-            row[name].append(float(value))
-        row["true_qx_mm"].append(float(sim.robot.q[3]))
-        row["true_qy_mm"].append(float(sim.robot.q[4]))
-        for name, value in zip(("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_oct, strict=True):
-            row[name].append(float(value))
-        for name, value in zip(("td_x_mm", "td_y_mm", "td_z_mm"), t_d, strict=True):
-            row[name].append(float(value))
-        for name, value in zip(("n_x", "n_y", "n_z"), true.n, strict=True):
-            row[name].append(float(value))
-        row["s_u_px"].append(float(true.s_ck_px[0]))
-        row["s_v_px"].append(float(true.s_ck_px[1]))
-        row["pd_u_px"].append(float(p_d_now[0]))
-        row["pd_v_px"].append(float(p_d_now[1]))
+            values.update(zip(names, map(float, vector), strict=True))
+        for name in TIMELINE_COLUMNS:
+            row[name].append(values[name])
     result.counts = controller.solver.counts
     result.done = progress.done
     return result
