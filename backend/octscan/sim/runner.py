@@ -77,6 +77,10 @@ class _Measurement:
     s_px: FloatArray
     contact: ContactState
     gap_mm: float
+    truth: ProbeKinematics
+    """The probe as it really is (for the metrics; the controller never sees it)."""
+    pushed_mm: float
+    """Commanded penetration that the rigid tissue absorbed [mm]."""
 
 
 class KinematicSim:
@@ -108,7 +112,7 @@ class KinematicSim:
 
     def measure(self) -> _Measurement:
         sc = self.scenario
-        probe, _ = self.true_probe()
+        probe, pushed_mm = self.true_probe()
         noise = sc.config.sim.image_noise_px
         s = probe.s_ck_px + (self.rng.normal(0.0, noise, 2) if noise > 0 else 0.0)
         gap = oct_gap_mm(probe.t_c0_oct, probe.n, sc.plane, sc.config.robot.sheath_radius_mm)
@@ -117,6 +121,8 @@ class KinematicSim:
             s_px=s,
             contact=contact_state(gap, sc.config.oct.perception_depth_mm),
             gap_mm=gap,
+            truth=probe,
+            pushed_mm=pushed_mm,
         )
 
     def camera_position(self) -> FloatArray:
@@ -189,7 +195,7 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
             meas.contact is ContactState.CONTACT,
         )
         # Ground truth for the metrics.
-        true, pushed_mm = sim.true_probe()
+        true = meas.truth
         err = true.t_c0_oct - t_d
         values: dict[str, float | int | str] = {
             "step": step,
@@ -207,7 +213,7 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
             "depth_err_mm": abs(float(m_true @ err)),
             "err3d_mm": float(np.linalg.norm(err)),
             "gap_mm": meas.gap_mm,
-            "pushed_mm": pushed_mm,
+            "pushed_mm": meas.pushed_mm,
             "true_qx_mm": float(sim.robot.q[3]),
             "true_qy_mm": float(sim.robot.q[4]),
             "s_u_px": float(true.s_ck_px[0]),
