@@ -49,17 +49,22 @@ def write_figures(result: ScanResult, out_dir: Path) -> list[Path]:
     u0, v0, u1, v1 = sc.controller.visibility_rect_px
     axi.add_patch(
         plt.Rectangle(
-            (u0, v0), u1 - u0, v1 - v0, fill=False, ec="red", lw=1.5, label="visibility rectangle"
+            (u0, v0), u1 - u0, v1 - v0, fill=False, ec="red", lw=1.5,
+            label="visibility rectangle (current image)",
         )
-    )
-    axi.plot(col("pd_u_px"), col("pd_v_px"), "r.", ms=2, label="desired (current image)")
-    axi.plot(col("s_u_px"), col("s_v_px"), "b-", lw=0.8, label="probe (current image)")
+    )  # fmt: skip
+    drawn = np.array([sc.camera.project(p) for p in sc.path_axis_mm])
+    probe_c0 = np.array([sc.camera.project(p) for p in t]) if len(t) else np.zeros((0, 2))
+    axi.plot(drawn[:, 0], drawn[:, 1], "-", color="0.6", lw=3, label="desired path, F_c0 image")
+    axi.plot(probe_c0[:, 0], probe_c0[:, 1], "b-", lw=0.8, label="probe, F_c0 image")
+    axi.plot(col("s_u_px"), col("s_v_px"), ":", color="tab:purple", lw=0.8,
+             label="probe, current image")  # fmt: skip
     axi.set_xlim(0, sc.camera.width_px)
     axi.set_ylim(sc.camera.height_px, 0)
     axi.set_aspect("equal")
     axi.set_xlabel("u [px]")
     axi.set_ylabel("v [px]")
-    axi.set_title("(b) image positions")
+    axi.set_title("(b) image positions (F_c0: the initial, virtual camera)")
     axi.legend(loc="lower right", fontsize=8)
 
     axc = fig.add_subplot(2, 2, 3)
