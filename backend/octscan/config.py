@@ -21,7 +21,7 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "default.yaml
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, validate_default=True)
 
 
 def _finite_vector(values: list[float], size: int) -> list[float]:
@@ -57,8 +57,8 @@ class RobotConfig(_Model):
     bending_length_mm: float = Field(18.5, gt=0)
     probe_length_mm: float = Field(25.0, gt=0)
     sheath_radius_mm: float = Field(0.5, ge=0)
-    channel_position_mm: list[float] = [0.0, 0.0, 0.0]
-    channel_axis: list[float] = [0.0, 0.0, 1.0]
+    channel_position_mm: list[float] = [-7.0, 5.0, 0.0]
+    channel_axis: list[float] = [0.17365, 0.0, 0.98481]
     bending_tendon_offset_mm: float = Field(1.2, gt=0)
     endoscope_bending_length_mm: float = Field(185.0, gt=0)
     endoscope_tendon_offset_mm: float = Field(6.0, gt=0)
@@ -67,7 +67,7 @@ class RobotConfig(_Model):
     q_max: list[float] = [6.28, 2.1, 100.0, 30.0, 30.0]
     dq_max: list[float] = [0.157, 0.157, 2.0, 2.0, 2.0]
     """|Delta q| per step, same units as q."""
-    q_initial: list[float] = [3.14159, 0.9, 30.0, 0.0, 0.0]
+    q_initial: list[float] = [-3.14159, 0.9, 55.0, 0.0, 0.0]
 
     @field_validator("channel_position_mm", "q_min", "q_max", "dq_max", "q_initial", mode="after")
     @classmethod
@@ -317,7 +317,19 @@ def _from_validation_error(exc: ValidationError) -> ConfigError:
 
 
 def load_config(path: Path | str | None = None, overrides: list[str] | None = None) -> Config:
-    """Load a YAML config (default: ``configs/default.yaml``) and apply ``--set`` overrides."""
+    """Load a YAML config (default: ``configs/default.yaml``) and apply ``--set`` overrides.
+
+    The models' own defaults equal ``configs/default.yaml`` (a test keeps them so); they stand
+    in for it when octscan runs from an installed wheel without the repository's ``configs/``.
+    """
+    if path is None and not DEFAULT_CONFIG.is_file():
+        data: dict[str, Any] = {}
+        for assignment in overrides or []:
+            apply_override(data, assignment)
+        try:
+            return Config.model_validate(data)
+        except ValidationError as exc:
+            raise _from_validation_error(exc) from exc
     source = Path(path) if path is not None else DEFAULT_CONFIG
     try:
         text = source.read_text()
