@@ -322,15 +322,20 @@ def load_config(path: Path | str | None = None, overrides: list[str] | None = No
     The models' own defaults equal ``configs/default.yaml`` (a test keeps them so); they stand
     in for it when octscan runs from an installed wheel without the repository's ``configs/``.
     """
-    if path is None and not DEFAULT_CONFIG.is_file():
-        data: dict[str, Any] = {}
-        for assignment in overrides or []:
-            apply_override(data, assignment)
-        try:
-            return Config.model_validate(data)
-        except ValidationError as exc:
-            raise _from_validation_error(exc) from exc
-    source = Path(path) if path is not None else DEFAULT_CONFIG
+    data = (
+        {}
+        if path is None and not DEFAULT_CONFIG.is_file()
+        else _read_yaml(Path(path or DEFAULT_CONFIG))
+    )
+    for assignment in overrides or []:
+        apply_override(data, assignment)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise _from_validation_error(exc) from exc
+
+
+def _read_yaml(source: Path) -> dict[str, Any]:
     try:
         text = source.read_text()
     except OSError as exc:
@@ -341,9 +346,4 @@ def load_config(path: Path | str | None = None, overrides: list[str] | None = No
         raise ConfigError("", f"{source} is not valid YAML") from exc
     if not isinstance(data, dict):
         raise ConfigError("", f"{source} must hold a mapping of sections")
-    for assignment in overrides or []:
-        apply_override(data, assignment)
-    try:
-        return Config.model_validate(data)
-    except ValidationError as exc:
-        raise _from_validation_error(exc) from exc
+    return data
