@@ -16,6 +16,8 @@ if [[ ! -f "$stamp" || "$(cat "$stamp")" != "$want" ]]; then
   echo "installing octscan and its dependencies into .venv ..." >&2
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[test]"
+  # Compile the controller's numba kernel once, into its cache (a few seconds).
+  "$venv/bin/python" -c "from octscan.control.polish import warm_up; warm_up()"
   echo "$want" > "$stamp"
 fi
 export PATH="$venv/bin:$PATH"

@@ -8,140 +8,214 @@ KKT system
     [ M    A_W^T ] [ x   ]   [ -c  ]
     [ A_W  0     ] [ y_W ] = [ b_W ]
 
-with b_W the active bound of each row in W. Its solution is exact up to round-off. A guess can be
-off by a weakly active row (a visibility bound whose multiplier is ~1e-6, because the cheap
-camera/regularization directions can satisfy it), so the guess is corrected a few times, as a
-primal active-set method does: the most violated row joins W, rows whose dual has the wrong sign
-leave it. The full KKT check (:mod:`octscan.control.kkt`) has the last word.
+with b_W the active bound of each row in W. It is solved by LU with partial pivoting and refined
+once with the same factors; the size of that correction bounds the error of x itself (a
+relative stationarity residual alone does not: along a direction of curvature 1e-6 a residual of
+1e-11 allows an error of 0.2). A guess can be off by a weakly active row (a visibility bound
+whose multiplier is ~1e-6, because the cheap camera/regularization directions can satisfy it),
+so the guess is corrected a few times, as a primal active-set method does: the most violated
+row joins W, rows whose dual has the wrong sign leave it. The final pass is the KKT check of
+:mod:`octscan.control.kkt`, done in place.
 
-The linear solve calls LAPACK's dgesv directly: at this size (at most 12 x 12) numpy's
-per-call checks cost more than the factorization.
+The kernel is compiled with numba: the QP has 5 variables and 7 rows, so in numpy the ~20 small
+calls of a polish cost ~30 us in overhead for a few hundred flops; compiled, the whole polish
+takes ~4 us and the verified solve fits the controller's time budget (docs/results.md). The
+compiled code is cached next to this file (numba's ``cache=True``); the first call after an
+install compiles it (a few seconds), ``scripts/bootstrap.sh`` does that once.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from scipy.linalg import lapack
+from numba import njit
 
 from octscan.control.kkt import KktResiduals
 from octscan.control.qp import QpProblem
 from octscan.types import FloatArray
 
 MAX_ROUNDS = 6
-"""Corrections before giving up on osqp's active set and calling the exact solver."""
+"""Active-set corrections before giving up on a guess."""
 
 
-def guess_active_set(
-    problem: QpProblem, x: FloatArray, y: FloatArray, slack_tol: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rows judged active at their upper and at their lower bound, boolean masks (7,).
-
-    A row is active at a bound if its dual has that bound's sign and is not negligible, or if
-    the iterate sits within ``slack_tol`` (relative) of the bound without a dual pointing away.
-    (Seven rows: a Python loop costs less here than a dozen numpy calls.)
-    """
-    ys = y.tolist()
-    y_floor = 1e-9 * max(1.0, max(map(abs, ys)))
-    up: list[bool] = []
-    lo: list[bool] = []
-    for a, yi, low, high in zip(
-        (problem.A @ x).tolist(), ys, problem.l.tolist(), problem.u.tolist(), strict=True
-    ):
-        is_up = yi > y_floor or (high - a <= slack_tol * (1.0 + abs(high)) and yi >= 0.0)
-        up.append(is_up)
-        lo.append(
-            not is_up and (yi < -y_floor or (a - low <= slack_tol * (1.0 + abs(low)) and yi <= 0.0))
-        )
-    return np.array(up), np.array(lo)
-
-
-def solve_on_active_set(
-    problem: QpProblem, upper_active: np.ndarray, lower_active: np.ndarray
-) -> tuple[FloatArray, FloatArray, float] | None:
-    """Exact (x, y) for the given active set, and the size of its refinement correction.
-
-    The KKT system is solved once (LU with partial pivoting), then refined once with the same
-    factors: x <- x - K^-1 (K x - b). The size of that correction, ||dx||_inf in the units of
-    Delta q, estimates the error left by the first solve; a large one means the system is too
-    ill-conditioned for the answer to be trusted. Returns None if K is singular.
-    """
-    rows = np.flatnonzero(upper_active | lower_active)
-    n = problem.M.shape[0]
-    k = rows.size
-    kkt = np.zeros((n + k, n + k))
-    kkt[:n, :n] = problem.M
-    rhs = np.empty(n + k)
-    rhs[:n] = -problem.c
-    if k:
-        a_w = problem.A[rows]
-        kkt[:n, n:] = a_w.T
-        kkt[n:, :n] = a_w
-        rhs[n:] = np.where(upper_active[rows], problem.u[rows], problem.l[rows])
-    lu, piv, sol, info = lapack.dgesv(kkt, rhs)
-    if info != 0:
-        return None
-    delta, info = lapack.dgetrs(lu, piv, kkt @ sol - rhs)
-    if info != 0:
-        return None
-    sol = sol - delta
-    y = np.zeros(problem.l.size)
-    y[rows] = sol[n:]
-    return sol[:n], y, float(np.abs(delta[:n]).max())
+@njit(cache=True)
+def _lu_factor(K: FloatArray) -> tuple[FloatArray, np.ndarray, bool]:
+    """LU with partial pivoting, in place on a copy: (LU, row permutation, non-singular)."""
+    n = K.shape[0]
+    lu = K.copy()
+    perm = np.arange(n)
+    for k in range(n):
+        p = k
+        best = abs(lu[k, k])
+        for i in range(k + 1, n):
+            if abs(lu[i, k]) > best:
+                best = abs(lu[i, k])
+                p = i
+        if best == 0.0:
+            return lu, perm, False
+        if p != k:
+            for j in range(n):
+                tmp = lu[k, j]
+                lu[k, j] = lu[p, j]
+                lu[p, j] = tmp
+            tmp_i = perm[k]
+            perm[k] = perm[p]
+            perm[p] = tmp_i
+        for i in range(k + 1, n):
+            f = lu[i, k] / lu[k, k]
+            lu[i, k] = f
+            for j in range(k + 1, n):
+                lu[i, j] -= f * lu[k, j]
+    return lu, perm, True
 
 
-def polish(
-    problem: QpProblem,
+@njit(cache=True)
+def _lu_solve(lu: FloatArray, perm: np.ndarray, b: FloatArray) -> FloatArray:
+    """Solve with the factors of :func:`_lu_factor`."""
+    n = lu.shape[0]
+    x = np.empty(n)
+    for i in range(n):
+        x[i] = b[perm[i]]
+    for i in range(n):
+        for j in range(i):
+            x[i] -= lu[i, j] * x[j]
+    for i in range(n - 1, -1, -1):
+        for j in range(i + 1, n):
+            x[i] -= lu[i, j] * x[j]
+        x[i] /= lu[i, i]
+    return x
+
+
+@njit(cache=True)
+def _polish_kernel(
+    M: FloatArray,
+    c: FloatArray,
+    A: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
     x0: FloatArray,
     y0: FloatArray,
     slack_tol: float,
     primal_tol: float,
-) -> tuple[FloatArray, FloatArray, KktResiduals] | None:
-    """The exact optimum near (x0, y0) and its KKT residuals, or None if not found.
-
-    The final pass is the KKT check of :mod:`octscan.control.kkt`, done in place: the primal
-    violation and the dual signs are what the loop tests, complementarity is exact by
-    construction (inactive rows carry y = 0, active rows sit on their bound), the stationarity
-    residual M x + c + A^T y measures the round-off of the linear solve, and the refinement
-    correction bounds the error of x itself (a relative stationarity residual alone does not:
-    along a direction of curvature 1e-6 a tiny residual allows a large error).
-    """
-    up, lo = guess_active_set(problem, x0, y0, slack_tol)
-    lower = problem.l.tolist()
-    upper = problem.u.tolist()
+) -> tuple[FloatArray, FloatArray, bool, float, float, float]:
+    """(x, y, found, primal violation, relative stationarity, refinement correction)."""
+    n = M.shape[0]
+    m = A.shape[0]
+    # The guess: a dual of the bound's sign that is not negligible, or an iterate within
+    # slack_tol (relative) of the bound with no dual pointing away from it.
+    ax = A @ x0
+    y_floor = 1.0
+    for i in range(m):
+        y_floor = max(y_floor, abs(y0[i]))
+    y_floor *= 1e-9
+    up = np.zeros(m, dtype=np.bool_)
+    lo = np.zeros(m, dtype=np.bool_)
+    for i in range(m):
+        near_up = upper[i] - ax[i] <= slack_tol * (1.0 + abs(upper[i]))
+        near_lo = ax[i] - lower[i] <= slack_tol * (1.0 + abs(lower[i]))
+        up[i] = y0[i] > y_floor or (near_up and y0[i] >= 0.0)
+        lo[i] = not up[i] and (y0[i] < -y_floor or (near_lo and y0[i] <= 0.0))
+    x = np.zeros(n)
+    y = np.zeros(m)
+    rows = np.empty(m, dtype=np.int64)
     for _ in range(MAX_ROUNDS):
-        sol = solve_on_active_set(problem, up, lo)
-        if sol is None:
-            return None
-        x, y, correction = sol
-        ys = y.tolist()
-        worst, worst_violation, worst_is_up, wrong = -1, primal_tol, False, False
+        k = 0
+        for i in range(m):
+            if up[i] or lo[i]:
+                rows[k] = i
+                k += 1
+        size = n + k
+        kkt = np.zeros((size, size))
+        rhs = np.empty(size)
+        for i in range(n):
+            rhs[i] = -c[i]
+            for j in range(n):
+                kkt[i, j] = M[i, j]
+        for r in range(k):
+            i = rows[r]
+            for j in range(n):
+                kkt[j, n + r] = A[i, j]
+                kkt[n + r, j] = A[i, j]
+            rhs[n + r] = upper[i] if up[i] else lower[i]
+        lu, perm, ok = _lu_factor(kkt)
+        if not ok:
+            return x, y, False, np.inf, np.inf, np.inf
+        sol = _lu_solve(lu, perm, rhs)
+        delta = _lu_solve(lu, perm, kkt @ sol - rhs)
+        correction = 0.0
+        for j in range(n):
+            correction = max(correction, abs(delta[j]))
+        sol -= delta
+        x = sol[:n].copy()
+        y = np.zeros(m)
+        for r in range(k):
+            y[rows[r]] = sol[n + r]
+        ax = A @ x
+        worst = -1
+        worst_violation = primal_tol
+        worst_is_up = False
+        wrong = False
         primal = 0.0
-        for i, a in enumerate((problem.A @ x).tolist()):
-            over, under = a - upper[i], lower[i] - a
+        for i in range(m):
+            over = ax[i] - upper[i]
+            under = lower[i] - ax[i]
             primal = max(primal, over, under)
             if over > worst_violation:
                 worst, worst_violation, worst_is_up = i, over, True
             elif under > worst_violation:
                 worst, worst_violation, worst_is_up = i, under, False
-            if (up[i] and ys[i] < 0.0) or (lo[i] and ys[i] > 0.0):
-                up[i] = lo[i] = False
+            if (up[i] and y[i] < 0.0) or (lo[i] and y[i] > 0.0):
+                up[i] = False
+                lo[i] = False
                 wrong = True
         if worst < 0 and not wrong:
-            mx = problem.M @ x
-            aty = y @ problem.A
-            residual = float(np.abs(mx + problem.c + aty).max())
-            scale = max(
-                1.0,
-                float(np.abs(mx).max()),
-                float(np.abs(problem.c).max()),
-                float(np.abs(aty).max()),
-            )
-            if not (math.isfinite(residual) and math.isfinite(correction)):
-                return None
-            return x, y, KktResiduals(primal, residual / scale, 0.0, correction)
+            mx = M @ x
+            aty = A.T @ y
+            residual = 0.0
+            scale = 1.0
+            for j in range(n):
+                residual = max(residual, abs(mx[j] + c[j] + aty[j]))
+                scale = max(scale, abs(mx[j]), abs(c[j]), abs(aty[j]))
+            ok = np.isfinite(residual) and np.isfinite(correction)
+            return x, y, ok, primal, residual / scale, correction
         if worst >= 0:
             up[worst] = worst_is_up
             lo[worst] = not worst_is_up
-    return None
+    return x, y, False, np.inf, np.inf, np.inf
+
+
+def polish(
+    problem: QpProblem, x0: FloatArray, y0: FloatArray, slack_tol: float, primal_tol: float
+) -> tuple[FloatArray, FloatArray, KktResiduals] | None:
+    """The exact optimum near (x0, y0) and its KKT residuals, or None if not found.
+
+    The returned pair satisfies primal feasibility (within ``primal_tol``) and the dual signs;
+    complementarity is exact by construction (inactive rows carry y = 0, active rows sit on
+    their bound); the residuals report the stationarity and the refinement correction.
+    """
+    x, y, found, primal, stationarity, correction = _polish_kernel(
+        np.ascontiguousarray(problem.M, dtype=np.float64),
+        np.ascontiguousarray(problem.c, dtype=np.float64),
+        np.ascontiguousarray(problem.A, dtype=np.float64),
+        np.ascontiguousarray(problem.l, dtype=np.float64),
+        np.ascontiguousarray(problem.u, dtype=np.float64),
+        np.ascontiguousarray(x0, dtype=np.float64),
+        np.ascontiguousarray(y0, dtype=np.float64),
+        float(slack_tol),
+        float(primal_tol),
+    )
+    if not found:
+        return None
+    return x, y, KktResiduals(primal, stationarity, 0.0, correction)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernel, on a small problem with a known answer."""
+    M = np.eye(5)
+    A = np.vstack([np.zeros((2, 5)), np.eye(5)])
+    A[0, :2] = 1.0
+    lower = np.r_[-10.0, -10.0, np.full(5, -1.0)]
+    upper = np.r_[10.0, 10.0, np.full(5, 1.0)]
+    problem = QpProblem(M=M, c=np.full(5, -2.0), A=A, l=lower, u=upper)
+    out = polish(problem, np.ones(5), np.r_[0.0, 0.0, np.ones(5)], 1e-3, 1e-9)
+    if out is None or not np.allclose(out[0], 1.0):
+        raise RuntimeError("the compiled polish kernel gave a wrong answer on its self-test")
