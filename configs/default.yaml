@@ -33,9 +33,9 @@ control:
   initial_positioning_steps: 30
   max_steps: 3000
   solver:
-    eps_abs: 1.0e-6                # osqp only has to find the active set: the answer is
-    eps_rel: 1.0e-6                # polished and KKT-checked (docs/controller.md)
-    max_iter: 400
+    eps_abs: 1.0e-5                # osqp only has to find the active set: the answer is
+    eps_rel: 1.0e-5                # polished and KKT-checked (docs/controller.md)
+    max_iter: 100
     check_termination: 10
     primal_tol: 1.0e-7
     dual_tol: 1.0e-9

@@ -113,9 +113,9 @@ class EtaConfig(_Model):
 class SolverConfig(_Model):
     """osqp settings and the acceptance tolerances of the KKT check."""
 
-    eps_abs: float = Field(1e-6, gt=0)
-    eps_rel: float = Field(1e-6, gt=0)
-    max_iter: int = Field(400, gt=0)
+    eps_abs: float = Field(1e-5, gt=0)
+    eps_rel: float = Field(1e-5, gt=0)
+    max_iter: int = Field(100, gt=0)
     check_termination: int = Field(10, gt=0)
     primal_tol: float = Field(1e-7, gt=0)
     dual_tol: float = Field(1e-9, gt=0)

@@ -40,9 +40,9 @@ class OsqpSettings:
     at its iteration limit, and then checks it (:mod:`octscan.control.kkt`).
     """
 
-    eps_abs: float = 1e-6
-    eps_rel: float = 1e-6
-    max_iter: int = 400
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 100
     check_termination: int = 10
 
 
