@@ -7,5 +7,3 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 """A float64 array; its shape and units are documented where it is used."""
-
-IntArray = npt.NDArray[np.int64]
