@@ -12,6 +12,7 @@ numbers depend on the machine; docs/results.md records them with the command.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import subprocess
 import sys
@@ -43,6 +44,9 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
+    # As `octscan sim run` does: keep the collector's passes short during the loops.
+    gc.collect()
+    gc.freeze()
     step_ms, solve_us, problems, sources = [], [], [], {"osqp": 0, "exact": 0, "hold": 0}
     for i in range(args.scans):
         psi = (0.0, 33.0, 84.0)[i % 3]

@@ -11,6 +11,7 @@ a scan that runs prints its metrics as one JSON object, the last line on stdout.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import sys
 from pathlib import Path
@@ -59,6 +60,15 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _freeze_heap() -> None:
+    """Keep the garbage collector's passes short during the control loop.
+
+    Everything allocated so far (modules, the scenario) is moved out of its reach.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def _print_json_last(data: dict[str, Any]) -> None:
     try:
         sys.stdout.write(json.dumps(data) + "\n")
@@ -73,7 +83,9 @@ def _cmd_sim_run(args: argparse.Namespace) -> int:
     from octscan.sim.scenario import build_scenario
 
     config = load_config(args.config, args.overrides)
-    result = run_scan(build_scenario(config))
+    scenario = build_scenario(config)
+    _freeze_heap()
+    result = run_scan(scenario)
     metrics = scan_metrics(result)
     if args.out is not None:
         from octscan.sim.outputs import write_scan_outputs
@@ -91,6 +103,7 @@ def _cmd_sim_table1(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         raise OctscanError("--seeds: must be >= 1")
     config = load_config(args.config, args.overrides)
+    _freeze_heap()
     rows = table1_rows(config, args.seeds)
     markdown = table1_markdown(rows)
     try:
