@@ -2,6 +2,10 @@
 
 Its answer is then polished like osqp's (:mod:`octscan.control.polish`): the KKT system on its
 active set is solved and refined, which both checks it and removes daqp's own tolerances.
+That polish is also why daqp keeps its default proximal regularization: on an ill-conditioned M
+(cond ~1e11, e.g. with a heavier image weight) it then returns a regularized, inexact optimum
+flagged optimal, but with the right active set, which the polish turns into the exact answer;
+without it (``eps_prox=0``) daqp refuses those problems and the steps would hold.
 """
 
 from __future__ import annotations

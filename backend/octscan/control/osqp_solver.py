@@ -37,7 +37,7 @@ class OsqpSettings:
 
     osqp's own polishing is off: octscan polishes every answer itself on the active set that
     osqp's iterate identifies (:mod:`octscan.control.polish`), which also works when osqp stops
-    at its iteration limit, and then checks it (:mod:`octscan.control.kkt`).
+    at its iteration limit, and checks the result in the same pass.
     """
 
     eps_abs: float = 1e-5

@@ -1,12 +1,12 @@
 """Never move on an unverified QP solution.
 
 Each step: osqp (warm-started) first; its iterate is polished on the active set it identifies
-(:mod:`octscan.control.polish`) and kept only if the KKT residuals of the polished point
-(:mod:`octscan.control.kkt`) and its refinement correction are within tolerance. Otherwise the
-exact dense solver (daqp) solves the same problem; its answer is polished and checked the same
-way. If that fails
-too the step holds (Delta q = 0, which is feasible whenever the probe is inside its visibility
-rectangle and the joints inside their ranges). Each outcome is counted.
+and kept only if the KKT residuals of the polished point and its refinement correction are
+within tolerance (both computed in :mod:`octscan.control.polish`; :mod:`octscan.control.kkt`
+writes the same residuals independently for the tests). Otherwise the exact dense solver (daqp)
+solves the same problem; its answer is polished and checked the same way. If that fails too the
+step holds (Delta q = 0, which is feasible whenever the probe is inside its visibility rectangle
+and the joints inside their ranges). Each outcome is counted.
 """
 
 from __future__ import annotations
