@@ -95,6 +95,23 @@ class RobotModel:
         n_ch, jac_ch = direction_in_channel(q_ins, sigma_mm, self.instrument.bending_length_mm)
         return self.R_ck_ch @ n_ch, self.R_ck_ch @ jac_ch
 
+    def frame_ck(self, q_ins: FloatArray, sigma_mm: float) -> FloatArray:
+        """R_ck_oct-like body frame of the instrument at arc length sigma (3, 3), columns x, y, z.
+
+        z is the tangent (the probe direction n on the probe); the frame is R_z(alpha) R_y(theta)
+        of F_ch, theta = beta * min(sigma / s, 1) the bending angle reached at sigma, so that it
+        turns with the instrument's rotation alpha: x lies in the bending plane, y is normal to it.
+        At the lens this is the frame of the radial B-scan, whose A-line angle phi is measured
+        about z from x (docs/glossary.md).
+        """
+        alpha = float(q_ins[0])
+        ratio = min(sigma_mm / self.instrument.bending_length_mm, 1.0)
+        theta = float(q_ins[1]) * ratio
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        ct, st = np.cos(theta), np.sin(theta)
+        R_ch = np.array([[ca * ct, -sa, ca * st], [sa * ct, ca, sa * st], [-st, 0.0, ct]])
+        return np.asarray(self.R_ck_ch @ R_ch)
+
     def probe(self, q: FloatArray) -> ProbeKinematics:
         """Forward kinematics and Jacobians of the lens at configuration q (5,)."""
         q = np.asarray(q, dtype=float)

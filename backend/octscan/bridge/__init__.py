@@ -1,0 +1,1 @@
+"""Zenoh transport and the robot-bridge client library (shared/PROTOCOL.md)."""

@@ -1,0 +1,4 @@
+# Backend -> digital twin in lock-step mode (a query): advance simulated time.
+
+Envelope header
+int64 advance_ns          # > 0; the twin runs its joint loop, camera and OCT over this much simulated time
