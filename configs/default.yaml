@@ -59,3 +59,34 @@ sim:
   backlash_endoscope_tendon_mm: 0.0
   jc_scale_error: 1.0
   jc_rotation_error_deg: 0.0
+  tissue: rigid                    # rigid | penetrable | compliant
+  transport: inprocess             # inprocess | bridge (drive a bridge-sim process over zenoh)
+  bridge_process: spawn            # spawn a bridge-sim on a free port | connect to bridge.endpoint
+  bending_length_error_mm: 0.0     # model errors of the twin: true - model
+  probe_length_error_mm: 0.0
+  focal_error_ratio: 1.0
+  principal_point_error_px: [0.0, 0.0]
+twin:                              # octscan bridge-sim
+  time_mode: realtime              # realtime | lockstep
+  camera_rate_hz: 30.0
+  oct_rate_hz: 50.0
+  joint_rate_hz: 500.0
+  state_rate_hz: 100.0
+  control_period_s: 0.02           # simulated time per controller step in lock-step
+  joint_speed_max: [10.0, 12.0, 120.0, 10.0, 10.0]   # x: rad/s, mm/s, mm/s, mm/s, mm/s
+  watchdog_s: 0.1
+  frame_encoding: jpeg             # jpeg | png | bgr8
+  jpeg_quality: 90
+  bscan_encoding: mono8            # mono8 | png
+  render:
+    glints: false
+    noise_sigma_dn: 0.0
+    occluded_marker: -1
+    occluded_fraction: 0.0
+bridge:
+  robot_id: twin
+  endpoint: tcp/127.0.0.1:7447     # the bridge listens, the backend connects
+  zenoh_config: ""                 # or a zenoh JSON5 file: configs/zenoh/*.json5
+  heartbeat_period_s: 0.02
+  heartbeat_timeout_s: 0.1
+  connect_timeout_s: 10.0

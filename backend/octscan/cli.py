@@ -3,6 +3,9 @@
     octscan sim run    [--config FILE] [--set KEY=VALUE ...] [--out DIR]
     octscan sim table1 [--config FILE] [--set KEY=VALUE ...] [--out DIR] [--seeds N]
     octscan config show [--config FILE] [--set KEY=VALUE ...]
+    octscan bridge-sim [--config FILE] [--set KEY=VALUE ...] [--lockstep] [--endpoint E]
+                       [--duration S]
+    octscan twin samples [--config FILE] [--set KEY=VALUE ...] --out DIR
 
 A problem with the input prints one line ``octscan: error: ...`` on stderr and exits with 2;
 a scan that runs prints its metrics as one JSON object, the last line on stdout.
@@ -52,6 +55,27 @@ def _parser() -> argparse.ArgumentParser:
     _add_config_args(t1)
     t1.add_argument("--out", type=Path, default=None, help="write table1.json and table1.md here")
     t1.add_argument("--seeds", type=int, default=10, help="seeds per row (default 10)")
+
+    bridge = sub.add_parser(
+        "bridge-sim", help="the digital-twin robot bridge over zenoh (runs until interrupted)"
+    )
+    _add_config_args(bridge)
+    bridge.add_argument(
+        "--lockstep", action="store_true", help="simulated time advanced by the client (sim/step)"
+    )
+    bridge.add_argument(
+        "--endpoint", default=None, help="zenoh endpoint to listen on (default: bridge.endpoint)"
+    )
+    bridge.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="exit after S seconds"
+    )
+    twin = sub.add_parser("twin", help="the digital twin's images")
+    twin_sub = twin.add_subparsers(dest="twin_command", required=True)
+    samples = twin_sub.add_parser(
+        "samples", help="write sample endoscope frames and B-scans (PNG) of the twin"
+    )
+    _add_config_args(samples)
+    samples.add_argument("--out", type=Path, required=True, help="directory for the PNGs")
 
     cfg = sub.add_parser("config", help="configuration")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True)
@@ -119,6 +143,53 @@ def _cmd_sim_table1(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bridge_sim(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from octscan.twin.bridge_sim import BridgeSim
+
+    overrides = list(args.overrides)
+    if args.lockstep:
+        overrides.append("twin.time_mode=lockstep")
+    if args.endpoint is not None:
+        overrides.append(f"bridge.endpoint={json.dumps(args.endpoint)}")
+    if args.duration is not None and not args.duration > 0:
+        raise OctscanError("--duration: must be > 0 seconds")
+    config = load_config(args.config, overrides)
+    done = threading.Event()
+
+    def stop(_signum: int, _frame: object) -> None:
+        done.set()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+
+    def log(line: str) -> None:
+        print(f"octscan bridge-sim: {line}", file=sys.stderr, flush=True)
+
+    bridge = BridgeSim(config, log=log)
+    where = config.bridge.zenoh_config or config.bridge.endpoint
+    _freeze_heap()
+    bridge.start()
+    log(f"robot '{config.bridge.robot_id}' on {where}, {bridge.time_mode}")
+    try:
+        done.wait(args.duration)
+    finally:
+        bridge.stop()
+        log("stopped")
+    return 0
+
+
+def _cmd_twin_samples(args: argparse.Namespace) -> int:
+    from octscan.twin.samples import write_twin_samples
+
+    config = load_config(args.config, args.overrides)
+    for path in write_twin_samples(config, args.out):
+        print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
 def _cmd_config_show(args: argparse.Namespace) -> int:
     config: Config = load_config(args.config, args.overrides)
     print(json.dumps(config.model_dump(mode="json"), indent=2))
@@ -132,8 +203,14 @@ def main(argv: list[str] | None = None) -> int:
         ("sim", "run"): _cmd_sim_run,
         ("sim", "table1"): _cmd_sim_table1,
         ("config", "show"): _cmd_config_show,
+        ("bridge-sim", "None"): _cmd_bridge_sim,
+        ("twin", "samples"): _cmd_twin_samples,
     }
-    sub = getattr(args, "sim_command", None) or getattr(args, "config_command", None)
+    sub = (
+        getattr(args, "sim_command", None)
+        or getattr(args, "config_command", None)
+        or getattr(args, "twin_command", None)
+    )
     key = (str(args.command), str(sub))
     try:
         return handlers[key](args)

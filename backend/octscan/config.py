@@ -214,9 +214,89 @@ class SimConfig(_Model):
     """The true J_c is the controller's scaled by this..."""
     jc_rotation_error_deg: float = 0.0
     """...and rotated by this about the optical axis."""
-    tissue: Literal["rigid", "penetrable"] = "rigid"
+    tissue: Literal["rigid", "penetrable", "compliant"] = "rigid"
     """rigid: the instrument deflects and the sheath rests on the surface when the model would
-    push it in (the paper's board); penetrable: the probe goes wherever the kinematics put it."""
+    push it in (the paper's board); penetrable: the probe goes wherever the kinematics put it;
+    compliant: as penetrable, and the digital twin's tissue flattens under the probe (its images
+    show it and its ground truth reports the penetration)."""
+    transport: Literal["inprocess", "bridge"] = "inprocess"
+    """inprocess: the true robot runs inside ``sim run``; bridge: a ``bridge-sim`` process, driven
+    over zenoh in lock-step (or real time, see twin.time_mode)."""
+    bridge_process: Literal["spawn", "connect"] = "spawn"
+    """With transport bridge: start a bridge-sim process (on a free loopback port) or connect to
+    the one at bridge.endpoint (or bridge.zenoh_config)."""
+    bending_length_error_mm: float = 0.0
+    """The true bending section is this much longer than the model's (model error of the twin)."""
+    probe_length_error_mm: float = 0.0
+    """The true probe (bending tip to lens) is this much longer than the model's."""
+    focal_error_ratio: float = Field(1.0, gt=0)
+    """The true camera's focal lengths are the calibrated ones times this."""
+    principal_point_error_px: list[float] = [0.0, 0.0]
+    """The true principal point is the calibrated one plus this."""
+
+    @field_validator("principal_point_error_px", mode="after")
+    @classmethod
+    def _pp(cls, v: list[float]) -> list[float]:
+        return _finite_vector(v, 2)
+
+
+class TwinRenderConfig(_Model):
+    """What the twin's endoscope images show besides the clean scene."""
+
+    glints: bool = False
+    """Specular highlights on the wet tissue and the probe."""
+    noise_sigma_dn: float = Field(0.0, ge=0)
+    """Sensor noise standard deviation [8-bit digital numbers]."""
+    occluded_marker: int = Field(-1, ge=-1, le=1)
+    """Marker (0 at the lens, 1 25 mm behind) partly covered by an occluder; -1 for none."""
+    occluded_fraction: float = Field(0.0, ge=0, le=1)
+
+
+class TwinConfig(_Model):
+    """The digital twin behind ``octscan bridge-sim``: clocks, low-level control, outputs."""
+
+    time_mode: Literal["realtime", "lockstep"] = "realtime"
+    """realtime: the twin runs on the wall clock; lockstep: a client advances simulated time."""
+    camera_rate_hz: float = Field(30.0, gt=0, le=240)
+    oct_rate_hz: float = Field(50.0, gt=0, le=1000)
+    joint_rate_hz: float = Field(500.0, ge=200, le=5000)
+    """Low-level joint position control loop."""
+    state_rate_hz: float = Field(100.0, gt=0, le=1000)
+    """JointState and GroundTruth publication."""
+    control_period_s: float = Field(0.02, gt=0, le=1)
+    """Simulated time per controller step when ``sim run`` drives the twin in lock-step."""
+    joint_speed_max: list[float] = [10.0, 12.0, 120.0, 10.0, 10.0]
+    """Speed limits of the joints x [rad/s, mm/s, mm/s, mm/s, mm/s]."""
+    watchdog_s: float = Field(0.1, gt=0, le=10)
+    """No valid command for this long: hold position."""
+    frame_encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
+    jpeg_quality: int = Field(90, ge=10, le=100)
+    bscan_encoding: Literal["mono8", "png"] = "mono8"
+    render: TwinRenderConfig = TwinRenderConfig()
+
+    @field_validator("joint_speed_max", mode="after")
+    @classmethod
+    def _speeds(cls, v: list[float]) -> list[float]:
+        _finite_vector(v, 5)
+        if min(v) <= 0:
+            raise ValueError("every joint speed limit must be > 0")
+        return v
+
+
+class BridgeConfig(_Model):
+    """How the backend and a robot bridge meet over zenoh (shared/PROTOCOL.md)."""
+
+    robot_id: str = Field("twin", pattern=r"^[a-z][a-z0-9_]{0,63}$")
+    """The <robot> segment of every key."""
+    endpoint: str = "tcp/127.0.0.1:7447"
+    """The bridge listens here and the backend connects here (peer mode, no scouting)."""
+    zenoh_config: str = ""
+    """A zenoh JSON5 file (configs/zenoh/) that replaces ``endpoint``: a router, several hosts."""
+    heartbeat_period_s: float = Field(0.02, gt=0, le=1)
+    heartbeat_timeout_s: float = Field(0.1, gt=0, le=10)
+    """No heartbeat for this long: the other side is lost."""
+    connect_timeout_s: float = Field(10.0, gt=0)
+    """How long ``sim run`` waits for its bridge to come up."""
 
 
 class Config(_Model):
@@ -229,6 +309,8 @@ class Config(_Model):
     scene: SceneConfig = SceneConfig()
     path: PathConfig = PathConfig()
     sim: SimConfig = SimConfig()
+    twin: TwinConfig = TwinConfig()
+    bridge: BridgeConfig = BridgeConfig()
 
     @model_validator(mode="after")
     def _check_path(self) -> Config:

@@ -118,7 +118,7 @@ def example_messages() -> dict[str, list[Any]]:
                 1, 2,
             )
         ],
-        "SimStepRequest": [m.SimStepRequest(env(0, 0), 20_000_000)],
+        "SimStepRequest": [m.SimStepRequest(env(0, 0), 20_000_000, 42), m.SimStepRequest(env(1, 0), 20_000_000, -1)],
         "SimStepReply": [
             m.SimStepReply(env(0, 20_000_000), True, "", 20_000_000, 4, 0, 1, 4, 0, 1),
             m.SimStepReply(env(1, 20_000_000), False, "advance_ns must be > 0", 20_000_000),

@@ -178,6 +178,7 @@ class SimStepRequest:
     MSG: ClassVar[str] = "SimStepRequest"
     header: Envelope = field(default_factory=Envelope)
     advance_ns: int = 0
+    after_command_seq: int = -1
 
 
 @dataclass(eq=False)

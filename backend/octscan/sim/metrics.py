@@ -71,6 +71,10 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["visibility_excursion_px_max"] = _stat(outside, np.max) if outside.size else 0.0
     cam = np.hypot(result.column("true_qx_mm"), result.column("true_qy_mm"))
     out["camera_travel_mm_max"] = _stat(cam, np.max)
+    out["transport"] = cfg.sim.transport
+    out["wall_time_s"] = result.wall_time_s
+    out["simulated_time_s"] = len(result.timeline["step"]) * cfg.twin.control_period_s
+    """The scan's duration at the control rate (one step per twin.control_period_s)."""
     out["seed"] = cfg.sim.seed
     out["normal_noise_cone_deg"] = cfg.sim.normal_noise_cone_deg
     return out

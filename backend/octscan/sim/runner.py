@@ -9,7 +9,9 @@ thresholds, the ground truth for the reported metrics.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -56,6 +58,8 @@ class ScanResult:
     """The QPs of the scan, when ``keep_problems`` was asked (for solver tests)."""
     stopped_by: str = ""
     """Why the scan stopped before its path was done or max_steps reached ('' if it did not)."""
+    wall_time_s: float = 0.0
+    """How long the scan loop took on the wall clock."""
 
     def column(self, name: str) -> np.ndarray:
         return np.asarray(self.timeline[name])
@@ -70,7 +74,7 @@ class ScanResult:
 
 
 @dataclass
-class _Measurement:
+class Measurement:
     """What the sensors give at one instant (ground truth plus the configured noise)."""
 
     n: FloatArray
@@ -110,13 +114,13 @@ class KinematicSim:
             return rest_on_surface(probe, sc.plane, sc.config.robot.sheath_radius_mm, sc.camera)
         return probe, 0.0
 
-    def measure(self) -> _Measurement:
+    def measure(self) -> Measurement:
         sc = self.scenario
         probe, pushed_mm = self.true_probe()
         noise = sc.config.sim.image_noise_px
         s = probe.s_ck_px + (self.rng.normal(0.0, noise, 2) if noise > 0 else 0.0)
         gap = oct_gap_mm(probe.t_c0_oct, probe.n, sc.plane, sc.config.robot.sheath_radius_mm)
-        return _Measurement(
+        return Measurement(
             n=probe.n,
             s_px=s,
             contact=contact_state(gap, sc.config.oct.perception_depth_mm),
@@ -124,6 +128,17 @@ class KinematicSim:
             truth=probe,
             pushed_mm=pushed_mm,
         )
+
+    def command(self, q_cmd: FloatArray) -> None:
+        """The robot carries out the commanded configuration (one control step)."""
+        self.robot.command(q_cmd)
+
+    def true_q(self) -> FloatArray:
+        """The configuration as it really is (5,)."""
+        return self.robot.q
+
+    def close(self) -> None:
+        """Nothing to release in process."""
 
     def camera_position(self) -> FloatArray:
         """True t_c0_ck [mm] (3,)."""
@@ -146,10 +161,44 @@ class KinematicSim:
         )
 
 
-def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
-    """Run Algorithm 1 on the kinematic simulation until the path is done or max_steps."""
+class Plant(Protocol):
+    """The robot a scan runs on: in process (:class:`KinematicSim`) or a twin over zenoh."""
+
+    def measure(self) -> Measurement: ...
+    def command(self, q_cmd: FloatArray) -> None: ...
+    def true_q(self) -> FloatArray: ...
+    def desired_in_image(self, t_d: FloatArray) -> FloatArray: ...
+    def normal_estimate(self) -> FloatArray: ...
+    def close(self) -> None: ...
+
+
+def make_plant(scenario: Scenario) -> Plant:
+    """The plant that ``sim.transport`` names."""
+    if scenario.config.sim.transport == "bridge":
+        from octscan.sim.bridge_plant import BridgePlant
+
+        return BridgePlant(scenario)
+    return KinematicSim(scenario)
+
+
+def run_scan(
+    scenario: Scenario, keep_problems: bool = False, plant: Plant | None = None
+) -> ScanResult:
+    """Run Algorithm 1 until the path is done or max_steps, on ``plant`` (default: sim.transport)."""
+    own = plant is None
+    sim = make_plant(scenario) if plant is None else plant
+    try:
+        start = time.perf_counter()
+        result = _run(scenario, sim, keep_problems)
+        result.wall_time_s = time.perf_counter() - start
+        return result
+    finally:
+        if own:
+            sim.close()
+
+
+def _run(scenario: Scenario, sim: Plant, keep_problems: bool) -> ScanResult:
     cfg = scenario.config
-    sim = KinematicSim(scenario)
     controller = Controller(
         scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
     )
@@ -185,7 +234,7 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
         if keep_problems:
             result.problems.append(out.problem)
         q_cmd = q_cmd + out.dq
-        sim.robot.command(q_cmd)
+        sim.command(q_cmd)
         meas = sim.measure()
         # The controller's estimates of its errors, for Algorithm 1 (line 14).
         p_d_now = sim.desired_in_image(t_d)
@@ -196,6 +245,7 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
         )
         # Ground truth for the metrics.
         true = meas.truth
+        true_q = sim.true_q()
         err = true.t_c0_oct - t_d
         values: dict[str, float | int | str] = {
             "step": step,
@@ -214,8 +264,8 @@ def run_scan(scenario: Scenario, keep_problems: bool = False) -> ScanResult:
             "err3d_mm": float(np.linalg.norm(err)),
             "gap_mm": meas.gap_mm,
             "pushed_mm": meas.pushed_mm,
-            "true_qx_mm": float(sim.robot.q[3]),
-            "true_qy_mm": float(sim.robot.q[4]),
+            "true_qx_mm": float(true_q[3]),
+            "true_qy_mm": float(true_q[4]),
             "s_u_px": float(true.s_ck_px[0]),
             "s_v_px": float(true.s_ck_px[1]),
             "pd_u_px": float(p_d_now[0]),

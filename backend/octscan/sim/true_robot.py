@@ -57,11 +57,14 @@ class TrueRobot:
 
     def command(self, q_cmd: FloatArray) -> None:
         """Move to the joints of ``q_cmd`` (low-level position control reaches them each step)."""
-        x_cmd = self.mapping.to_joints(q_cmd)
-        x = x_cmd.copy()
-        x[1] = self._backlash[0](x_cmd[1])
-        x[3] = self._backlash[1](x_cmd[3])
-        x[4] = self._backlash[2](x_cmd[4])
+        self.set_motors(self.mapping.to_joints(q_cmd))
+
+    def set_motors(self, x_motor: FloatArray) -> None:
+        """The motors are at ``x_motor`` (5,); the joints follow through the backlash."""
+        x = np.array(x_motor, dtype=float)
+        x[1] = self._backlash[0](x_motor[1])
+        x[3] = self._backlash[1](x_motor[3])
+        x[4] = self._backlash[2](x_motor[4])
         self.x = x
         self.q = self._configuration(x)
 

@@ -1,0 +1,210 @@
+"""The backend's side of a robot bridge: commands out, states and images in (shared/PROTOCOL.md).
+
+:class:`BridgeClient` declares the backend's liveliness token and heartbeat, publishes joint
+commands and E-stops, and keeps a :class:`~octscan.bridge.transport.StreamCache` per incoming
+stream. It watches the bridge's liveliness token to see a bridge come and go, and in lock-step
+mode drives the twin's simulated time with :meth:`BridgeClient.sim_step`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from octscan.bridge import cdr, keys
+from octscan.bridge.messages import (
+    BridgeStatus,
+    BScan,
+    EndoscopeFrame,
+    EStop,
+    Fault,
+    GroundTruth,
+    Heartbeat,
+    JointCommand,
+    JointState,
+    SimStepReply,
+    SimStepRequest,
+)
+from octscan.bridge.transport import (
+    SessionSettings,
+    StreamCache,
+    StreamStats,
+    TypedPublisher,
+    decode_reply,
+    now_ns,
+    open_session,
+)
+from octscan.errors import OctscanError
+from octscan.types import FloatArray
+
+
+class BridgeError(OctscanError):
+    """The bridge did not answer, refused a request or sent something unusable."""
+
+
+@dataclass(frozen=True)
+class BridgePresence:
+    alive: bool
+    """The bridge's liveliness token is present."""
+    changes: int
+    """How many times it appeared or vanished since the client started."""
+    since_s: float
+    """Seconds since the last change."""
+
+
+class BridgeClient:
+    """Typed access to one robot bridge over zenoh."""
+
+    def __init__(
+        self,
+        settings: SessionSettings,
+        robot: str = "twin",
+        heartbeat_period_s: float = 0.02,
+        subscribe_images: bool = True,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.robot = keys.validate_robot_id(robot)
+        self._own_session = session is None
+        self.session = open_session(settings) if session is None else session
+        s = self.session
+        self._cmd = TypedPublisher[JointCommand](s, robot, keys.CMD_JOINTS)
+        self._estop = TypedPublisher[EStop](s, robot, keys.CMD_ESTOP)
+        self._heartbeat = TypedPublisher[Heartbeat](s, robot, keys.HEARTBEAT_BACKEND)
+        self.joints = StreamCache(s, robot, keys.STATE_JOINTS, JointState)
+        self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus)
+        self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth)
+        self.bridge_heartbeat = StreamCache(s, robot, keys.HEARTBEAT_BRIDGE, Heartbeat)
+        self.faults: list[Fault] = []
+        self.fault_stream = StreamCache(s, robot, keys.FAULT, Fault, self.faults.append)
+        self.frames: StreamCache[EndoscopeFrame] | None = None
+        self.bscans: StreamCache[BScan] | None = None
+        if subscribe_images:
+            self.frames = StreamCache(s, robot, keys.CAMERA_FRAME, EndoscopeFrame)
+            self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan)
+        self._step_seq = 0
+        self._presence_lock = threading.Lock()
+        self._alive = False
+        self._changes = 0
+        self._changed_at = time.monotonic()
+        self._presence_event = threading.Event()
+        self._liveliness_sub = s.liveliness().declare_subscriber(
+            keys.key(robot, keys.LIVELINESS_BRIDGE), self._on_liveliness, history=True
+        )
+        self._token = s.liveliness().declare_token(keys.key(robot, keys.LIVELINESS_BACKEND))
+        self._heartbeat_period_s = heartbeat_period_s
+        self._stop = threading.Event()
+        self._heartbeat_thread = threading.Thread(
+            target=self._heartbeat_loop, name="octscan-backend-heartbeat", daemon=True
+        )
+        self._heartbeat_thread.start()
+
+    # -- presence ---------------------------------------------------------------------------
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._presence_lock:
+            if alive != self._alive:
+                self._alive = alive
+                self._changes += 1
+                self._changed_at = time.monotonic()
+        self._presence_event.set()
+
+    def presence(self) -> BridgePresence:
+        with self._presence_lock:
+            return BridgePresence(self._alive, self._changes, time.monotonic() - self._changed_at)
+
+    def wait_for_bridge(self, timeout_s: float) -> None:
+        """Block until the bridge's liveliness token and its first joint state are seen."""
+        deadline = time.monotonic() + timeout_s
+        while not self.presence().alive:
+            self._presence_event.clear()
+            if time.monotonic() >= deadline:
+                raise BridgeError(f"no bridge '{self.robot}' appeared within {timeout_s:g} s")
+            self._presence_event.wait(min(0.05, max(0.0, deadline - time.monotonic())))
+        if self.joints.latest() is None:
+            left = max(0.0, deadline - time.monotonic())
+            if self.joints.wait_for_next(left) is None and self.joints.latest() is None:
+                raise BridgeError(f"bridge '{self.robot}' is up but sends no joint state")
+
+    # -- commands ---------------------------------------------------------------------------
+    def send_joint_command(
+        self, position: FloatArray, velocity_limit: FloatArray | None = None
+    ) -> int:
+        """Publish a position target x (5,); returns its seq."""
+        msg = JointCommand(
+            position=np.asarray(position, dtype=float),
+            velocity_limit=np.zeros(5) if velocity_limit is None else np.asarray(velocity_limit),
+        )
+        return self._cmd.publish(msg)
+
+    def estop(self, engage: bool = True, reason: str = "") -> int:
+        return self._estop.publish(EStop(engage=engage, reason=reason))
+
+    def _heartbeat_loop(self) -> None:
+        period = self._heartbeat_period_s
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            self._heartbeat.publish(Heartbeat(sender="backend", period_s=period))
+            next_t += period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    # -- lock-step --------------------------------------------------------------------------
+    def sim_step(
+        self, advance_s: float, after_command_seq: int = -1, timeout_s: float = 5.0
+    ) -> SimStepReply:
+        """Advance the twin's simulated time; returns once its outputs have arrived here."""
+        request = SimStepRequest(advance_ns=round(advance_s * 1e9), after_command_seq=after_command_seq)
+        request.header.seq = self._step_seq
+        request.header.stamp_ns = now_ns()
+        self._step_seq += 1
+        replies = list(
+            self.session.get(
+                keys.key(self.robot, keys.SIM_STEP), payload=cdr.encode(request), timeout=timeout_s
+            )
+        )
+        if not replies:
+            raise BridgeError(f"no reply to sim/step within {timeout_s:g} s (is the twin in lock-step mode?)")
+        try:
+            reply = decode_reply(replies[0], SimStepReply)
+        except cdr.ProtocolError as exc:
+            raise BridgeError(f"sim/step: {exc}") from exc
+        if not reply.ok:
+            raise BridgeError(f"sim/step refused: {reply.error}")
+        waits: list[tuple[StreamCache, int]] = [
+            (self.joints, reply.joint_state_seq),
+            (self.truth, reply.truth_seq),
+        ]  # type: ignore[type-arg]
+        if self.frames is not None and reply.frames_published:
+            waits.append((self.frames, reply.frame_seq))
+        if self.bscans is not None and reply.bscans_published:
+            waits.append((self.bscans, reply.bscan_seq))
+        for cache, seq in waits:
+            if cache.wait_for_seq(seq, timeout_s) is None:
+                raise BridgeError(f"{cache.key}: seq {seq} announced by sim/step never arrived")
+        return reply
+
+    # -- health -----------------------------------------------------------------------------
+    def stream_stats(self) -> dict[str, StreamStats]:
+        caches: list[StreamCache] = [  # type: ignore[type-arg]
+            self.joints, self.status, self.truth, self.bridge_heartbeat, self.fault_stream
+        ]
+        caches += [c for c in (self.frames, self.bscans) if c is not None]
+        return {c.suffix: c.stats() for c in caches}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._heartbeat_thread.join(timeout=1.0)
+        try:
+            self._token.undeclare()
+        finally:
+            if self._own_session:
+                self.session.close()
+
+    def __enter__(self) -> BridgeClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,253 @@
+"""Zenoh sessions and typed streams: the only module that touches zenoh.
+
+- :func:`open_session` opens a session from :class:`~octscan.config.BridgeConfig`: peer mode on
+  loopback with multicast scouting off by default, or a zenoh JSON5 file (router, several hosts,
+  TLS, access control; configs/zenoh/).
+- :class:`TypedPublisher` numbers, stamps and CDR-encodes one stream's messages with the stream's
+  QoS from :data:`octscan.bridge.keys.STREAMS`.
+- :class:`StreamCache` subscribes to one stream: it keeps the latest decoded message, counts what
+  arrived and what was rejected (undecodable, other protocol version), and measures the rate and
+  the age of the stream. Callbacks run on zenoh's threads and must be short.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from octscan.bridge import cdr, keys
+from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
+from octscan.errors import ConfigError
+
+M = TypeVar("M")
+
+_PRIORITY = {
+    "real_time": zenoh.Priority.REAL_TIME,
+    "interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
+    "data_high": zenoh.Priority.DATA_HIGH,
+    "data": zenoh.Priority.DATA,
+    "background": zenoh.Priority.BACKGROUND,
+}
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """How to join the zenoh network."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    config_file: str = ""
+    """A zenoh JSON5 configuration that replaces everything above when set."""
+
+
+def zenoh_config(settings: SessionSettings) -> zenoh.Config:
+    if settings.config_file:
+        path = Path(settings.config_file)
+        if not path.is_file():
+            raise ConfigError("bridge.zenoh_config", f"no such file: {path}")
+        try:
+            return zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh raises its own error type with the parser's message
+            raise ConfigError("bridge.zenoh_config", f"{path}: {exc}") from exc
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(settings.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.connect:
+        # Keep trying: the other side may start later or restart.
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
+    return conf
+
+
+def open_session(settings: SessionSettings) -> zenoh.Session:
+    try:
+        return zenoh.open(zenoh_config(settings))
+    except ConfigError:
+        raise
+    except Exception as exc:
+        endpoints = ", ".join(settings.listen + settings.connect) or "no endpoint"
+        raise ConfigError("bridge.endpoint", f"cannot open zenoh ({endpoints}): {exc}") from exc
+
+
+def now_ns() -> int:
+    return time.time_ns()
+
+
+class TypedPublisher(Generic[M]):
+    """Publishes one stream: sets ``header.seq`` (+1 per message) and, unless given, the stamp."""
+
+    def __init__(self, session: zenoh.Session, robot: str, suffix: str) -> None:
+        stream = keys.STREAM_BY_SUFFIX[suffix]
+        self.key = keys.key(robot, suffix)
+        self.stream = stream
+        self._publisher = session.declare_publisher(
+            self.key,
+            priority=_PRIORITY[stream.priority],
+            congestion_control=(
+                zenoh.CongestionControl.DROP
+                if stream.drop_when_congested
+                else zenoh.CongestionControl.BLOCK
+            ),
+            reliability=zenoh.Reliability.RELIABLE
+            if stream.reliable
+            else zenoh.Reliability.BEST_EFFORT,
+            express=stream.priority == "real_time",
+        )
+        self._lock = threading.Lock()
+        self.next_seq = 0
+
+    def publish(self, msg: M, stamp_ns: int | None = None) -> int:
+        """Send ``msg`` (its header is overwritten); returns the seq it was given."""
+        with self._lock:
+            seq = self.next_seq
+            self.next_seq += 1
+            msg.header = Envelope(  # type: ignore[attr-defined]
+                seq=seq, stamp_ns=now_ns() if stamp_ns is None else stamp_ns
+            )
+            self._publisher.put(cdr.encode(msg))  # type: ignore[arg-type]
+        return seq
+
+    def close(self) -> None:
+        self._publisher.undeclare()
+
+
+@dataclass
+class StreamStats:
+    """What a :class:`StreamCache` has seen [counts, Hz, s]."""
+
+    key: str
+    received: int
+    rejected_malformed: int
+    rejected_version: int
+    rate_hz: float
+    age_s: float
+    """Seconds since the last accepted message; inf before the first."""
+    last_seq: int
+
+
+class StreamCache(Generic[M]):
+    """Latest value of one stream, with counts, rate and age; optional per-message callback."""
+
+    RATE_WINDOW_S = 1.0
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robot: str,
+        suffix: str,
+        message_type: type[M],
+        on_message: Callable[[M], None] | None = None,
+        any_version: bool = False,
+    ) -> None:
+        self.key = keys.key(robot, suffix)
+        self.suffix = suffix
+        self.message_type = message_type
+        self._on_message = on_message
+        self._cond = threading.Condition()
+        self._latest: M | None = None
+        self._times: deque[float] = deque()
+        self._last_time = -1.0
+        self.received = 0
+        self.rejected_malformed = 0
+        self.rejected_version = 0
+        self.last_error = ""
+        self.last_seq = -1
+        key_expr = keys.any_version_key(robot, suffix) if any_version else self.key
+        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        version = keys.version_of_key(str(sample.key_expr))
+        if version != PROTOCOL_VERSION:
+            with self._cond:
+                self.rejected_version += 1
+                self.last_error = f"key version v{version} on {sample.key_expr}"
+            return
+        try:
+            msg = cdr.decode(self.message_type, sample.payload.to_bytes())
+        except cdr.ProtocolError as exc:
+            with self._cond:
+                self.rejected_malformed += 1
+                self.last_error = str(exc)
+            return
+        header = msg.header  # type: ignore[attr-defined]
+        if header.protocol_version != PROTOCOL_VERSION:
+            with self._cond:
+                self.rejected_version += 1
+                self.last_error = f"protocol_version {header.protocol_version}"
+            return
+        t = time.monotonic()
+        with self._cond:
+            self._latest = msg
+            self.received += 1
+            self.last_seq = header.seq
+            self._last_time = t
+            self._times.append(t)
+            while self._times and self._times[0] < t - self.RATE_WINDOW_S:
+                self._times.popleft()
+            self._cond.notify_all()
+        if self._on_message is not None:
+            self._on_message(msg)
+
+    def latest(self) -> M | None:
+        with self._cond:
+            return self._latest
+
+    def wait_for_seq(self, seq: int, timeout_s: float) -> M | None:
+        """Block until a message with header.seq >= seq arrived; the latest one, or None."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self.last_seq < seq:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._latest
+
+    def wait_for_next(self, timeout_s: float) -> M | None:
+        """Block until a message newer than the current latest arrives."""
+        with self._cond:
+            seen = self.received
+            deadline = time.monotonic() + timeout_s
+            while self.received == seen:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._latest
+
+    def stats(self) -> StreamStats:
+        t = time.monotonic()
+        with self._cond:
+            while self._times and self._times[0] < t - self.RATE_WINDOW_S:
+                self._times.popleft()
+            return StreamStats(
+                key=self.key,
+                received=self.received,
+                rejected_malformed=self.rejected_malformed,
+                rejected_version=self.rejected_version,
+                rate_hz=len(self._times) / self.RATE_WINDOW_S,
+                age_s=t - self._last_time if self._last_time >= 0 else float("inf"),
+                last_seq=self.last_seq,
+            )
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
+def decode_reply(reply: Any, message_type: type[M]) -> M:
+    """The message of a zenoh query reply; ProtocolError for an error reply or a bad payload."""
+    if reply.ok is None:
+        raise cdr.ProtocolError(f"error reply: {reply.err.payload.to_string()}")
+    return cdr.decode(message_type, reply.ok.payload.to_bytes())

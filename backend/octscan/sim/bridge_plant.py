@@ -1,0 +1,220 @@
+"""The scan's robot behind zenoh: ``sim run --set sim.transport=bridge``.
+
+:class:`BridgePlant` offers the in-process :class:`~octscan.sim.runner.KinematicSim`'s interface
+(measure, command, camera position, normal estimate) on top of a :class:`BridgeClient`. It starts
+its own ``octscan bridge-sim`` process with the same configuration (``sim.bridge_process:
+spawn``, on a free loopback port) or joins a running one (``connect``). Commands go out in joint
+space x through the mapping module (Fig. 3); in lock-step each controller step advances the twin
+by ``twin.control_period_s``; in real time the loop is paced by the wall clock.
+
+Measurements in this mode are the twin's ground truth, as the in-process simulation's are
+(perception from the twin's images is ``perception.mode: images``, a later stage): the same scan,
+through a separate process and the wire protocol.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from octscan.bridge.client import BridgeClient, BridgeError
+from octscan.bridge.messages import GroundTruth
+from octscan.control.contact_state import ContactState
+from octscan.sim.disturbance import perturb_in_cone
+from octscan.sim.runner import Measurement
+from octscan.sim.scenario import Scenario
+from octscan.twin.bridge_sim import session_settings
+from octscan.types import FloatArray
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class BridgeProcess:
+    """An ``octscan bridge-sim`` child process with a given configuration."""
+
+    def __init__(self, config_data: dict, extra_args: list[str] | None = None) -> None:
+        fd, name = tempfile.mkstemp(prefix="octscan-twin-", suffix=".yaml")
+        with os.fdopen(fd, "w") as f:
+            yaml.safe_dump(config_data, f)
+        self.config_path = Path(name)
+        self.log_path = self.config_path.with_suffix(".log")
+        self._log = self.log_path.open("w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "octscan", "bridge-sim", "--config", str(self.config_path),
+             *(extra_args or [])],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )  # fmt: skip
+
+    def check_running(self) -> None:
+        if self.proc.poll() is not None:
+            raise BridgeError(
+                f"bridge-sim exited with {self.proc.returncode}: {self.log_path.read_text()[-2000:]}"
+            )
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        self.config_path.unlink(missing_ok=True)
+        self.log_path.unlink(missing_ok=True)
+
+
+class BridgePlant:
+    """The true robot of a scan, reached over the wire protocol."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        cfg = scenario.config
+        self.rng = np.random.default_rng(cfg.sim.seed)
+        self.lockstep = cfg.twin.time_mode == "lockstep"
+        self.period_s = cfg.twin.control_period_s
+        self.process: BridgeProcess | None = None
+        config = cfg
+        if cfg.sim.bridge_process == "spawn" and not cfg.bridge.zenoh_config:
+            endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+            data = cfg.model_dump(mode="json")
+            data["bridge"]["endpoint"] = endpoint
+            self.process = BridgeProcess(data)
+            config = cfg.model_copy(
+                update={"bridge": cfg.bridge.model_copy(update={"endpoint": endpoint})}
+            )
+        try:
+            self.client = BridgeClient(
+                session_settings(config, "backend"),
+                robot=cfg.bridge.robot_id,
+                heartbeat_period_s=cfg.bridge.heartbeat_period_s,
+                subscribe_images=False,
+            )
+            self._wait_until_up(cfg.bridge.connect_timeout_s)
+        except BaseException:
+            self.close()
+            raise
+        self._next_deadline = time.monotonic()
+
+    def _wait_until_up(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.process is not None:
+                self.process.check_running()
+            try:
+                self.client.wait_for_bridge(min(0.5, max(0.01, deadline - time.monotonic())))
+            except BridgeError:
+                if time.monotonic() >= deadline:
+                    raise
+                continue
+            break
+        if self.lockstep:
+            status = self.client.status.wait_for_seq(0, timeout_s)
+            if status is not None and status.time_mode != "lockstep":
+                raise BridgeError(
+                    "the bridge runs in real time; twin.time_mode=lockstep needs a lock-step twin"
+                )
+            self.client.sim_step(self.period_s)  # the first truth after the start
+        else:
+            if self.client.truth.wait_for_next(timeout_s) is None:
+                raise BridgeError("the bridge sends no ground truth (is it a digital twin?)")
+
+    # -- the KinematicSim interface --------------------------------------------------------------
+    def _truth(self) -> GroundTruth:
+        truth = self.client.truth.latest()
+        if truth is None:
+            raise BridgeError("no ground truth received from the twin")
+        return truth
+
+    def measure(self) -> Measurement:
+        sc = self.scenario
+        t = self._truth()
+        R = np.asarray(t.probe_rotation_c0).reshape(3, 3)
+        t_c0 = np.asarray(t.probe_position_c0_mm)
+        camera = np.asarray(t.camera_position_c0_mm)
+        t_ck = t_c0 - camera
+        model = sc.model.probe(np.asarray(t.q_true))
+        probe = replace(
+            model,
+            t_c0_oct=t_c0,
+            t_ck_oct=t_ck,
+            n=R[:, 2].copy(),
+            p_c0_px=sc.camera.project(t_c0),
+            s_ck_px=sc.camera.project(t_ck),
+        )
+        noise = sc.config.sim.image_noise_px
+        s = probe.s_ck_px + (self.rng.normal(0.0, noise, 2) if noise > 0 else 0.0)
+        gap = t.gap_mm if t.gap_mm < 1e8 else math.inf
+        pushed = 0.0
+        if sc.config.sim.tissue == "rigid":
+            from octscan.sim.contact_model import oct_gap_mm
+
+            # The commanded penetration the rigid tissue absorbed, as the in-process sim reports.
+            raw = sc.model.probe(np.asarray(t.q_true))
+            pushed = max(0.0, -oct_gap_mm(raw.t_c0_oct, raw.n, sc.plane, sc.config.robot.sheath_radius_mm))
+        return Measurement(
+            n=probe.n,
+            s_px=s,
+            contact=ContactState(t.contact_state),
+            gap_mm=gap,
+            truth=probe,
+            pushed_mm=pushed if sc.config.sim.tissue == "rigid" else t.penetration_mm,
+        )
+
+    def command(self, q_cmd: FloatArray) -> None:
+        """Send q_cmd (as joints x) and let the twin carry it out for one control period."""
+        x = self.scenario.mapping.to_joints(q_cmd)
+        seq = self.client.send_joint_command(x)
+        if self.lockstep:
+            self.client.sim_step(self.period_s, after_command_seq=seq)
+            return
+        self._next_deadline += self.period_s
+        delay = self._next_deadline - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            self._next_deadline = time.monotonic()
+        if self.process is not None:
+            self.process.check_running()
+
+    def true_q(self) -> FloatArray:
+        return np.asarray(self._truth().q_true)
+
+    def camera_position(self) -> FloatArray:
+        return np.asarray(self._truth().camera_position_c0_mm)
+
+    def desired_in_image(self, t_d: FloatArray) -> FloatArray:
+        return self.scenario.camera.project(t_d - self.camera_position())
+
+    def normal_estimate(self) -> FloatArray:
+        sc = self.scenario
+        cfg = sc.config.sim
+        return perturb_in_cone(
+            sc.plane.m,
+            math.radians(cfg.normal_noise_cone_deg),
+            self.rng,
+            by_solid_angle=cfg.normal_noise_sampling == "uniform_solid_angle",
+        )
+
+    def close(self) -> None:
+        client = getattr(self, "client", None)
+        if client is not None:
+            client.close()
+        if self.process is not None:
+            self.process.close()
+

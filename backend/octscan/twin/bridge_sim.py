@@ -1,0 +1,355 @@
+"""``octscan bridge-sim``: the digital twin as a robot bridge, speaking only the protocol.
+
+It listens on zenoh (shared/PROTOCOL.md), takes joint commands and E-stops, and publishes joint
+states, endoscope frames, B-scans, heartbeats, status, faults and ground truth.
+
+- **realtime**: on the wall clock. A joint thread runs the low-level loop (``twin.joint_rate_hz``)
+  and publishes states; a camera thread renders at ``twin.camera_rate_hz`` and an OCT thread
+  acquires at ``twin.oct_rate_hz``, each on absolute deadlines so that intervals do not drift.
+  The render threads snapshot the true state under the lock and render outside it.
+- **lockstep**: simulated time advances only on a ``sim/step`` query: the twin runs its joint loop
+  over the requested time, renders and acquires whatever falls due, publishes it, then replies
+  with the sequence numbers it published. Deterministic, and as fast as the machine allows.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+import zenoh
+
+from octscan.bridge import cdr, keys
+from octscan.bridge import messages as msg
+from octscan.bridge.transport import SessionSettings, TypedPublisher, open_session
+from octscan.config import Config
+from octscan.twin.simulator import NS, TwinSimulator
+
+RATE_WINDOW_S = 1.0
+
+
+class _Rate:
+    """Events per second over the last second."""
+
+    def __init__(self) -> None:
+        self._times: deque[float] = deque()
+
+    def tick(self, t: float) -> None:
+        self._times.append(t)
+        while self._times and self._times[0] < t - RATE_WINDOW_S:
+            self._times.popleft()
+
+    def hz(self, t: float) -> float:
+        while self._times and self._times[0] < t - RATE_WINDOW_S:
+            self._times.popleft()
+        return len(self._times) / RATE_WINDOW_S
+
+
+def session_settings(config: Config, role: str) -> SessionSettings:
+    """The bridge listens on ``bridge.endpoint``; the backend connects to it."""
+    b = config.bridge
+    if b.zenoh_config:
+        return SessionSettings(config_file=b.zenoh_config)
+    if role == "bridge":
+        return SessionSettings(listen=(b.endpoint,))
+    return SessionSettings(connect=(b.endpoint,))
+
+
+class BridgeSim:
+    """The twin behind zenoh."""
+
+    def __init__(
+        self,
+        config: Config,
+        time_mode: str | None = None,
+        session: zenoh.Session | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.time_mode = time_mode or config.twin.time_mode
+        self.robot = config.bridge.robot_id
+        self.sim = TwinSimulator(config, name=f"octscan twin ({self.robot})")
+        self.lock = threading.RLock()
+        self._command_arrived = threading.Condition(self.lock)
+        self._log = log or (lambda _line: None)
+        self._own_session = session is None
+        self.session = open_session(session_settings(config, "bridge")) if session is None else session
+        s, r = self.session, self.robot
+        self.pub_state = TypedPublisher[msg.JointState](s, r, keys.STATE_JOINTS)
+        self.pub_frame = TypedPublisher[msg.EndoscopeFrame](s, r, keys.CAMERA_FRAME)
+        self.pub_bscan = TypedPublisher[msg.BScan](s, r, keys.OCT_BSCAN)
+        self.pub_heartbeat = TypedPublisher[msg.Heartbeat](s, r, keys.HEARTBEAT_BRIDGE)
+        self.pub_status = TypedPublisher[msg.BridgeStatus](s, r, keys.STATUS)
+        self.pub_fault = TypedPublisher[msg.Fault](s, r, keys.FAULT)
+        self.pub_truth = TypedPublisher[msg.GroundTruth](s, r, keys.SIM_TRUTH)
+        self._rates = {"joint": _Rate(), "camera": _Rate(), "oct": _Rate()}
+        self._last_backend_heartbeat = -1.0
+        self._last_seen_command_seq = -1
+        self._backend_token = False
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._subs = [
+            s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
+            s.declare_subscriber(keys.any_version_key(r, keys.CMD_ESTOP), self._on_estop),
+            s.declare_subscriber(keys.key(r, keys.HEARTBEAT_BACKEND), self._on_backend_heartbeat),
+            s.liveliness().declare_subscriber(
+                keys.key(r, keys.LIVELINESS_BACKEND), self._on_backend_liveliness, history=True
+            ),
+        ]
+        self._queryable = None
+        if self.time_mode == "lockstep":
+            self._queryable = s.declare_queryable(keys.key(r, keys.SIM_STEP), self._on_step)
+        self._token = s.liveliness().declare_token(keys.key(r, keys.LIVELINESS_BRIDGE))
+
+    # -- inputs (zenoh threads) ---------------------------------------------------------------
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        version = keys.version_of_key(str(sample.key_expr))
+        with self.lock:
+            if version != msg.PROTOCOL_VERSION:
+                self.sim.reject_version(f"key {sample.key_expr}")
+                return
+            try:
+                cmd = cdr.decode(msg.JointCommand, sample.payload.to_bytes())
+            except cdr.ProtocolError as exc:
+                self.sim.reject_malformed(str(exc))
+                return
+            self.sim.command(cmd)
+            self._last_seen_command_seq = max(self._last_seen_command_seq, cmd.header.seq)
+            self._command_arrived.notify_all()
+        self._flush_faults()
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            if keys.version_of_key(str(sample.key_expr)) != msg.PROTOCOL_VERSION:
+                # An E-stop of another version still stops: stopping is always safe.
+                self.sim.estop(True, f"E-stop on {sample.key_expr}")
+            else:
+                try:
+                    e = cdr.decode(msg.EStop, sample.payload.to_bytes())
+                except cdr.ProtocolError as exc:
+                    # Unreadable E-stop: stop anyway, and count it.
+                    self.sim.reject_malformed(f"E-stop: {exc}")
+                    self.sim.estop(True, "unreadable E-stop message")
+                else:
+                    self.sim.estop(e.engage, e.reason)
+        self._flush_faults()
+        self._publish_status()
+
+    def _on_backend_heartbeat(self, sample: zenoh.Sample) -> None:
+        self._last_backend_heartbeat = time.monotonic()
+        with self.lock:
+            if self._backend_token and not self.sim.backend_alive:
+                self.sim.set_backend_alive(True)
+
+    def _on_backend_liveliness(self, sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self.lock:
+            self._backend_token = alive
+            self.sim.set_backend_alive(alive)
+        self._log(f"backend {'appeared' if alive else 'vanished'}")
+        self._flush_faults()
+
+    def _check_backend_heartbeat(self) -> None:
+        """A backend whose heartbeat stopped is lost, even if its zenoh session lingers."""
+        if not self.sim.backend_alive:
+            return
+        timeout = self.config.bridge.heartbeat_timeout_s
+        if self._last_backend_heartbeat >= 0 and time.monotonic() - self._last_backend_heartbeat > timeout:
+            self.sim.set_backend_alive(False)
+
+    # -- outputs ------------------------------------------------------------------------------
+    def _flush_faults(self) -> None:
+        with self.lock:
+            pending, self.sim.faults = self.sim.faults, []
+            stamp = self.sim.sim_time_ns
+        for fault in pending:
+            self.pub_fault.publish(fault, stamp)
+            self._log(f"fault {fault.code} {'raised' if fault.active else 'cleared'}: {fault.message}")
+
+    def _publish_status(self) -> None:
+        t = time.monotonic()
+        rates = (self._rates["joint"].hz(t), self._rates["camera"].hz(t), self._rates["oct"].hz(t))
+        with self.lock:
+            status = self.sim.status(self.time_mode, rates)
+            stamp = self.sim.sim_time_ns
+        self.pub_status.publish(status, self._stamp(stamp))
+
+    def _stamp(self, sim_ns: int) -> int:
+        return sim_ns if self.time_mode == "lockstep" else time.time_ns()
+
+    def _publish_state(self) -> tuple[int, int]:
+        # Snapshot and send under one lock, so that a later seq never carries an older state.
+        with self.lock:
+            state = self.sim.joint_state()
+            truth = self.sim.truth_message()
+            stamp = self._stamp(self.sim.sim_time_ns)
+            return self.pub_state.publish(state, stamp), self.pub_truth.publish(truth, stamp)
+
+    def _acquire_frame(self) -> int:
+        with self.lock:
+            snapshot = self.sim.truth()
+            stamp = self._stamp(self.sim.sim_time_ns)
+        frame = self.sim.endoscope_frame(snapshot)
+        with self.lock:
+            seq = self.pub_frame.publish(frame, stamp)
+            self.sim.frame_seq = seq
+        self._rates["camera"].tick(time.monotonic())
+        return seq
+
+    def _acquire_bscan(self) -> int:
+        with self.lock:
+            snapshot = self.sim.truth()
+            stamp = self._stamp(self.sim.sim_time_ns)
+        scan = self.sim.bscan(snapshot)
+        with self.lock:
+            seq = self.pub_bscan.publish(scan, stamp)
+            self.sim.bscan_seq = seq
+        self._rates["oct"].tick(time.monotonic())
+        return seq
+
+    # -- lock-step ----------------------------------------------------------------------------
+    def _on_step(self, query: zenoh.Query) -> None:
+        try:
+            reply = self.step_from_payload(query.payload.to_bytes() if query.payload else b"")
+        except Exception as exc:  # a twin bug must answer, not leave the client waiting
+            self._log(f"sim/step failed: {exc!r}")
+            reply = msg.SimStepReply(ok=False, error=f"twin error: {exc!r}")
+        query.reply(query.key_expr, cdr.encode(reply))
+
+    def step_from_payload(self, payload: bytes) -> msg.SimStepReply:
+        try:
+            request = cdr.decode(msg.SimStepRequest, payload)
+        except cdr.ProtocolError as exc:
+            with self.lock:
+                self.sim.reject_malformed(f"sim/step: {exc}")
+            return msg.SimStepReply(ok=False, error=f"malformed request: {exc}")
+        if request.header.protocol_version != msg.PROTOCOL_VERSION:
+            with self.lock:
+                self.sim.reject_version(f"sim/step protocol_version {request.header.protocol_version}")
+            return msg.SimStepReply(ok=False, error="unsupported protocol_version")
+        if not 0 < request.advance_ns <= 10 * NS:
+            return msg.SimStepReply(ok=False, error="advance_ns must be in (0, 10 s]")
+        with self.lock:
+            # The command and the step travel separately: wait for the one the step is about.
+            deadline = time.monotonic() + 2.0
+            while self._last_seen_command_seq < request.after_command_seq:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return msg.SimStepReply(
+                        ok=False, error=f"JointCommand {request.after_command_seq} never arrived"
+                    )
+                self._command_arrived.wait(left)
+        return self.advance(request.advance_ns)
+
+    def advance(self, advance_ns: int) -> msg.SimStepReply:
+        """Run the twin over ``advance_ns`` of simulated time, publishing what falls due."""
+        tw = self.config.twin
+        joint_dt_ns = round(NS / tw.joint_rate_hz)
+        frame_ns = round(NS / tw.camera_rate_hz)
+        bscan_ns = round(NS / tw.oct_rate_hz)
+        state_ns = round(NS / tw.state_rate_hz)
+        frames = bscans = 0
+        with self.lock:
+            end = self.sim.sim_time_ns + advance_ns
+        while True:
+            with self.lock:
+                now = self.sim.sim_time_ns
+                if now >= end:
+                    break
+                dt = min(joint_dt_ns, end - now)
+                self.sim.tick(dt / NS)
+                now = self.sim.sim_time_ns
+            self._rates["joint"].tick(time.monotonic())
+            # Sensors sample at multiples of their period of simulated time.
+            if now // frame_ns != (now - dt) // frame_ns:
+                self._acquire_frame()
+                frames += 1
+            if now // bscan_ns != (now - dt) // bscan_ns:
+                self._acquire_bscan()
+                bscans += 1
+            if now // state_ns != (now - dt) // state_ns and now < end:
+                self._publish_state()
+        state_seq, truth_seq = self._publish_state()
+        self._flush_faults()
+        self._publish_status()
+        with self.lock:
+            return msg.SimStepReply(
+                ok=True,
+                sim_time_ns=self.sim.sim_time_ns,
+                joint_state_seq=state_seq,
+                frame_seq=max(self.sim.frame_seq, 0),
+                bscan_seq=max(self.sim.bscan_seq, 0),
+                truth_seq=truth_seq,
+                frames_published=frames,
+                bscans_published=bscans,
+            )
+
+    # -- real time ----------------------------------------------------------------------------
+    def _periodic(self, name: str, period_s: float, body: Callable[[], None]) -> threading.Thread:
+        def run() -> None:
+            next_t = time.monotonic()
+            while not self._stop.is_set():
+                body()
+                next_t += period_s
+                delay = next_t - time.monotonic()
+                if delay < -period_s:
+                    # Fell more than a period behind (machine stalled): skip, do not burst.
+                    next_t = time.monotonic()
+                    delay = 0.0
+                if delay > 0:
+                    self._stop.wait(delay)
+
+        thread = threading.Thread(target=run, name=f"octscan-twin-{name}", daemon=True)
+        thread.start()
+        self._threads.append(thread)
+        return thread
+
+    def start(self) -> None:
+        """Start the heartbeat (both modes) and, in real time, the joint, camera and OCT loops."""
+        b, tw = self.config.bridge, self.config.twin
+        self._periodic(
+            "heartbeat",
+            b.heartbeat_period_s,
+            lambda: self.pub_heartbeat.publish(
+                msg.Heartbeat(sender="bridge", period_s=b.heartbeat_period_s)
+            ),
+        )
+        self._periodic("status", 0.1, self._status_tick)
+        if self.time_mode == "lockstep":
+            self._publish_state()
+            return
+        joint_dt = 1.0 / tw.joint_rate_hz
+        every = max(1, round(tw.joint_rate_hz / tw.state_rate_hz))
+        count = [0]
+
+        def joint_tick() -> None:
+            with self.lock:
+                self._check_backend_heartbeat()
+                self.sim.tick(joint_dt)
+            self._rates["joint"].tick(time.monotonic())
+            count[0] += 1
+            if count[0] % every == 0:
+                self._publish_state()
+
+        self._periodic("joints", joint_dt, joint_tick)
+        self._periodic("camera", 1.0 / tw.camera_rate_hz, self._acquire_frame)
+        self._periodic("oct", 1.0 / tw.oct_rate_hz, self._acquire_bscan)
+
+    def _status_tick(self) -> None:
+        if self.time_mode == "lockstep":
+            # Between steps nothing changes; repeating the state lets a late client see it.
+            self._publish_state()
+        self._flush_faults()
+        self._publish_status()
+
+    def stop(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        try:
+            self._token.undeclare()
+        finally:
+            if self._own_session:
+                self.session.close()

@@ -1,0 +1,424 @@
+"""The digital twin's physics and robot-side safety, without any I/O.
+
+:class:`TwinSimulator` holds the true robot — the kinematics of the core with the configured
+model errors (backlash on the tendon-driven joints, errors on the instrument's lengths, on J_c and
+on the camera intrinsics) — behind a rate-limited joint position controller, and produces the
+protocol's messages: joint states, endoscope frames, B-scans, status, faults and ground truth.
+Robot-side safety as a real controller has it: joint limits enforced, a command watchdog (no
+valid command for ``twin.watchdog_s`` -> hold), E-stop -> stop and refuse motion until reset.
+
+The bridge process (:mod:`octscan.twin.bridge_sim`) only schedules it (real time or lock-step)
+and moves its messages over zenoh.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from octscan.bridge import messages as msg
+from octscan.config import Config
+from octscan.control.contact_state import ContactState
+from octscan.kinematics.camera import PinholeCamera
+from octscan.kinematics.instrument import InstrumentGeometry
+from octscan.kinematics.robot import ProbeKinematics, RobotModel
+from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
+from octscan.sim.scenario import Scenario, build_scenario
+from octscan.sim.true_robot import TrueRobot, rotated_scaled_jc
+from octscan.twin.joint_control import JointServo
+from octscan.types import FloatArray
+
+NS = 1_000_000_000
+
+
+def joint_limits(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
+    """Joint-space limits x_min, x_max from the configuration limits q_min, q_max.
+
+    Rotation, bending and insertion map one to one; the endoscope tendons get the bounding box of
+    the camera-translation box mapped through J_c[:2]^-1.
+    """
+    lim = scenario.controller.limits
+    m = scenario.mapping
+    corners = np.array(
+        [[qx, qy] for qx in (lim.q_min[3], lim.q_max[3]) for qy in (lim.q_min[4], lim.q_max[4])]
+    )
+    tendons = np.linalg.solve(np.asarray(m.J_c)[:2, :], corners.T).T
+    r = m.bending_tendon_offset_mm
+    x_min = np.array([lim.q_min[0], r * lim.q_min[1], lim.q_min[2], *tendons.min(axis=0)])
+    x_max = np.array([lim.q_max[0], r * lim.q_max[1], lim.q_max[2], *tendons.max(axis=0)])
+    return x_min, x_max
+
+
+def true_camera(config: Config) -> PinholeCamera:
+    """The camera as it really is: the calibrated one with the configured intrinsic errors."""
+    c, e = config.camera, config.sim
+    return PinholeCamera(
+        c.fx_px * e.focal_error_ratio,
+        c.fy_px * e.focal_error_ratio,
+        c.cx_px + e.principal_point_error_px[0],
+        c.cy_px + e.principal_point_error_px[1],
+        c.width_px,
+        c.height_px,
+    )
+
+
+@dataclass
+class Counters:
+    """What the bridge status reports (shared/octscan_msgs/msg/BridgeStatus.msg)."""
+
+    commands_accepted: int = 0
+    rejected_malformed: int = 0
+    rejected_version: int = 0
+    rejected_nonfinite: int = 0
+    rejected_estop: int = 0
+    rejected_stale: int = 0
+    clamped_to_limits: int = 0
+    watchdog_trips: int = 0
+
+
+@dataclass
+class TruthSnapshot:
+    """The true state at one instant (what GroundTruth carries)."""
+
+    q_true: FloatArray
+    probe: ProbeKinematics
+    R_c0_oct: FloatArray
+    camera_position_c0_mm: FloatArray
+    gap_mm: float
+    penetration_mm: float
+    contact: ContactState
+    marker_uv_px: FloatArray
+    marker_visible_fraction: FloatArray = field(default_factory=lambda: np.ones(2))
+
+
+MARKER_OFFSETS_FROM_LENS_MM = (0.0, 25.0)
+"""Marker 0 at the lens, marker 1 25 mm behind it on the probe (Section VI-A)."""
+
+
+class TwinSimulator:
+    """True robot + joint servo + safety + sensors of the digital twin."""
+
+    def __init__(self, config: Config, name: str = "twin") -> None:
+        self.config = config
+        self.name = name
+        self.scenario = build_scenario(config)
+        sc = self.scenario
+        e = config.sim
+        nominal = sc.model.instrument
+        self.true_camera = true_camera(config)
+        self.true_model = RobotModel(
+            camera=self.true_camera,
+            instrument=InstrumentGeometry(
+                nominal.bending_length_mm + e.bending_length_error_mm,
+                nominal.probe_length_mm + e.probe_length_error_mm,
+            ),
+            t_ck_ch=sc.model.t_ck_ch,
+            R_ck_ch=sc.model.R_ck_ch,
+        )
+        self.robot = TrueRobot(
+            self.true_model,
+            sc.mapping,
+            rotated_scaled_jc(sc.mapping.J_c, e.jc_scale_error, e.jc_rotation_error_deg),
+            sc.q_initial,
+            e.backlash_bending_tendon_mm,
+            e.backlash_endoscope_tendon_mm,
+        )
+        x_min, x_max = joint_limits(sc)
+        self.servo = JointServo(
+            sc.mapping.to_joints(sc.q_initial), x_min, x_max, np.array(config.twin.joint_speed_max)
+        )
+        self.robot.set_motors(self.servo.x)
+        self.sim_time_ns = 0
+        self.counters = Counters()
+        self.estop_engaged = False
+        self.backend_alive = False
+        self.holding = True
+        """No command yet, watchdog, or the backend gone: the joints hold."""
+        self.last_command_seq = -1
+        self.last_command_stamp_ns = -(2**62)
+        self._last_command_time_ns: int | None = None
+        self.faults: list[msg.Fault] = []
+        """Fault events not yet published (the bridge drains them)."""
+        self.active_faults: set[str] = set()
+        seeds = np.random.SeedSequence(e.seed).spawn(2)
+        self.render_rng = np.random.default_rng(seeds[0])
+        self.oct_rng = np.random.default_rng(seeds[1])
+        self.frame_seq = -1
+        """header.seq of the latest published frame (-1 before the first); set by the bridge."""
+        self.bscan_seq = -1
+        self.last_visible = np.ones(2)
+        from octscan.twin.oct_bscan import BScanSettings
+
+        self._bscan_settings = BScanSettings(
+            sheath_outer_radius_mm=config.robot.sheath_radius_mm
+        )
+
+    # -- commands and safety ------------------------------------------------------------------
+    def _raise(self, code: str, severity: int, active: bool, text: str) -> None:
+        if active:
+            self.active_faults.add(code)
+        else:
+            self.active_faults.discard(code)
+        self.faults.append(msg.Fault(code=code, severity=severity, active=active, message=text))
+
+    def reject_malformed(self, why: str) -> None:
+        self.counters.rejected_malformed += 1
+        self._raise("command_rejected", msg.Fault.SEVERITY_WARNING, False, f"malformed: {why}")
+
+    def reject_version(self, why: str) -> None:
+        self.counters.rejected_version += 1
+        self._raise("command_rejected", msg.Fault.SEVERITY_WARNING, False, f"version: {why}")
+
+    def command(self, cmd: msg.JointCommand) -> bool:
+        """Apply a decoded JointCommand; returns whether it was accepted."""
+        c = self.counters
+        if cmd.header.protocol_version != msg.PROTOCOL_VERSION:
+            self.reject_version(f"protocol_version {cmd.header.protocol_version}")
+            return False
+        position = np.asarray(cmd.position, dtype=float)
+        speed = np.asarray(cmd.velocity_limit, dtype=float)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(speed))):
+            c.rejected_nonfinite += 1
+            self._raise(
+                "command_rejected", msg.Fault.SEVERITY_WARNING, False, "non-finite value in command"
+            )
+            return False
+        if np.any(speed < 0):
+            self.reject_malformed("negative velocity_limit")
+            return False
+        if self.estop_engaged:
+            c.rejected_estop += 1
+            return False
+        if cmd.header.seq <= self.last_command_seq or cmd.header.stamp_ns < self.last_command_stamp_ns:
+            c.rejected_stale += 1
+            return False
+        if self.servo.set_target(position, speed):
+            c.clamped_to_limits += 1
+        c.commands_accepted += 1
+        self.last_command_seq = cmd.header.seq
+        self.last_command_stamp_ns = cmd.header.stamp_ns
+        self._last_command_time_ns = self.sim_time_ns
+        if self.holding and "watchdog_hold" in self.active_faults:
+            self._raise("watchdog_hold", msg.Fault.SEVERITY_WARNING, False, "commands resumed")
+        self.holding = False
+        return True
+
+    def estop(self, engage: bool, reason: str = "") -> None:
+        if engage and not self.estop_engaged:
+            self.estop_engaged = True
+            self.servo.hold()
+            self._raise("estop", msg.Fault.SEVERITY_ERROR, True, f"E-stop engaged: {reason}".strip())
+        elif not engage and self.estop_engaged:
+            self.estop_engaged = False
+            # After a reset nothing moves until a fresh command arrives.
+            self.holding = True
+            self._last_command_time_ns = None
+            self._raise("estop", msg.Fault.SEVERITY_INFO, False, "E-stop reset")
+
+    def set_backend_alive(self, alive: bool) -> None:
+        if self.backend_alive and not alive:
+            self._hold("backend_lost", "the backend is gone: holding position")
+        self.backend_alive = alive
+
+    def _hold(self, code: str, text: str) -> None:
+        if not self.holding:
+            self.servo.hold()
+            self.holding = True
+            self.counters.watchdog_trips += code == "watchdog_hold"
+            self._raise(code, msg.Fault.SEVERITY_WARNING, True, text)
+
+    # -- time ---------------------------------------------------------------------------------
+    def tick(self, dt_s: float) -> None:
+        """One period of the joint loop: watchdog, drives, true robot."""
+        self.sim_time_ns += round(dt_s * NS)
+        last = self._last_command_time_ns
+        watchdog_ns = round(self.config.twin.watchdog_s * NS)
+        if not self.holding and last is not None and self.sim_time_ns - last > watchdog_ns:
+            self._hold("watchdog_hold", f"no valid command for {self.config.twin.watchdog_s * 1e3:g} ms: holding")
+        if self.estop_engaged or self.holding:
+            self.servo.hold()
+        self.servo.tick(dt_s)
+        self.robot.set_motors(self.servo.x)
+
+    # -- ground truth -------------------------------------------------------------------------
+    def truth(self) -> TruthSnapshot:
+        sc = self.scenario
+        probe = self.robot.probe()
+        sheath = self.config.robot.sheath_radius_mm
+        penetration = 0.0
+        if self.config.sim.tissue == "rigid":
+            probe, _ = rest_on_surface(probe, sc.plane, sheath, self.true_camera)
+        gap = oct_gap_mm(probe.t_c0_oct, probe.n, sc.plane, sheath)
+        if self.config.sim.tissue != "rigid" and gap < 0:
+            penetration = -gap
+        q = self.robot.q
+        camera = np.array([q[3], q[4], 0.0])
+        lens_sigma = self.true_model.instrument.lens_sigma_mm
+        R = self.true_model.frame_ck(q[:3], lens_sigma)
+        uv = np.zeros(4)
+        lift = probe.t_c0_oct - (self.robot.probe().t_c0_oct)
+        for i, offset in enumerate(MARKER_OFFSETS_FROM_LENS_MM):
+            point, _ = self.true_model.point_ck(q[:3], lens_sigma - offset)
+            uv[2 * i : 2 * i + 2] = self.true_camera.project(point + lift)
+        return TruthSnapshot(
+            q_true=q.copy(),
+            probe=probe,
+            R_c0_oct=R,
+            camera_position_c0_mm=camera,
+            gap_mm=gap,
+            penetration_mm=penetration,
+            contact=contact_state(gap, self.config.oct.perception_depth_mm),
+            marker_uv_px=uv,
+            marker_visible_fraction=self.last_visible.copy(),
+        )
+
+    def truth_message(self, t: TruthSnapshot | None = None) -> msg.GroundTruth:
+        t = self.truth() if t is None else t
+        sc = self.scenario
+        return msg.GroundTruth(
+            q_true=t.q_true,
+            probe_position_c0_mm=t.probe.t_c0_oct,
+            probe_rotation_c0=t.R_c0_oct.ravel(),
+            camera_position_c0_mm=t.camera_position_c0_mm,
+            tissue_normal_c0=sc.plane.m,
+            tissue_point_c0_mm=sc.plane.point_mm,
+            gap_mm=t.gap_mm if math.isfinite(t.gap_mm) else 1e9,
+            penetration_mm=t.penetration_mm,
+            contact_state=int(t.contact),
+            marker_uv_px=t.marker_uv_px,
+            marker_visible_fraction=t.marker_visible_fraction,
+            frame_seq=max(self.frame_seq, 0),
+            bscan_seq=max(self.bscan_seq, 0),
+        )
+
+    # -- messages -----------------------------------------------------------------------------
+    def motion(self) -> int:
+        if self.estop_engaged:
+            return msg.JointState.MOTION_STOPPED
+        return msg.JointState.MOTION_HOLDING if self.holding else msg.JointState.MOTION_FOLLOWING
+
+    def joint_state(self) -> msg.JointState:
+        return msg.JointState(
+            position=self.servo.x.copy(),
+            velocity=self.servo.velocity.copy(),
+            target=self.servo.target.copy(),
+            last_command_seq=max(self.last_command_seq, 0),
+            motion=self.motion(),
+        )
+
+    def state_code(self) -> int:
+        if self.estop_engaged:
+            return msg.BridgeStatus.STATE_ESTOP
+        if self.holding:
+            return msg.BridgeStatus.STATE_HOLDING
+        return msg.BridgeStatus.STATE_OK
+
+    def status(self, time_mode: str, rates_hz: tuple[float, float, float]) -> msg.BridgeStatus:
+        c = self.counters
+        return msg.BridgeStatus(
+            bridge_name=self.name,
+            time_mode=time_mode,
+            state=self.state_code(),
+            backend_alive=self.backend_alive,
+            sim_time_ns=self.sim_time_ns,
+            commands_accepted=c.commands_accepted,
+            rejected_malformed=c.rejected_malformed,
+            rejected_version=c.rejected_version,
+            rejected_nonfinite=c.rejected_nonfinite,
+            rejected_estop=c.rejected_estop,
+            rejected_stale=c.rejected_stale,
+            clamped_to_limits=c.clamped_to_limits,
+            watchdog_trips=c.watchdog_trips,
+            joint_loop_hz=rates_hz[0],
+            camera_hz=rates_hz[1],
+            oct_hz=rates_hz[2],
+            active_faults=tuple(sorted(self.active_faults)),
+        )
+
+    def endoscope_frame(self, t: TruthSnapshot) -> msg.EndoscopeFrame:
+        """Render and encode the endoscope image of the true state ``t``.
+
+        Reads only ``t`` and fixed parameters, so a render thread may call it outside the lock
+        that guards the simulation; its random draws use their own generator.
+        """
+        from octscan.twin.endoscope_render import EndoscopeScene, render_endoscope
+
+        sc = self.scenario
+        rendered = render_endoscope(
+            EndoscopeScene(
+                camera=self.true_camera,
+                camera_position_c0_mm=t.camera_position_c0_mm,
+                model=self.true_model,
+                q_ins=t.q_true[:3],
+                plane=sc.plane,
+                penetration_mm=t.penetration_mm,
+            ),
+            self._render_settings,
+            self.render_rng,
+        )
+        self.last_visible = np.asarray(rendered.marker_visible_fraction, dtype=float)
+        image = rendered.image_bgr
+        data = self._encode_image(image)
+        c = self.config.camera
+        return msg.EndoscopeFrame(
+            encoding=self.config.twin.frame_encoding,
+            width_px=image.shape[1],
+            height_px=image.shape[0],
+            fx_px=c.fx_px,
+            fy_px=c.fy_px,
+            cx_px=c.cx_px,
+            cy_px=c.cy_px,
+            distortion=np.zeros(5),
+            data=data,
+        )
+
+    def _encode_image(self, image: np.ndarray) -> bytes:
+        enc = self.config.twin.frame_encoding
+        if enc == "bgr8":
+            return image.tobytes()
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.config.twin.jpeg_quality] if enc == "jpeg" else []
+        ok, buf = cv2.imencode(".jpg" if enc == "jpeg" else ".png", image, params)
+        if not ok:
+            raise RuntimeError(f"OpenCV could not encode a {enc} frame")
+        return buf.tobytes()
+
+    @property
+    def _render_settings(self):  # type: ignore[no-untyped-def]
+        from octscan.twin.endoscope_render import RenderSettings
+
+        r = self.config.twin.render
+        if not hasattr(self, "_render_settings_cache"):
+            occluded = r.occluded_marker >= 0 and r.occluded_fraction > 0
+            base = RenderSettings(glints=r.glints, noise_sigma_dn=r.noise_sigma_dn)
+            self._render_settings_cache = (
+                replace(base, occluder_marker=r.occluded_marker, occluded_fraction=r.occluded_fraction)
+                if occluded
+                else base
+            )
+        return self._render_settings_cache
+
+    def bscan(self, t: TruthSnapshot) -> msg.BScan:
+        """Acquire the radial B-scan of the true state ``t`` (thread-safe like endoscope_frame)."""
+        from octscan.twin.oct_bscan import synthesize_bscan
+
+        scan = synthesize_bscan(
+            t.probe.t_c0_oct, t.R_c0_oct, self.scenario.plane, self._bscan_settings, self.oct_rng
+        )
+        polar = scan.polar
+        s = self._bscan_settings
+        if self.config.twin.bscan_encoding == "png":
+            ok, buf = cv2.imencode(".png", polar)
+            data = buf.tobytes()
+        else:
+            data = polar.tobytes()
+        return msg.BScan(
+            encoding=self.config.twin.bscan_encoding,
+            a_lines=polar.shape[1],
+            depth_samples=polar.shape[0],
+            start_radius_mm=s.sheath_inner_radius_mm,
+            depth_pixel_mm=s.depth_pixel_mm,
+            data=data,
+        )
