@@ -96,3 +96,42 @@ def test_overrides_take_yaml_values_with_scientific_notation():
     config = json.loads(proc.stdout)
     assert config["control"]["weights"]["camera"] == 1e-4
     assert config["scene"]["normal"][2] < -0.99
+
+
+def _free_endpoint() -> str:
+    from octscan.sim.bridge_plant import free_loopback_port
+
+    return f"tcp/127.0.0.1:{free_loopback_port()}"
+
+
+def test_bridge_sim_runs_for_its_duration_and_says_where_it_listens():
+    endpoint = _free_endpoint()
+    proc = run("bridge-sim", "--endpoint", endpoint, "--lockstep", "--duration", "0.5")
+    assert proc.returncode == 0, proc.stderr
+    assert f"robot 'twin' on {endpoint}, lockstep" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "problem"),
+    [
+        (["--duration", "0"], "--duration: must be > 0"),
+        (["--endpoint", "nonsense"], "bridge.endpoint: cannot open zenoh"),
+        (["--set", "twin.joint_speed_max=[1,2,3]"], "twin.joint_speed_max"),
+        (["--set", "bridge.robot_id=Robot-1"], "bridge.robot_id"),
+        (["--set", "bridge.zenoh_config=/nonexistent.json5"], "no such file"),
+    ],
+)
+def test_bridge_sim_bad_input_is_one_line(args, problem):
+    proc = run("bridge-sim", *args)
+    assert proc.returncode == 2, proc.stderr
+    assert problem in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_sim_run_through_the_bridge_prints_the_same_keys():
+    proc = run("sim", "run", "--set", "sim.transport=bridge", "--set", "twin.time_mode=lockstep",
+               "--set", "path.radius_mm=5")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert METRIC_KEYS <= set(metrics) and metrics["transport"] == "bridge"
