@@ -1,4 +1,4 @@
-"""Benchmark of the digital twin (issue 3): sensor timing in real time, lock-step speed, render cost.
+"""Benchmark of the digital twin (issue 3): real-time sensor timing, lock-step speed, render cost.
 
     .venv/bin/python bench/bench_twin.py [--seconds 20] [--json out.json]
 
@@ -73,11 +73,11 @@ def render_cost(n: int) -> dict[str, object]:
         q_ins=truth.q_true[:3],
         plane=sc.plane,
     )
-    image = render_endoscope(scene, sim._render_settings, sim.render_rng).image_bgr
+    image = render_endoscope(scene, sim.render_settings, sim.render_rng).image_bgr
     render_only = []
     for _ in range(n):
         t0 = time.perf_counter()
-        render_endoscope(scene, sim._render_settings, sim.render_rng)
+        render_endoscope(scene, sim.render_settings, sim.render_rng)
         render_only.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
@@ -118,7 +118,9 @@ class _Recorder:
             self.frames, self.bscans = [], []
 
 
-def _timing(samples: list[tuple[float, int, int]], period_s: float, seconds: float) -> dict[str, object]:
+def _timing(
+    samples: list[tuple[float, int, int]], period_s: float, seconds: float
+) -> dict[str, object]:
     if len(samples) < 3:
         return {"received": len(samples)}
     arrival = np.array([s[0] for s in samples])

@@ -41,7 +41,9 @@ def test_twin_and_backend_meet_through_a_router() -> None:
     router = zenoh.open(_from_file("router.json5", "listen/endpoints", [endpoint]))
     config = load_config(None, ["twin.time_mode=lockstep"])
     bridge_session = zenoh.open(_from_file("bridge-client.json5", "connect/endpoints", [endpoint]))
-    backend_session = zenoh.open(_from_file("backend-client.json5", "connect/endpoints", [endpoint]))
+    backend_session = zenoh.open(
+        _from_file("backend-client.json5", "connect/endpoints", [endpoint])
+    )
     bridge = BridgeSim(config, session=bridge_session)
     bridge.start()
     client = BridgeClient(SessionSettings(), session=backend_session, subscribe_images=False)

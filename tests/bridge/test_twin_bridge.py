@@ -5,7 +5,6 @@ Each test runs a twin and a backend client on their own free loopback port, scou
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -137,7 +136,9 @@ def test_bad_commands_are_rejected_counted_and_never_move(lockstep) -> None:  # 
     session.put(keys.key(ROBOT, keys.CMD_JOINTS, version=2), raw(far))
     status = _wait_status(
         client,
-        lambda s: s.rejected_malformed >= 2 and s.rejected_nonfinite >= 2 and s.rejected_version >= 2,
+        lambda s: (
+            s.rejected_malformed >= 2 and s.rejected_nonfinite >= 2 and s.rejected_version >= 2
+        ),
     )
     assert status.commands_accepted == 0
     for _ in range(5):
@@ -165,7 +166,9 @@ def test_stale_commands_are_rejected(lockstep) -> None:  # type: ignore[no-untyp
 
 def test_bad_step_requests_get_an_error_reply(lockstep) -> None:  # type: ignore[no-untyped-def]
     _, client = lockstep
-    replies = list(client.session.get(keys.key(ROBOT, keys.SIM_STEP), payload=b"\x00\x01", timeout=2))
+    replies = list(
+        client.session.get(keys.key(ROBOT, keys.SIM_STEP), payload=b"\x00\x01", timeout=2)
+    )
     reply = cdr.decode(msg.SimStepReply, replies[0].ok.payload.to_bytes())
     assert not reply.ok and "malformed" in reply.error
     with pytest.raises(Exception, match="advance_ns"):
@@ -261,7 +264,9 @@ def test_killing_the_client_mid_scan_holds_the_twin_within_100_ms(twin_config) -
             if abs(z - previous) > 1e-9:
                 moving_until = t
             previous = z
-        assert moving_until - t_kill <= 0.1, f"still moving {moving_until - t_kill:.3f} s after the kill"
+        assert moving_until - t_kill <= 0.1, (
+            f"still moving {moving_until - t_kill:.3f} s after the kill"
+        )
         assert after[-1][2] == msg.JointState.MOTION_HOLDING
     finally:
         commander.kill()

@@ -294,5 +294,5 @@ def decode(cls: type[T], payload: bytes | bytearray | memoryview) -> T:
     msg, end = compiled.decode_from(view, 4)
     trailing = view[end:]
     if len(trailing) > _ALLOWED_TRAILING or any(trailing):
-        raise ProtocolError(f"{len(trailing)} unexpected bytes after the {cls.MSG} message")
-    return msg  # type: ignore[no-any-return]
+        raise ProtocolError(f"{len(trailing)} unexpected bytes after the {compiled.msgdef.name}")
+    return msg

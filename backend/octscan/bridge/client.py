@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -156,7 +157,9 @@ class BridgeClient:
         self, advance_s: float, after_command_seq: int = -1, timeout_s: float = 5.0
     ) -> SimStepReply:
         """Advance the twin's simulated time; returns once its outputs have arrived here."""
-        request = SimStepRequest(advance_ns=round(advance_s * 1e9), after_command_seq=after_command_seq)
+        request = SimStepRequest(
+            advance_ns=round(advance_s * 1e9), after_command_seq=after_command_seq
+        )
         request.header.seq = self._step_seq
         request.header.stamp_ns = now_ns()
         self._step_seq += 1
@@ -166,17 +169,19 @@ class BridgeClient:
             )
         )
         if not replies:
-            raise BridgeError(f"no reply to sim/step within {timeout_s:g} s (is the twin in lock-step mode?)")
+            raise BridgeError(
+                f"no reply to sim/step within {timeout_s:g} s (is the twin in lock-step mode?)"
+            )
         try:
             reply = decode_reply(replies[0], SimStepReply)
         except cdr.ProtocolError as exc:
             raise BridgeError(f"sim/step: {exc}") from exc
         if not reply.ok:
             raise BridgeError(f"sim/step refused: {reply.error}")
-        waits: list[tuple[StreamCache, int]] = [
+        waits: list[tuple[StreamCache[Any], int]] = [
             (self.joints, reply.joint_state_seq),
             (self.truth, reply.truth_seq),
-        ]  # type: ignore[type-arg]
+        ]
         if self.frames is not None and reply.frames_published:
             waits.append((self.frames, reply.frame_seq))
         if self.bscans is not None and reply.bscans_published:
@@ -188,8 +193,12 @@ class BridgeClient:
 
     # -- health -----------------------------------------------------------------------------
     def stream_stats(self) -> dict[str, StreamStats]:
-        caches: list[StreamCache] = [  # type: ignore[type-arg]
-            self.joints, self.status, self.truth, self.bridge_heartbeat, self.fault_stream
+        caches: list[StreamCache[Any]] = [
+            self.joints,
+            self.status,
+            self.truth,
+            self.bridge_heartbeat,
+            self.fault_stream,
         ]
         caches += [c for c in (self.frames, self.bscans) if c is not None]
         return {c.suffix: c.stats() for c in caches}

@@ -1,7 +1,7 @@
 """Messages as plain JSON values (for test vectors, logs and the console), driven by the schema.
 
 Numbers stay numbers (floats keep every bit through ``repr``), ``uint8[]`` becomes a hex string,
-arrays become lists and nested messages objects. ``from_json(to_json(m))`` encodes to the same bytes.
+arrays become lists and nested messages objects; ``from_json(to_json(m))`` encodes the same.
 """
 
 from __future__ import annotations
@@ -22,9 +22,7 @@ def to_json(msg: Any) -> dict[str, Any]:
         if fd.base in ("uint8", "byte", "char") and fd.kind != "scalar":
             out[fd.name] = bytes(value).hex()
         elif fd.base in messages.MESSAGE_TYPES:
-            out[fd.name] = (
-                to_json(value) if fd.kind == "scalar" else [to_json(v) for v in value]
-            )
+            out[fd.name] = to_json(value) if fd.kind == "scalar" else [to_json(v) for v in value]
         elif fd.kind != "scalar":
             arr = np.asarray(value).ravel() if fd.base != "string" else list(value)
             out[fd.name] = [_scalar(fd.base, v) for v in arr]

@@ -1,4 +1,4 @@
-"""Zenoh key expressions of the protocol (shared/PROTOCOL.md, "Keys"); the only place they are spelt.
+"""Zenoh key expressions of the protocol (shared/PROTOCOL.md): the only place they are spelt.
 
 Every key is ``octscan/v<major>/<robot>/<stream>``: the major version in the key means a client
 and a bridge of different major versions never exchange data by accident, and ``<robot>`` lets

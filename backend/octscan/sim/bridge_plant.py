@@ -63,7 +63,8 @@ class BridgeProcess:
     def check_running(self) -> None:
         if self.proc.poll() is not None:
             raise BridgeError(
-                f"bridge-sim exited with {self.proc.returncode}: {self.log_path.read_text()[-2000:]}"
+                f"bridge-sim exited with {self.proc.returncode}: "
+                f"{self.log_path.read_text()[-2000:]}"
             )
 
     def close(self) -> None:
@@ -166,7 +167,9 @@ class BridgePlant:
 
             # The commanded penetration the rigid tissue absorbed, as the in-process sim reports.
             raw = sc.model.probe(np.asarray(t.q_true))
-            pushed = max(0.0, -oct_gap_mm(raw.t_c0_oct, raw.n, sc.plane, sc.config.robot.sheath_radius_mm))
+            pushed = max(
+                0.0, -oct_gap_mm(raw.t_c0_oct, raw.n, sc.plane, sc.config.robot.sheath_radius_mm)
+            )
         return Measurement(
             n=probe.n,
             s_px=s,
@@ -217,4 +220,3 @@ class BridgePlant:
             client.close()
         if self.process is not None:
             self.process.close()
-

@@ -184,7 +184,7 @@ def make_plant(scenario: Scenario) -> Plant:
 def run_scan(
     scenario: Scenario, keep_problems: bool = False, plant: Plant | None = None
 ) -> ScanResult:
-    """Run Algorithm 1 until the path is done or max_steps, on ``plant`` (default: sim.transport)."""
+    """Run Algorithm 1 until the path is done or max_steps on ``plant`` (default: sim.transport)."""
     own = plant is None
     sim = make_plant(scenario) if plant is None else plant
     try:

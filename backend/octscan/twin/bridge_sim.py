@@ -75,7 +75,9 @@ class BridgeSim:
         self._command_arrived = threading.Condition(self.lock)
         self._log = log or (lambda _line: None)
         self._own_session = session is None
-        self.session = open_session(session_settings(config, "bridge")) if session is None else session
+        self.session = (
+            open_session(session_settings(config, "bridge")) if session is None else session
+        )
         s, r = self.session, self.robot
         self.pub_state = TypedPublisher[msg.JointState](s, r, keys.STATE_JOINTS)
         self.pub_frame = TypedPublisher[msg.EndoscopeFrame](s, r, keys.CAMERA_FRAME)
@@ -156,7 +158,10 @@ class BridgeSim:
         if not self.sim.backend_alive:
             return
         timeout = self.config.bridge.heartbeat_timeout_s
-        if self._last_backend_heartbeat >= 0 and time.monotonic() - self._last_backend_heartbeat > timeout:
+        if (
+            self._last_backend_heartbeat >= 0
+            and time.monotonic() - self._last_backend_heartbeat > timeout
+        ):
             self.sim.set_backend_alive(False)
 
     # -- outputs ------------------------------------------------------------------------------
@@ -166,7 +171,9 @@ class BridgeSim:
             stamp = self.sim.sim_time_ns
         for fault in pending:
             self.pub_fault.publish(fault, stamp)
-            self._log(f"fault {fault.code} {'raised' if fault.active else 'cleared'}: {fault.message}")
+            self._log(
+                f"fault {fault.code} {'raised' if fault.active else 'cleared'}: {fault.message}"
+            )
 
     def _publish_status(self) -> None:
         t = time.monotonic()
@@ -227,7 +234,9 @@ class BridgeSim:
             return msg.SimStepReply(ok=False, error=f"malformed request: {exc}")
         if request.header.protocol_version != msg.PROTOCOL_VERSION:
             with self.lock:
-                self.sim.reject_version(f"sim/step protocol_version {request.header.protocol_version}")
+                self.sim.reject_version(
+                    f"sim/step protocol_version {request.header.protocol_version}"
+                )
             return msg.SimStepReply(ok=False, error="unsupported protocol_version")
         if not 0 < request.advance_ns <= 10 * NS:
             return msg.SimStepReply(ok=False, error="advance_ns must be in (0, 10 s]")
@@ -287,7 +296,7 @@ class BridgeSim:
             )
 
     # -- real time ----------------------------------------------------------------------------
-    def _periodic(self, name: str, period_s: float, body: Callable[[], None]) -> threading.Thread:
+    def _periodic(self, name: str, period_s: float, body: Callable[[], object]) -> threading.Thread:
         def run() -> None:
             next_t = time.monotonic()
             while not self._stop.is_set():

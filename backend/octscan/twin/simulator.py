@@ -28,7 +28,9 @@ from octscan.kinematics.robot import ProbeKinematics, RobotModel
 from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
 from octscan.sim.scenario import Scenario, build_scenario
 from octscan.sim.true_robot import TrueRobot, rotated_scaled_jc
+from octscan.twin.endoscope_render import EndoscopeScene, RenderSettings, render_endoscope
 from octscan.twin.joint_control import JointServo
+from octscan.twin.oct_bscan import BScanSettings, synthesize_bscan
 from octscan.types import FloatArray
 
 NS = 1_000_000_000
@@ -63,6 +65,17 @@ def true_camera(config: Config) -> PinholeCamera:
         c.width_px,
         c.height_px,
     )
+
+
+def render_settings(config: Config) -> RenderSettings:
+    """The renderer's settings from ``twin.render``."""
+    r = config.twin.render
+    base = RenderSettings(glints=r.glints, noise_sigma_dn=r.noise_sigma_dn)
+    if r.occluded_marker >= 0 and r.occluded_fraction > 0:
+        return replace(
+            base, occluder_marker=r.occluded_marker, occluded_fraction=r.occluded_fraction
+        )
+    return base
 
 
 @dataclass
@@ -150,11 +163,8 @@ class TwinSimulator:
         """header.seq of the latest published frame (-1 before the first); set by the bridge."""
         self.bscan_seq = -1
         self.last_visible = np.ones(2)
-        from octscan.twin.oct_bscan import BScanSettings
-
-        self._bscan_settings = BScanSettings(
-            sheath_outer_radius_mm=config.robot.sheath_radius_mm
-        )
+        self.render_settings = render_settings(config)
+        self._bscan_settings = BScanSettings(sheath_outer_radius_mm=config.robot.sheath_radius_mm)
 
     # -- commands and safety ------------------------------------------------------------------
     def _raise(self, code: str, severity: int, active: bool, text: str) -> None:
@@ -192,7 +202,10 @@ class TwinSimulator:
         if self.estop_engaged:
             c.rejected_estop += 1
             return False
-        if cmd.header.seq <= self.last_command_seq or cmd.header.stamp_ns < self.last_command_stamp_ns:
+        if (
+            cmd.header.seq <= self.last_command_seq
+            or cmd.header.stamp_ns < self.last_command_stamp_ns
+        ):
             c.rejected_stale += 1
             return False
         if self.servo.set_target(position, speed):
@@ -210,7 +223,9 @@ class TwinSimulator:
         if engage and not self.estop_engaged:
             self.estop_engaged = True
             self.servo.hold()
-            self._raise("estop", msg.Fault.SEVERITY_ERROR, True, f"E-stop engaged: {reason}".strip())
+            self._raise(
+                "estop", msg.Fault.SEVERITY_ERROR, True, f"E-stop engaged: {reason}".strip()
+            )
         elif not engage and self.estop_engaged:
             self.estop_engaged = False
             # After a reset nothing moves until a fresh command arrives.
@@ -237,7 +252,10 @@ class TwinSimulator:
         last = self._last_command_time_ns
         watchdog_ns = round(self.config.twin.watchdog_s * NS)
         if not self.holding and last is not None and self.sim_time_ns - last > watchdog_ns:
-            self._hold("watchdog_hold", f"no valid command for {self.config.twin.watchdog_s * 1e3:g} ms: holding")
+            self._hold(
+                "watchdog_hold",
+                f"no valid command for {self.config.twin.watchdog_s * 1e3:g} ms: holding",
+            )
         if self.estop_engaged or self.holding:
             self.servo.hold()
         self.servo.tick(dt_s)
@@ -344,8 +362,6 @@ class TwinSimulator:
         Reads only ``t`` and fixed parameters, so a render thread may call it outside the lock
         that guards the simulation; its random draws use their own generator.
         """
-        from octscan.twin.endoscope_render import EndoscopeScene, render_endoscope
-
         sc = self.scenario
         rendered = render_endoscope(
             EndoscopeScene(
@@ -356,7 +372,7 @@ class TwinSimulator:
                 plane=sc.plane,
                 penetration_mm=t.penetration_mm,
             ),
-            self._render_settings,
+            self.render_settings,
             self.render_rng,
         )
         self.last_visible = np.asarray(rendered.marker_visible_fraction, dtype=float)
@@ -385,25 +401,8 @@ class TwinSimulator:
             raise RuntimeError(f"OpenCV could not encode a {enc} frame")
         return buf.tobytes()
 
-    @property
-    def _render_settings(self):  # type: ignore[no-untyped-def]
-        from octscan.twin.endoscope_render import RenderSettings
-
-        r = self.config.twin.render
-        if not hasattr(self, "_render_settings_cache"):
-            occluded = r.occluded_marker >= 0 and r.occluded_fraction > 0
-            base = RenderSettings(glints=r.glints, noise_sigma_dn=r.noise_sigma_dn)
-            self._render_settings_cache = (
-                replace(base, occluder_marker=r.occluded_marker, occluded_fraction=r.occluded_fraction)
-                if occluded
-                else base
-            )
-        return self._render_settings_cache
-
     def bscan(self, t: TruthSnapshot) -> msg.BScan:
         """Acquire the radial B-scan of the true state ``t`` (thread-safe like endoscope_frame)."""
-        from octscan.twin.oct_bscan import synthesize_bscan
-
         scan = synthesize_bscan(
             t.probe.t_c0_oct, t.R_c0_oct, self.scenario.plane, self._bscan_settings, self.oct_rng
         )
