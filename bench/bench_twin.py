@@ -9,8 +9,9 @@
    it, first idle (baseline), then while it runs circle scans at 50 Hz over the bridge. Reported
    per stream: achieved rate, seq gaps (frames lost), and the jitter of the frame intervals,
    |interval - period|, on the capture stamps and on the arrival times; target p99 <= 10 ms.
-3. **Lock-step**: the paper's circle over the bridge vs in process (baseline), wall time against
-   the simulated time (faster than real time when the ratio is < 1).
+3. **Lock-step**: the paper's circle in process (baseline), then over a lock-step twin with no
+   image subscriber (the twin renders nothing nobody receives) and with a consumer of every frame
+   and B-scan: wall time against simulated time (faster than real time when the ratio is < 1).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from octscan.bridge import keys
 from octscan.bridge.messages import BridgeStatus, BScan, EndoscopeFrame
 from octscan.bridge.transport import StreamCache, open_session
 from octscan.config import load_config
-from octscan.sim.bridge_plant import free_loopback_port
+from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 from octscan.sim.metrics import scan_metrics
 from octscan.sim.runner import run_scan
 from octscan.sim.scenario import build_scenario
@@ -202,24 +203,48 @@ def realtime(seconds: float) -> dict[str, object]:
     return out
 
 
+def _scan_row(overrides: list[str]) -> dict[str, float]:
+    t0 = time.perf_counter()
+    metrics = scan_metrics(run_scan(build_scenario(load_config(None, overrides))))
+    total = time.perf_counter() - t0
+    return {
+        "steps": metrics["steps"],
+        "scan_loop_s": round(metrics["wall_time_s"], 3),
+        "with_startup_s": round(total, 3),
+        "simulated_s": metrics["simulated_time_s"],
+        "wall_over_simulated": round(metrics["wall_time_s"] / metrics["simulated_time_s"], 3),
+        "image_err_px_mean": metrics["image_err_px_mean"],
+    }
+
+
 def lockstep() -> dict[str, object]:
-    out: dict[str, object] = {}
-    for name, overrides in (
-        ("in_process_baseline", []),
-        ("bridge_lockstep", ["sim.transport=bridge", "twin.time_mode=lockstep"]),
-    ):
-        t0 = time.perf_counter()
-        metrics = scan_metrics(run_scan(build_scenario(load_config(None, overrides))))
-        total = time.perf_counter() - t0
-        out[name] = {
-            "steps": metrics["steps"],
-            "scan_loop_s": round(metrics["wall_time_s"], 3),
-            "with_startup_s": round(total, 3),
-            "simulated_s": metrics["simulated_time_s"],
-            "wall_over_simulated": round(metrics["wall_time_s"] / metrics["simulated_time_s"], 3),
-        }
-    a, b = out["in_process_baseline"], out["bridge_lockstep"]
-    out["bridge_over_in_process"] = round(b["scan_loop_s"] / a["scan_loop_s"], 1)  # type: ignore[index]
+    """The circle in process (baseline), and over a lock-step twin without and with images."""
+    out: dict[str, object] = {"in_process_baseline": _scan_row([])}
+    out["bridge_no_image_subscriber"] = _scan_row(["sim.transport=bridge", "twin.time_mode=lockstep"])
+    # With a consumer of every frame and B-scan, the twin renders them all.
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    common = [f"bridge.endpoint={json.dumps(endpoint)}", "twin.time_mode=lockstep"]
+    bridge = BridgeProcess(load_config(None, common).model_dump(mode="json"))
+    recorder = _Recorder()
+    recorder.recording = True
+    session = open_session(session_settings(load_config(None, common), "backend"))
+    caches = [
+        StreamCache(session, "twin", keys.CAMERA_FRAME, EndoscopeFrame, recorder.on_frame),
+        StreamCache(session, "twin", keys.OCT_BSCAN, BScan, recorder.on_bscan),
+    ]
+    try:
+        row = _scan_row([*common, "sim.transport=bridge", "sim.bridge_process=connect"])
+        row["frames_received"] = len(recorder.frames)
+        row["bscans_received"] = len(recorder.bscans)
+        out["bridge_rendering_all_images"] = row
+    finally:
+        for c in caches:
+            c.close()
+        session.close()
+        bridge.close()
+    base = out["in_process_baseline"]["scan_loop_s"]  # type: ignore[index]
+    for name in ("bridge_no_image_subscriber", "bridge_rendering_all_images"):
+        out[name]["over_in_process"] = round(out[name]["scan_loop_s"] / base, 1)  # type: ignore[index]
     return out
 
 

@@ -35,5 +35,5 @@ def lockstep() -> Iterator[tuple[BridgeSim, BridgeClient]]:
         client.wait_for_bridge(10.0)
         yield bridge, client
     finally:
-        client.close()
+        client.close()  # a second close (a test closed it) is harmless
         bridge.stop()

@@ -274,3 +274,26 @@ def test_killing_the_client_mid_scan_holds_the_twin_within_100_ms(twin_config) -
         observer.close()
         bridge.send_signal(signal.SIGTERM)
         bridge.wait(timeout=10)
+
+
+def test_a_restarted_backend_is_obeyed_and_the_gone_one_held(lockstep) -> None:  # type: ignore[no-untyped-def]
+    bridge, client = lockstep
+    x0 = _position(client)
+    for _ in range(3):
+        seq = client.send_joint_command(x0 + np.array([0.0, 0.0, 1.0, 0.0, 0.0]))
+        client.sim_step(0.02, after_command_seq=seq)
+    client.close()
+    deadline = time.monotonic() + 5
+    while bridge.sim.backend_alive and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert bridge.sim.holding and "backend_lost" in bridge.sim.active_faults
+    # A new backend numbers its commands from 0 again: they are not stale.
+    again = BridgeClient(session_settings(bridge.config, "backend"), subscribe_images=False)
+    try:
+        again.wait_for_bridge(10.0)
+        seq = again.send_joint_command(x0 + np.array([0.0, 0.0, 2.0, 0.0, 0.0]))
+        assert seq == 0
+        again.sim_step(0.02, after_command_seq=seq)
+        assert _position(again)[2] == pytest.approx(x0[2] + 2.0)
+    finally:
+        again.close()

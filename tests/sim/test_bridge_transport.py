@@ -1,16 +1,22 @@
 """``sim run --set sim.transport=bridge``: the core's scan through a bridge-sim process (issue 3).
 
 In lock-step mode without model errors, the paper's circle through the twin over zenoh gives the
-in-process simulation's metrics within 5 %, faster than real time.
+in-process simulation's metrics within 5 %, faster than real time — with the twin rendering every
+endoscope frame and B-scan, which an observer here receives.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import threading
 
 import pytest
 
+from octscan.bridge import keys
+from octscan.bridge.transport import SessionSettings, open_session
 from octscan.config import load_config
+from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 from octscan.sim.metrics import scan_metrics
 from octscan.sim.runner import run_scan
 from octscan.sim.scenario import build_scenario
@@ -23,15 +29,39 @@ COMPARED = (
 
 
 @pytest.fixture(scope="module")
-def both() -> tuple[dict, dict]:
+def both() -> tuple[dict, dict, dict[str, int]]:
     inprocess = scan_metrics(run_scan(build_scenario(load_config(None))))
-    config = load_config(None, ["sim.transport=bridge", "twin.time_mode=lockstep"])
-    bridged = scan_metrics(run_scan(build_scenario(config)))
-    return inprocess, bridged
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    overrides = [f"bridge.endpoint={json.dumps(endpoint)}", "twin.time_mode=lockstep"]
+    bridge = BridgeProcess(load_config(None, overrides).model_dump(mode="json"))
+    observer = open_session(SessionSettings(connect=(endpoint,)))
+    received = {"frames": 0, "bscans": 0}
+    lock = threading.Lock()
+
+    def count(name: str):  # type: ignore[no-untyped-def]
+        def on_sample(_sample: object) -> None:
+            with lock:
+                received[name] += 1
+
+        return on_sample
+
+    subs = [
+        observer.declare_subscriber(keys.key("twin", keys.CAMERA_FRAME), count("frames")),
+        observer.declare_subscriber(keys.key("twin", keys.OCT_BSCAN), count("bscans")),
+    ]
+    try:
+        config = load_config(None, [*overrides, "sim.transport=bridge", "sim.bridge_process=connect"])
+        bridged = scan_metrics(run_scan(build_scenario(config)))
+    finally:
+        for s in subs:
+            s.undeclare()
+        observer.close()
+        bridge.close()
+    return inprocess, bridged, received
 
 
 def test_circle_through_the_bridge_matches_the_in_process_scan(both) -> None:  # type: ignore[no-untyped-def]
-    inprocess, bridged = both
+    inprocess, bridged, _ = both
     assert bridged["transport"] == "bridge" and bridged["done"]
     for key in COMPARED:
         a, b = inprocess[key], bridged[key]
@@ -39,6 +69,10 @@ def test_circle_through_the_bridge_matches_the_in_process_scan(both) -> None:  #
         assert math.isclose(a, b, rel_tol=0.05, abs_tol=1e-3), f"{key}: {a} in process, {b} bridged"
 
 
-def test_lockstep_runs_faster_than_real_time(both) -> None:  # type: ignore[no-untyped-def]
-    _, bridged = both
-    assert bridged["wall_time_s"] < bridged["simulated_time_s"], bridged
+def test_lockstep_renders_every_image_and_runs_faster_than_real_time(both) -> None:  # type: ignore[no-untyped-def]
+    _, bridged, received = both
+    simulated_s = bridged["simulated_time_s"]
+    # The startup step and the scan's steps: 30 frames and 50 B-scans per simulated second.
+    assert received["frames"] >= math.floor(simulated_s * 30)
+    assert received["bscans"] >= round(simulated_s * 50)
+    assert bridged["wall_time_s"] < simulated_s, bridged

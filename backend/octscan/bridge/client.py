@@ -204,6 +204,8 @@ class BridgeClient:
         return {c.suffix: c.stats() for c in caches}
 
     def close(self) -> None:
+        if self._stop.is_set():
+            return
         self._stop.set()
         self._heartbeat_thread.join(timeout=1.0)
         try:

@@ -119,6 +119,10 @@ class TypedPublisher(Generic[M]):
             self._publisher.put(cdr.encode(msg))  # type: ignore[arg-type]
         return seq
 
+    def has_subscribers(self) -> bool:
+        """Whether any subscriber on the network matches this stream now."""
+        return bool(self._publisher.matching_status.matching)
+
     def close(self) -> None:
         self._publisher.undeclare()
 

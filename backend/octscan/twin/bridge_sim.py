@@ -271,11 +271,13 @@ class BridgeSim:
                 self.sim.tick(dt / NS)
                 now = self.sim.sim_time_ns
             self._rates["joint"].tick(time.monotonic())
-            # Sensors sample at multiples of their period of simulated time.
-            if now // frame_ns != (now - dt) // frame_ns:
+            # Sensors sample at multiples of their period of simulated time. In lock-step an
+            # image nobody subscribes to is not rendered: nothing could observe it, and a
+            # headless scan on the model runs several times faster.
+            if now // frame_ns != (now - dt) // frame_ns and self.pub_frame.has_subscribers():
                 self._acquire_frame()
                 frames += 1
-            if now // bscan_ns != (now - dt) // bscan_ns:
+            if now // bscan_ns != (now - dt) // bscan_ns and self.pub_bscan.has_subscribers():
                 self._acquire_bscan()
                 bscans += 1
             if now // state_ns != (now - dt) // state_ns and now < end:

@@ -236,6 +236,12 @@ class TwinSimulator:
     def set_backend_alive(self, alive: bool) -> None:
         if self.backend_alive and not alive:
             self._hold("backend_lost", "the backend is gone: holding position")
+        if alive and not self.backend_alive:
+            # A (re)started backend numbers its commands from 0 again.
+            self.last_command_seq = -1
+            self.last_command_stamp_ns = -(2**62)
+            if "backend_lost" in self.active_faults:
+                self._raise("backend_lost", msg.Fault.SEVERITY_INFO, False, "backend back")
         self.backend_alive = alive
 
     def _hold(self, code: str, text: str) -> None:
