@@ -220,7 +220,8 @@ def _scan_row(overrides: list[str]) -> dict[str, float]:
 def lockstep() -> dict[str, object]:
     """The circle in process (baseline), and over a lock-step twin without and with images."""
     out: dict[str, object] = {"in_process_baseline": _scan_row([])}
-    out["bridge_no_image_subscriber"] = _scan_row(["sim.transport=bridge", "twin.time_mode=lockstep"])
+    bridged = ["sim.transport=bridge", "twin.time_mode=lockstep"]
+    out["bridge_no_image_subscriber"] = _scan_row(bridged)
     # With a consumer of every frame and B-scan, the twin renders them all.
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     common = [f"bridge.endpoint={json.dumps(endpoint)}", "twin.time_mode=lockstep"]

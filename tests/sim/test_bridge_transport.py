@@ -50,7 +50,8 @@ def both() -> tuple[dict, dict, dict[str, int]]:
         observer.declare_subscriber(keys.key("twin", keys.OCT_BSCAN), count("bscans")),
     ]
     try:
-        config = load_config(None, [*overrides, "sim.transport=bridge", "sim.bridge_process=connect"])
+        connect = ["sim.transport=bridge", "sim.bridge_process=connect"]
+        config = load_config(None, [*overrides, *connect])
         bridged = scan_metrics(run_scan(build_scenario(config)))
     finally:
         for s in subs:
