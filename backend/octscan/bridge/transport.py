@@ -121,7 +121,9 @@ class TypedPublisher(Generic[M]):
 
     def has_subscribers(self) -> bool:
         """Whether any subscriber on the network matches this stream now."""
-        return bool(self._publisher.matching_status.matching)
+        # zenoh-python returns a MatchingStatus (its stubs say bool): accept both.
+        status = self._publisher.matching_status
+        return bool(getattr(status, "matching", status))
 
     def close(self) -> None:
         self._publisher.undeclare()
