@@ -97,7 +97,8 @@ def test_backlash_swallows_a_small_reversal_of_the_bending_tendon() -> None:
     assert twin.truth().q_true[1] == pytest.approx(beta_before)
     back[1] -= width  # beyond it: it does
     _drive(twin, back)
-    assert twin.truth().q_true[1] < beta_before - 0.5 * width / twin.config.robot.bending_tendon_offset_mm
+    r_mm = twin.config.robot.bending_tendon_offset_mm
+    assert twin.truth().q_true[1] < beta_before - 0.5 * width / r_mm
     # The joint state reports the motors, which did move: backlash is invisible to the backend.
     assert twin.joint_state().position[1] == pytest.approx(back[1])
 
