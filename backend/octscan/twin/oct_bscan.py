@@ -1,5 +1,13 @@
 """Synthetic radial OCT B-scan of the digital twin (Sections II and VI-B, Fig. 5 (d)).
 
+This is the public entry point of the B-scan twin; the pieces live in
+:mod:`~octscan.twin.oct_settings` (:class:`BScanSettings`, the image layout),
+:mod:`~octscan.twin.oct_tissue` (layers, compliant contact, where the A-lines hit the tissue),
+:mod:`~octscan.twin.oct_display` (:func:`polar_to_cartesian`) and
+:mod:`~octscan.twin.oct_sample_poses` (:func:`sample_poses`), and their public names are
+re-exported here. This module synthesizes the image (:func:`synthesize_bscan`, :class:`BScan`)
+from tables that depend on the settings only, and writes PNG samples and a benchmark of it.
+
 Geometry (Sections II-A, III-B). The probe's lens is at ``t_c0_oct`` in F_c0 [mm]; its body
 frame R_c0_oct has columns x, y, z = n (the probe direction). The side-looking beam turns in the
 imaging plane (through the lens, orthogonal to n): A-line k leaves the probe axis in the
@@ -21,15 +29,13 @@ A-line and 0 elsewhere: the sleeve adds its (optical) thickness to the path of t
 the radius at which the tissue touches the probe stays r_out. So the paper's rule holds exactly:
 the surface starts at row h_s + h_m (h_i = h_s + h_m) iff the gap d_OCT - r_out is <= 0.
 
-Tissue (compliant). The surface gives a bright interface, then layers (mucosa by default:
-epithelium, lamina propria, muscularis mucosae, submucosa, muscularis propria) with their own
-backscatter and Beer-Lambert attenuation (round trip, along the beam), fully developed speckle
-(multiplicative, exponential intensity, correlated over ~1 px in both axes), additive noise (the
-noise floor, itself speckle-like) and log compression to uint8, as OCT systems display it. When
-the probe presses in (penetration p = r_out - d_OCT > 0) the probe is not moved: the tissue
-wraps the sheath over a contact arc and blends back to the plane with the outside profile of a
-Hertz contact, matched with a continuous slope (see :func:`_contact_profile`); the layers below
-are pushed down and compressed with it.
+Tissue (compliant, :mod:`~octscan.twin.oct_tissue`). The surface gives a bright interface,
+then layers (mucosa by default) with their own backscatter and Beer-Lambert attenuation (round
+trip, along the beam), fully developed speckle (multiplicative, exponential intensity,
+correlated over ~1 px in both axes), additive noise (the noise floor, itself speckle-like) and
+log compression to uint8, as OCT systems display it. When the probe presses in (penetration
+p = r_out - d_OCT > 0) the tissue wraps the sheath with a Hertz-like profile and the layers
+below are pushed down and compressed with it.
 
 Speed. Everything that depends on the settings only (sheath and marker bands, layer templates,
 speckle and noise banks) is computed once per :class:`BScanSettings` and cached; a frame picks
@@ -45,7 +51,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 from scipy.special import erf
@@ -53,259 +58,28 @@ from scipy.special import erf
 from octscan.control.contact_state import ContactState
 from octscan.sim.contact_model import contact_state
 from octscan.sim.scene import TissuePlane
+from octscan.twin.oct_display import polar_to_cartesian
+from octscan.twin.oct_sample_poses import SamplePose, sample_poses
+from octscan.twin.oct_settings import (
+    TWO_PI,
+    BScanSettings,
+    Float32Array,
+    UInt8Array,
+    check,
+    wrap_angle,
+)
+from octscan.twin.oct_tissue import MUCOSA_LAYERS, SurfaceHits, TissueLayer, surface_hits
 from octscan.types import FloatArray
 
-Float32Array = npt.NDArray[np.float32]
-UInt8Array = npt.NDArray[np.uint8]
-
-TWO_PI = 2.0 * math.pi
 PARALLEL_SIN_BELOW = 1e-6
 """|sin(n, m)| below which the imaging plane runs parallel to the tissue (as ``oct_gap_mm``)."""
 UNIT_TOLERANCE = 1e-6
 """Allowed deviation of |n|, |m| and R^T R from 1 and I."""
 _LOG_ZERO = -80.0
 """log of "no signal" in the layer template: exp(-80) ~ 2e-35, far below any noise floor."""
-_NEWTON_STEPS = 8
 _BANKS = 2
 """Independent fields per bank; with the random row/column offsets and flips a frame picks one of
 ~10^6 distinct windows."""
-
-
-@dataclass(frozen=True)
-class TissueLayer:
-    """One layer of the tissue, parallel to its surface (thickness along the tissue normal m)."""
-
-    name: str
-    thickness_mm: float
-    """Thickness along m before compression [mm]; ``math.inf`` for the last (deepest) layer."""
-    backscatter_db: float
-    """Backscattered intensity relative to the sheath's outer reflection (0 dB) [dB]."""
-    attenuation_per_mm: float
-    """Total attenuation coefficient mu_t [1/mm]; the signal falls as exp(-2 mu_t path)."""
-
-
-MUCOSA_LAYERS: tuple[TissueLayer, ...] = (
-    TissueLayer("epithelium", 0.10, -9.0, 1.5),
-    TissueLayer("lamina propria", 0.15, -12.0, 2.5),
-    TissueLayer("muscularis mucosae", 0.10, -21.0, 3.0),
-    TissueLayer("submucosa", 0.45, -14.0, 2.0),
-    TissueLayer("muscularis propria", math.inf, -22.0, 2.5),
-)
-"""Oesophageal mucosa as endoscopic OCT shows it: a bright epithelium and lamina propria, the thin
-dark muscularis mucosae, the brighter submucosa, the dark muscularis propria (thicknesses and
-coefficients of the usual order); the attenuation makes the image darker with depth overall."""
-
-
-def _check(ok: bool, message: str) -> None:
-    """Raise ValueError(message) unless ok (validation must survive ``python -O``)."""
-    if not ok:
-        raise ValueError(message)
-
-
-def _finite(name: str, value: float) -> None:
-    _check(
-        isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value),
-        f"{name}: must be a finite number, got {value!r}",
-    )
-
-
-@dataclass(frozen=True)
-class BScanSettings:
-    """Everything that shapes a synthetic B-scan; validated on construction (ValueError).
-
-    Radii are measured from the probe axis in the imaging plane. Levels in dB are relative to the
-    sheath's outer reflection (0 dB, displayed white). Artefacts are off by default.
-    """
-
-    a_lines: int = 512
-    """A-lines per B-scan (one turn of the beam), >= 8."""
-    depth_samples: int = 256
-    """Rows of the polar image, >= 16."""
-    sheath_inner_radius_mm: float = 0.35
-    """Inner wall of the sheath: row 0."""
-    sheath_outer_radius_mm: float = 0.5
-    """Outer wall of the sheath, where the tissue touches (config ``robot.sheath_radius_mm``)."""
-    marker_thickness_mm: float = 0.08
-    """Thickness of the distal marker sleeve crossed by the beam; 0 for no marker."""
-    marker_arc_rad: float = TWO_PI
-    """Angular extent of the sleeve around the probe (2 pi: a full ring; 0: no marker)."""
-    marker_center_rad: float = 0.0
-    """Centre of the sleeve's arc, as an A-line angle (about n from x of R_c0_oct)."""
-    range_mm: float = 3.5
-    """Perception range outside the sheath (Section II-A), the last row."""
-    layers: tuple[TissueLayer, ...] = MUCOSA_LAYERS
-    """Tissue layers from the surface down; the last one must be infinitely thick."""
-    surface_reflectivity: float = 0.35
-    """Linear intensity of the tissue's surface reflection at normal incidence (0: none)."""
-    tissue_gain_db: float = 0.0
-    """Added to every layer's backscatter (negative: a weaker tissue)."""
-    layer_boundary_db: float = -24.0
-    """Level of the thin reflections at the boundaries between layers [dB]."""
-    compression_depth_mm: float = 1.5
-    """Depth over which the tissue takes up an indentation: a surface pushed down by w squeezes
-    the layers by the factor 1 - w / (w + compression_depth_mm)."""
-    axial_resolution_mm: float = 0.02
-    """FWHM of the axial point-spread function (interfaces are this thick)."""
-    sheath_level_db: float = -4.0
-    """Scattering of the sheath's material between its two wall reflections."""
-    marker_level_db: float = -4.0
-    """Scattering of the marker sleeve."""
-    marker_attenuation_per_mm: float = 3.0
-    """Attenuation in the sleeve; the tissue seen through it is dimmed by exp(-2 mu t)."""
-    speckle_contrast: float = 1.0
-    """std / mean of the speckle of scattering media (1: fully developed)."""
-    interface_speckle_contrast: float = 0.4
-    """Speckle contrast of the specular reflections (sheath walls, tissue surface, ghost)."""
-    speckle_corr_rows: float = 0.8
-    """Correlation length of the speckle along the A-line [rows] (Gaussian sigma of the field)."""
-    speckle_corr_alines: float = 1.2
-    """Correlation length of the speckle across A-lines [A-lines]."""
-    noise_floor_db: float = -41.0
-    """Mean level of the detection noise (speckle-like, exponential intensity) [dB]."""
-    noise_sigma: float = 2.0
-    """Standard deviation of an extra Gaussian noise on the displayed grey levels [0-255 units]."""
-    display_floor_db: float = -48.0
-    """Level displayed as grey 0."""
-    display_ceiling_db: float = 0.0
-    """Level displayed as grey 255."""
-    ghost_depth_mm: float | None = None
-    """Artefact: a ghost line from internal reflections at this display depth below row 0 [mm]."""
-    ghost_level_db: float = -20.0
-    streak_count: int = 0
-    """Artefact: this many random bright A-lines per frame (glints, lost synchronization)."""
-    streak_level_db: float = -6.0
-    nurd_amplitude_rad: float = 0.0
-    """Artefact: non-uniform rotation distortion, a smooth random jitter of the A-line angles of
-    about this amplitude (<= 0.3 rad so the angles stay increasing)."""
-    bank_seed: int = 0
-    """Seed of the precomputed speckle and noise banks (per-frame randomness comes from rng)."""
-
-    def __post_init__(self) -> None:
-        for name in ("a_lines", "depth_samples", "streak_count", "bank_seed"):
-            v = getattr(self, name)
-            _check(
-                isinstance(v, int | np.integer) and not isinstance(v, bool),
-                f"{name}: must be an integer, got {v!r}",
-            )
-        _check(self.a_lines >= 8, f"a_lines: must be >= 8, got {self.a_lines}")
-        _check(self.depth_samples >= 16, f"depth_samples: must be >= 16, got {self.depth_samples}")
-        _check(self.streak_count >= 0, "streak_count: must be >= 0")
-        for name in (
-            "sheath_inner_radius_mm",
-            "sheath_outer_radius_mm",
-            "marker_thickness_mm",
-            "marker_arc_rad",
-            "marker_center_rad",
-            "range_mm",
-            "surface_reflectivity",
-            "tissue_gain_db",
-            "layer_boundary_db",
-            "compression_depth_mm",
-            "axial_resolution_mm",
-            "sheath_level_db",
-            "marker_level_db",
-            "marker_attenuation_per_mm",
-            "speckle_contrast",
-            "interface_speckle_contrast",
-            "speckle_corr_rows",
-            "speckle_corr_alines",
-            "noise_floor_db",
-            "noise_sigma",
-            "display_floor_db",
-            "display_ceiling_db",
-            "ghost_level_db",
-            "streak_level_db",
-            "nurd_amplitude_rad",
-        ):
-            _finite(name, getattr(self, name))
-        _check(self.sheath_inner_radius_mm > 0, "sheath_inner_radius_mm: must be > 0")
-        _check(
-            self.sheath_outer_radius_mm > self.sheath_inner_radius_mm,
-            "sheath_outer_radius_mm: must be > sheath_inner_radius_mm",
-        )
-        _check(self.marker_thickness_mm >= 0, "marker_thickness_mm: must be >= 0")
-        _check(0 <= self.marker_arc_rad <= TWO_PI, "marker_arc_rad: must be in [0, 2 pi]")
-        _check(self.range_mm > 0, "range_mm: must be > 0")
-        _check(self.surface_reflectivity >= 0, "surface_reflectivity: must be >= 0")
-        _check(self.compression_depth_mm > 0, "compression_depth_mm: must be > 0")
-        _check(self.axial_resolution_mm > 0, "axial_resolution_mm: must be > 0")
-        _check(self.marker_attenuation_per_mm >= 0, "marker_attenuation_per_mm: must be >= 0")
-        for name in ("speckle_contrast", "interface_speckle_contrast"):
-            _check(0 <= getattr(self, name) <= 1, f"{name}: must be in [0, 1]")
-        _check(self.speckle_corr_rows >= 0, "speckle_corr_rows: must be >= 0")
-        _check(self.speckle_corr_alines >= 0, "speckle_corr_alines: must be >= 0")
-        _check(self.noise_sigma >= 0, "noise_sigma: must be >= 0")
-        _check(
-            self.display_ceiling_db > self.display_floor_db,
-            "display_ceiling_db: must be above display_floor_db",
-        )
-        _check(0 <= self.nurd_amplitude_rad <= 0.3, "nurd_amplitude_rad: must be in [0, 0.3]")
-        if self.ghost_depth_mm is not None:
-            _finite("ghost_depth_mm", self.ghost_depth_mm)
-            _check(
-                0 <= self.ghost_depth_mm <= self.display_depth_mm,
-                f"ghost_depth_mm: must be within the image [0, {self.display_depth_mm:.3f}] mm",
-            )
-        _check(
-            isinstance(self.layers, tuple) and len(self.layers) > 0,
-            "layers: must be a non-empty tuple of TissueLayer",
-        )
-        for i, layer in enumerate(self.layers):
-            _check(isinstance(layer, TissueLayer), f"layers[{i}]: must be a TissueLayer")
-            last = i == len(self.layers) - 1
-            t = layer.thickness_mm
-            _check(
-                (t == math.inf) if last else (isinstance(t, float | int) and 0 < t < math.inf),
-                f"layers[{i}].thickness_mm: must be "
-                + ("inf (the deepest layer)" if last else "finite and > 0"),
-            )
-            _finite(f"layers[{i}].backscatter_db", layer.backscatter_db)
-            _finite(f"layers[{i}].attenuation_per_mm", layer.attenuation_per_mm)
-            _check(layer.attenuation_per_mm >= 0, f"layers[{i}].attenuation_per_mm: must be >= 0")
-
-    @property
-    def has_marker(self) -> bool:
-        """Whether the beam crosses a marker sleeve anywhere (thickness and arc > 0)."""
-        return self.marker_thickness_mm > 0 and self.marker_arc_rad > 0
-
-    @property
-    def marker_mm(self) -> float:
-        """Marker thickness in the image [mm] (0 without a marker)."""
-        return self.marker_thickness_mm if self.has_marker else 0.0
-
-    @property
-    def display_depth_mm(self) -> float:
-        """Display radius span of the image, row 0 to the last row: sheath + marker + range."""
-        return (
-            self.sheath_outer_radius_mm
-            - self.sheath_inner_radius_mm
-            + self.marker_mm
-            + self.range_mm
-        )
-
-    @property
-    def depth_pixel_mm(self) -> float:
-        """Radial size of one row [mm]; the last row is at range_mm outside the sheath (+marker)."""
-        return self.display_depth_mm / (self.depth_samples - 1)
-
-    @property
-    def h_s_px(self) -> float:
-        """h_s of Section VI-B: the sheath's thickness in rows (its outer wall is at this row)."""
-        return (self.sheath_outer_radius_mm - self.sheath_inner_radius_mm) / self.depth_pixel_mm
-
-    @property
-    def h_m_px(self) -> float:
-        """h_m of Section VI-B: the marker's thickness in rows (0 without a marker)."""
-        return self.marker_mm / self.depth_pixel_mm
-
-    def marker_covers(self, phi_rad: FloatArray) -> npt.NDArray[np.bool_]:
-        """Whether the sleeve covers the A-lines at angles phi (any shape, [rad])."""
-        if not self.has_marker:
-            return np.zeros(np.shape(phi_rad), dtype=bool)
-        if self.marker_arc_rad >= TWO_PI:
-            return np.ones(np.shape(phi_rad), dtype=bool)
-        off = np.abs(_wrap(np.asarray(phi_rad) - self.marker_center_rad))
-        return np.asarray(off <= 0.5 * self.marker_arc_rad)
 
 
 @dataclass(frozen=True)
@@ -331,157 +105,6 @@ class BScan:
     """(a_lines,) true beam angle of each column [rad] (differs from 2 pi k / N with NURD)."""
     tissue_direction_rad: float
     """phi_0: angle of the closest tissue point in the imaging plane; NaN if parallel."""
-
-
-def _wrap(angle: FloatArray) -> FloatArray:
-    """Angles wrapped to (-pi, pi]."""
-    return np.asarray(np.pi - np.mod(np.pi - angle, TWO_PI))
-
-
-# --------------------------------------------------------------------------------------------
-# Compliant contact: the deformed surface in the imaging plane.
-
-
-def _hertz_outside(s: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """g(s) and g'(s): outside displacement of a Hertz contact, normalized so that g(1) = 1.
-
-    For a sphere pressed into an elastic half-space the surface outside the contact radius a is
-    pushed down by (delta / pi a^2) [(2a^2 - r^2) asin(a/r) + a sqrt(r^2 - a^2)] (Johnson, Contact
-    Mechanics, 3.42); with s = r / a >= 1 this is delta/2 * g(s), g(1) = 1, g'(1) = -2, g ~ 1/s.
-    Far out the closed form cancels, so a series in 1/s takes over.
-    """
-    s = np.maximum(s, 1.0)
-    x = 1.0 / s
-    far = s > 10.0
-    with np.errstate(invalid="ignore"):
-        root = np.sqrt(np.maximum(s * s - 1.0, 0.0))
-        asn = np.arcsin(np.minimum(x, 1.0))
-        g_near = (2.0 / np.pi) * ((2.0 - s * s) * asn + root)
-        dg_near = (2.0 / np.pi) * (-2.0 * s * asn + 2.0 * root / s)
-    x2 = x * x
-    g_far = (2.0 / np.pi) * x * (4.0 / 3.0 + x2 * (2.0 / 15.0 + x2 * 3.0 / 70.0))
-    dg_far = -(2.0 / np.pi) * x2 * (4.0 / 3.0 + x2 * (2.0 / 5.0))
-    return np.where(far, g_far, g_near), np.where(far, dg_far, dg_near)
-
-
-@dataclass(frozen=True)
-class _ContactProfile:
-    """Deformed surface z_s(xi) in the imaging plane, z along the tissue direction phi_0.
-
-    Coordinates: xi across (along the undeformed tissue line), z from the probe axis towards the
-    tissue. Undeformed surface z = d; the sheath's lower half z = sqrt(r^2 - xi^2).
-    """
-
-    d: float
-    r: float
-    a: float
-    """Half-width of the contact (|xi| <= a: the tissue wraps the sheath)."""
-    c: float
-    """sqrt(r^2 - a^2): depth of the contact edge."""
-
-    @property
-    def w_edge(self) -> float:
-        """Displacement of the surface at the contact edge."""
-        return self.c - self.d
-
-    def surface(self, xi: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """z_s(xi) and dz_s/dxi."""
-        axi = np.abs(xi)
-        inside = axi <= self.a
-        g, dg = _hertz_outside(axi / self.a)
-        z_out = self.d + self.w_edge * g
-        dz_out = self.w_edge * dg / self.a * np.sign(xi)
-        z_in = np.sqrt(np.maximum(self.r * self.r - xi * xi, 0.0))
-        dz_in = -xi / np.maximum(z_in, 1e-12)
-        return np.where(inside, z_in, z_out), np.where(inside, dz_in, dz_out)
-
-
-def _contact_profile(d_mm: float, r_mm: float) -> _ContactProfile:
-    """The Hertz-like profile of a compliant tissue pressed by the sheath (d < r).
-
-    Inside the contact the tissue follows the sheath; outside it is pushed down by
-    w(xi) = w_a g(|xi| / a) (:func:`_hertz_outside`), w_a = c - d its value at the edge. Requiring
-    the slope to be continuous at the edge, 2 w_a / a = a / c, gives 3c^2 - 2dc - r^2 = 0, so
-    c = (d + sqrt(d^2 + 3 r^2)) / 3 and a = sqrt(r^2 - c^2): for a small penetration p = r - d,
-    a^2 ~ r p as in Hertz's a^2 = R delta, and the contact widens with p (up to
-    a = r sqrt(2/3) at d = 0, towards r as the axis goes deeper). No free parameter.
-    """
-    c = (d_mm + math.sqrt(d_mm * d_mm + 3.0 * r_mm * r_mm)) / 3.0
-    a = math.sqrt(max(r_mm * r_mm - c * c, 1e-18))
-    return _ContactProfile(d=d_mm, r=r_mm, a=a, c=c)
-
-
-@dataclass(frozen=True)
-class _Hits:
-    """Where each A-line meets the tissue surface."""
-
-    rho_mm: FloatArray
-    """Physical radius of the hit (NaN: none within range)."""
-    cos_incidence: FloatArray
-    """|cos| of the angle between the beam and the surface normal at the hit."""
-    compression: FloatArray
-    """epsilon in [0, 1): the layers there are squeezed by 1 - epsilon."""
-    contact_half_angle_rad: float
-
-
-def _surface_hits(
-    dphi: FloatArray, d_mm: float, settings: BScanSettings, rho_max_mm: float
-) -> _Hits:
-    """Intersect every A-line (angle dphi from phi_0) with the (deformed) tissue surface."""
-    r = settings.sheath_outer_radius_mm
-    cos_p, sin_p = np.cos(dphi), np.sin(dphi)
-    n = dphi.shape[0]
-    nan = np.full(n, np.nan)
-    if d_mm >= r:
-        # No penetration: the straight line z = d, at radius d / cos(dphi).
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rho = np.where(cos_p > 1e-12, d_mm / cos_p, np.nan)
-        rho = np.where(rho <= rho_max_mm, rho, np.nan)
-        cos_inc = np.abs(cos_p)
-        return _Hits(rho, cos_inc, np.zeros(n), 0.0)
-
-    prof = _contact_profile(d_mm, r)
-    half = math.asin(min(prof.a / r, 1.0))
-    in_arc = (np.abs(dphi) <= half) & (cos_p > 0)
-    rho = np.where(in_arc, r, nan)
-    # Outside the arc f(rho) = rho cos - z_s(rho sin) is concave in rho (z_s is convex there) and
-    # negative at rho = r; Newton from a point left of the first root climbs to it without
-    # overshooting. Rays towards the tissue start at max(r, d / cos); rays away from it meet
-    # tissue only when the axis is under the surface (d < 0): a coarse scan finds their bracket.
-    todo = ~in_arc
-    start = np.where(cos_p > 1e-12, np.maximum(r, d_mm / np.maximum(cos_p, 1e-12)), np.nan)
-    if d_mm < 0:
-        grid = np.linspace(r, rho_max_mm, 96)
-        back = todo & ~(cos_p > 1e-12)
-        if np.any(back):
-            gb = grid[:, None]
-            z, _ = prof.surface(gb * sin_p[None, back])
-            f = gb * cos_p[None, back] - z
-            pos = f >= 0
-            found = pos.any(axis=0)
-            first = np.argmax(pos, axis=0)
-            left = grid[np.maximum(first - 1, 0)]
-            sb = np.where(found, left, np.nan)
-            start[back] = sb
-    cand = todo & np.isfinite(start)
-    x = start[cand]
-    cc, ss = cos_p[cand], sin_p[cand]
-    for _ in range(_NEWTON_STEPS):
-        z, dz = prof.surface(x * ss)
-        f = x * cc - z
-        df = cc - dz * ss
-        step = np.where(df > 1e-9, -f / np.maximum(df, 1e-9), 0.0)
-        x = np.minimum(x + np.maximum(step, 0.0), 2.0 * rho_max_mm)
-    z, _ = prof.surface(x * ss)
-    ok = (np.abs(x * cc - z) < 1e-6) & (x <= rho_max_mm)
-    rho[cand] = np.where(ok, x, np.nan)
-
-    xi = np.where(np.isfinite(rho), rho, r) * sin_p
-    z_s, dz_s = prof.surface(xi)
-    w = np.maximum(z_s - d_mm, 0.0)
-    eps = w / (w + settings.compression_depth_mm)
-    cos_inc = np.abs(sin_p * dz_s - cos_p) / np.sqrt(1.0 + dz_s * dz_s)
-    return _Hits(rho, cos_inc, eps, half)
 
 
 # --------------------------------------------------------------------------------------------
@@ -666,26 +289,26 @@ def _bank_window(
 def _validate_pose(t: FloatArray, R: FloatArray, plane: TissuePlane) -> tuple[FloatArray, ...]:
     t = np.asarray(t, dtype=float)
     R = np.asarray(R, dtype=float)
-    _check(t.shape == (3,), f"t_c0_oct_mm: must have shape (3,), got {t.shape}")
-    _check(R.shape == (3, 3), f"R_c0_oct: must have shape (3, 3), got {R.shape}")
-    _check(bool(np.all(np.isfinite(t))), "t_c0_oct_mm: must be finite")
-    _check(bool(np.all(np.isfinite(R))), "R_c0_oct: must be finite")
+    check(t.shape == (3,), f"t_c0_oct_mm: must have shape (3,), got {t.shape}")
+    check(R.shape == (3, 3), f"R_c0_oct: must have shape (3, 3), got {R.shape}")
+    check(bool(np.all(np.isfinite(t))), "t_c0_oct_mm: must be finite")
+    check(bool(np.all(np.isfinite(R))), "R_c0_oct: must be finite")
     n_norm = float(np.linalg.norm(R[:, 2]))
-    _check(
+    check(
         abs(n_norm - 1.0) <= UNIT_TOLERANCE,
         f"R_c0_oct: its z column (probe direction n) must be a unit vector, |n| = {n_norm:.9g}",
     )
-    _check(
+    check(
         float(np.max(np.abs(R.T @ R - np.eye(3)))) <= UNIT_TOLERANCE
         and float(np.linalg.det(R)) > 0,
         "R_c0_oct: must be a rotation (orthonormal columns x, y, n, right-handed)",
     )
     m = np.asarray(plane.m, dtype=float)
     p0 = np.asarray(plane.point_mm, dtype=float)
-    _check(m.shape == (3,) and p0.shape == (3,), "plane: m and point_mm must have shape (3,)")
-    _check(bool(np.all(np.isfinite(m)) and np.all(np.isfinite(p0))), "plane: must be finite")
+    check(m.shape == (3,) and p0.shape == (3,), "plane: m and point_mm must have shape (3,)")
+    check(bool(np.all(np.isfinite(m)) and np.all(np.isfinite(p0))), "plane: must be finite")
     m_norm = float(np.linalg.norm(m))
-    _check(
+    check(
         abs(m_norm - 1.0) <= UNIT_TOLERANCE,
         f"plane.m: must be a unit vector, |m| = {m_norm:.9g}",
     )
@@ -722,7 +345,7 @@ def synthesize_bscan(
         ValueError: wrong shapes, non-finite values, a non-unit n or m, R not a rotation.
     """
     s = settings if settings is not None else BScanSettings()
-    _check(isinstance(s, BScanSettings), "settings: must be a BScanSettings")
+    check(isinstance(s, BScanSettings), "settings: must be a BScanSettings")
     gen = rng if rng is not None else np.random.default_rng()
     t, R, m, p0 = _validate_pose(t_c0_oct_mm, R_c0_oct, plane)
     tab = _tables(s)
@@ -747,12 +370,12 @@ def synthesize_bscan(
 
     surface_row = np.full(n_al, np.nan)
     arc = 0.0
-    hits: _Hits | None = None
+    hits: SurfaceHits | None = None
     # Beyond range_mm outside the sheath the probe sees nothing (Section II-A); half a row of
     # slack so that the tissue at exactly range_mm is still drawn on the last row.
     rho_max = r_out + s.range_mm + 0.5 * px
     if not parallel and gap <= s.range_mm + 0.5 * px:
-        hits = _surface_hits(_wrap(phi - phi0), d_oct, s, rho_max)
+        hits = surface_hits(wrap_angle(phi - phi0), d_oct, r_out, s.compression_depth_mm, rho_max)
         surface_row = s.h_s_px + marker_rows + (hits.rho_mm - r_out) / px
         arc = 2.0 * hits.contact_half_angle_rad
 
@@ -808,7 +431,7 @@ def _add_tissue(
     surface_row: FloatArray,
     finite: npt.NDArray[np.bool_],
     covered: npt.NDArray[np.bool_],
-    hits: _Hits,
+    hits: SurfaceHits,
 ) -> None:
     """Add the tissue's surface reflection and layers (linear intensity) into x and y in place."""
     depth = s.depth_samples
@@ -857,96 +480,8 @@ def _add_tissue(
         y[rr[ok], cc[ok]] += ((1.0 - ci) * val[ok]).astype(np.float32)
 
 
-@functools.lru_cache(maxsize=8)
-def _cartesian_maps(settings: BScanSettings, size_px: int) -> tuple[Float32Array, Float32Array]:
-    """cv2.remap maps: for each display pixel, its (column, row) in the padded polar image."""
-    s = settings
-    outer = s.sheath_inner_radius_mm + s.display_depth_mm
-    mm_per_px = 2.0 * outer / size_px
-    c = (size_px - 1) / 2.0
-    v, u = np.mgrid[0:size_px, 0:size_px].astype(float)
-    X, Y = (u - c) * mm_per_px, (v - c) * mm_per_px
-    phi = np.mod(np.arctan2(Y, X), TWO_PI)
-    rho = np.hypot(X, Y)
-    map_x = (phi / TWO_PI * s.a_lines).astype(np.float32)
-    map_y = ((rho - s.sheath_inner_radius_mm) / s.depth_pixel_mm).astype(np.float32)
-    return map_x, map_y
-
-
-def polar_to_cartesian(
-    polar: UInt8Array, settings: BScanSettings, size_px: int = 512
-) -> UInt8Array:
-    """The radial B-scan as the probe sees it: a square image with the probe axis at the centre.
-
-    Seen along n (from the proximal side): x of R_c0_oct to the right, y down, the A-line angle
-    phi increasing clockwise on screen. The disc inside the sheath (radius < r_in) is black.
-    Scale: the last row (range_mm outside the sheath) touches the image border.
-    """
-    _check(
-        isinstance(polar, np.ndarray)
-        and polar.dtype == np.uint8
-        and polar.shape == (settings.depth_samples, settings.a_lines),
-        f"polar: must be uint8 of shape ({settings.depth_samples}, {settings.a_lines})",
-    )
-    _check(isinstance(size_px, int) and size_px >= 16, "size_px: must be an integer >= 16")
-    map_x, map_y = _cartesian_maps(settings, size_px)
-    # One wrapped column so that interpolation between the last and the first A-line works.
-    padded = np.concatenate([polar, polar[:, :1]], axis=1)
-    out = cv2.remap(
-        padded, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
-    )
-    return np.asarray(out, dtype=np.uint8)
-
-
 # --------------------------------------------------------------------------------------------
-# Sample poses, PNG samples and the benchmark.
-
-
-@dataclass(frozen=True)
-class SamplePose:
-    """A probe pose from the default robot (q_initial) and a tissue placed at a chosen gap."""
-
-    name: str
-    t_c0_oct_mm: FloatArray
-    R_c0_oct: FloatArray
-    plane: TissuePlane
-    gap_mm: float
-
-
-def sample_poses(
-    gaps_mm: tuple[tuple[str, float], ...] = (
-        ("no_object", 5.0),
-        ("near", 1.2),
-        ("contact", -0.15),
-    ),
-    tilt: float = 0.12,
-) -> list[SamplePose]:
-    """Poses of the default config's probe at q_initial, one per (name, gap) of ``gaps_mm``.
-
-    The scene's normal is made nearly orthogonal to n (the paper's goal m . n = 0; ``tilt`` is
-    n . m) and the plane is shifted along it to each gap.
-    """
-    from octscan.config import load_config
-    from octscan.sim.scenario import camera_from_config, model_from_config
-
-    config = load_config(None, [])
-    model = model_from_config(config, camera_from_config(config))
-    q = np.array(config.robot.q_initial)
-    probe = model.probe(q)
-    R = model.frame_ck(q[:3], model.instrument.lens_sigma_mm)
-    n = R[:, 2]
-    m0 = np.array(config.scene.normal)
-    m = m0 - (m0 @ n) * n
-    m /= np.linalg.norm(m)
-    m = m * math.sqrt(1.0 - tilt * tilt) + tilt * n
-    m /= np.linalg.norm(m)
-    sin_nm = math.sqrt(1.0 - float(n @ m) ** 2)
-    poses = []
-    for name, gap in gaps_mm:
-        h = (config.robot.sheath_radius_mm + gap) * sin_nm
-        plane = TissuePlane(m=m, point_mm=probe.t_c0_oct - h * m)
-        poses.append(SamplePose(name, probe.t_c0_oct.copy(), R, plane, gap))
-    return poses
+# PNG samples and the benchmark.
 
 
 def write_samples(
@@ -1021,7 +556,7 @@ def benchmark_bscan(
 
     Returns median_ms and p99_ms over all frames, n, and the same per state in ``by_state``.
     """
-    _check(isinstance(n, int) and n > 0, "n: must be a positive integer")
+    check(isinstance(n, int) and n > 0, "n: must be a positive integer")
     s = settings if settings is not None else BScanSettings()
     rng = np.random.default_rng(seed)
     poses = sample_poses()
@@ -1048,14 +583,17 @@ def benchmark_bscan(
 
 
 __all__ = [
-    "MUCOSA_LAYERS",
-    "BScan",
+    # Re-exported from octscan.twin.oct_settings, octscan.twin.oct_tissue,
+    # octscan.twin.oct_display and octscan.twin.oct_sample_poses.
     "BScanSettings",
-    "SamplePose",
+    "MUCOSA_LAYERS",
     "TissueLayer",
-    "benchmark_bscan",
     "polar_to_cartesian",
+    "SamplePose",
     "sample_poses",
+    # This module's own.
+    "BScan",
     "synthesize_bscan",
+    "benchmark_bscan",
     "write_samples",
 ]
