@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from octscan.bridge import keys
-from octscan.bridge.messages import BridgeStatus, BScan, EndoscopeFrame
+from octscan.bridge.messages import BridgeStatus, BScan, EndoscopeFrame, Heartbeat
 from octscan.bridge.transport import StreamCache, open_session
 from octscan.config import load_config
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
@@ -232,8 +232,10 @@ def lockstep() -> dict[str, object]:
     caches = [
         StreamCache(session, "twin", keys.CAMERA_FRAME, EndoscopeFrame, recorder.on_frame),
         StreamCache(session, "twin", keys.OCT_BSCAN, BScan, recorder.on_bscan),
+        StreamCache(session, "twin", keys.HEARTBEAT_BRIDGE, Heartbeat),
     ]
     try:
+        caches[2].wait_for_next(30.0)  # connected before the scan starts
         row = _scan_row([*common, "sim.transport=bridge", "sim.bridge_process=connect"])
         row["frames_received"] = len(recorder.frames)
         row["bscans_received"] = len(recorder.bscans)

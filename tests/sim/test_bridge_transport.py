@@ -45,11 +45,17 @@ def both() -> tuple[dict, dict, dict[str, int]]:
 
         return on_sample
 
+    heard = threading.Event()
     subs = [
         observer.declare_subscriber(keys.key("twin", keys.CAMERA_FRAME), count("frames")),
         observer.declare_subscriber(keys.key("twin", keys.OCT_BSCAN), count("bscans")),
+        observer.declare_subscriber(
+            keys.key("twin", keys.HEARTBEAT_BRIDGE), lambda _s: heard.set()
+        ),
     ]
     try:
+        # The observer must be connected before the scan starts, or its first frames are lost.
+        assert heard.wait(30.0), "the observer never heard the bridge"
         connect = ["sim.transport=bridge", "sim.bridge_process=connect"]
         config = load_config(None, [*overrides, *connect])
         bridged = scan_metrics(run_scan(build_scenario(config)))

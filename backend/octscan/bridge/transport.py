@@ -68,6 +68,12 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
         # Keep trying: the other side may start later or restart.
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")
+        # Retry every 0.1 s at first and at least every second: a bridge that (re)starts is
+        # reached within a second, not after zenoh's default back-off of several seconds.
+        conf.insert_json5(
+            "connect/retry",
+            '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}',
+        )
     return conf
 
 
