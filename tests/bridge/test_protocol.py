@@ -142,3 +142,13 @@ def test_protocol_doc_names_every_message_and_key() -> None:
         assert f"`{name}`" in doc, name
     for stream in keys.STREAMS:
         assert f"`{stream.suffix}`" in doc, stream.suffix
+
+
+def test_a_newer_minor_version_with_appended_fields_is_read() -> None:
+    cmd = messages.JointCommand(position=np.arange(5.0))
+    cmd.header.protocol_minor = messages.PROTOCOL_MINOR + 1
+    payload = cdr.encode(cmd) + bytes(range(16))  # fields a later minor version appended
+    assert np.array_equal(cdr.decode(messages.JointCommand, payload).position, np.arange(5.0))
+    cmd.header.protocol_minor = messages.PROTOCOL_MINOR
+    with pytest.raises(cdr.ProtocolError, match="unexpected bytes"):
+        cdr.decode(messages.JointCommand, cdr.encode(cmd) + bytes(range(16)))

@@ -297,3 +297,41 @@ def test_a_restarted_backend_is_obeyed_and_the_gone_one_held(lockstep) -> None: 
         assert _position(again)[2] == pytest.approx(x0[2] + 2.0)
     finally:
         again.close()
+
+
+def test_realtime_streams_come_at_their_rates_and_age_when_the_bridge_stops(twin_config) -> None:  # type: ignore[no-untyped-def]
+    config = twin_config()
+    bridge = BridgeSim(config)
+    bridge.start()
+    client = BridgeClient(session_settings(config, "backend"), subscribe_images=True)
+    try:
+        client.wait_for_bridge(10.0)
+        time.sleep(2.5)  # more than the 1 s rate window after the first messages
+        stats = client.stream_stats()
+        tw = config.twin
+        for name, nominal in (
+            ("camera/frame", tw.camera_rate_hz),
+            ("oct/bscan", tw.oct_rate_hz),
+            ("state/joints", tw.state_rate_hz),
+            ("heartbeat/bridge", 1 / config.bridge.heartbeat_period_s),
+            ("status", 10.0),
+        ):
+            s = stats[name]
+            assert 0.7 * nominal <= s.rate_hz <= 1.3 * nominal + 1, (name, s)
+            assert s.age_s < 3.0 / nominal + 0.05, (name, s)
+            assert s.rejected_malformed == 0 and s.rejected_version == 0
+        frame = client.frames.latest() if client.frames else None
+        assert frame is not None and frame.encoding == "jpeg" and frame.width_px == 640
+        bscan = client.bscans.latest() if client.bscans else None
+        assert bscan is not None and len(bscan.data) == bscan.a_lines * bscan.depth_samples
+        status = client.status.latest()
+        assert status is not None and status.time_mode == "realtime" and status.backend_alive
+        assert status.joint_loop_hz >= 200
+    finally:
+        bridge.stop()
+    try:
+        time.sleep(0.5)
+        assert client.stream_stats()["oct/bscan"].age_s >= 0.45
+        assert not client.presence().alive
+    finally:
+        client.close()

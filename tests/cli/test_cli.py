@@ -135,3 +135,11 @@ def test_sim_run_through_the_bridge_prints_the_same_keys():
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout.strip().splitlines()[-1])
     assert METRIC_KEYS <= set(metrics) and metrics["transport"] == "bridge"
+
+
+def test_twin_samples_writes_the_pngs(tmp_path):
+    proc = run("twin", "samples", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    names = {p.name for p in tmp_path.glob("*.png")}
+    assert {"twin_endoscope.png", "twin_bscan_no_object.png", "twin_bscan_near.png",
+            "twin_bscan_contact.png"} <= names  # fmt: skip

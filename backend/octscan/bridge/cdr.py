@@ -293,6 +293,14 @@ def decode(cls: type[T], payload: bytes | bytearray | memoryview) -> T:
         )
     msg, end = compiled.decode_from(view, 4)
     trailing = view[end:]
+    header = getattr(msg, "header", None)
+    if (
+        header is not None
+        and header.protocol_version == messages.PROTOCOL_VERSION
+        and header.protocol_minor > messages.PROTOCOL_MINOR
+    ):
+        # A newer minor version appends fields at the end: read what this version knows.
+        return msg
     if len(trailing) > _ALLOWED_TRAILING or any(trailing):
         raise ProtocolError(f"{len(trailing)} unexpected bytes after the {compiled.msgdef.name}")
     return msg

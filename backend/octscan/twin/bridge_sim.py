@@ -335,14 +335,21 @@ class BridgeSim:
         every = max(1, round(tw.joint_rate_hz / tw.state_rate_hz))
         count = [0]
 
+        last_state = [self.sim.state_code()]
+
         def joint_tick() -> None:
             with self.lock:
                 self._check_backend_heartbeat()
                 self.sim.tick(joint_dt)
+                state = self.sim.state_code()
             self._rates["joint"].tick(time.monotonic())
             count[0] += 1
             if count[0] % every == 0:
                 self._publish_state()
+            if state != last_state[0]:  # status on every change, not only at 10 Hz
+                last_state[0] = state
+                self._flush_faults()
+                self._publish_status()
 
         self._periodic("joints", joint_dt, joint_tick)
         self._periodic("camera", 1.0 / tw.camera_rate_hz, self._acquire_frame)
