@@ -5,7 +5,7 @@
     octscan config show [--config FILE] [--set KEY=VALUE ...]
     octscan bridge-sim [--config FILE] [--set KEY=VALUE ...] [--lockstep] [--endpoint E]
                        [--duration S]
-    octscan twin samples [--config FILE] [--set KEY=VALUE ...] --out DIR
+    octscan twin samples --out DIR
 
 A problem with the input prints one line ``octscan: error: ...`` on stderr and exits with 2;
 a scan that runs prints its metrics as one JSON object, the last line on stdout.
@@ -72,9 +72,8 @@ def _parser() -> argparse.ArgumentParser:
     twin = sub.add_parser("twin", help="the digital twin's images")
     twin_sub = twin.add_subparsers(dest="twin_command", required=True)
     samples = twin_sub.add_parser(
-        "samples", help="write sample endoscope frames and B-scans (PNG) of the twin"
+        "samples", help="write sample endoscope frames and B-scans (PNG) of the default scene"
     )
-    _add_config_args(samples)
     samples.add_argument("--out", type=Path, required=True, help="directory for the PNGs")
 
     cfg = sub.add_parser("config", help="configuration")
@@ -184,8 +183,7 @@ def _cmd_bridge_sim(args: argparse.Namespace) -> int:
 def _cmd_twin_samples(args: argparse.Namespace) -> int:
     from octscan.twin.samples import write_twin_samples
 
-    config = load_config(args.config, args.overrides)
-    for path in write_twin_samples(config, args.out):
+    for path in write_twin_samples(args.out):
         print(f"wrote {path}", file=sys.stderr)
     return 0
 

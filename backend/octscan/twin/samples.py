@@ -8,10 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from octscan.config import Config
 
-
-def write_twin_samples(config: Config, out_dir: Path) -> list[Path]:
+def write_twin_samples(out_dir: Path) -> list[Path]:
     """Write the samples; returns their paths."""
     from octscan.twin import endoscope_render, oct_bscan
 
