@@ -1,7 +1,7 @@
 """PNG samples of the twin's images for people to judge (``octscan twin samples --out DIR``).
 
-The endoscope view of the default scene, with and without glints, occlusion and noise, as the
-bridge sends it, and B-scans in the three contact states (Section VI-B), polar and Cartesian.
+The endoscope view of the default scene, clean and with glints, occlusion and noise, and
+B-scans in the three contact states (Section VI-B), polar and Cartesian.
 """
 
 from __future__ import annotations
