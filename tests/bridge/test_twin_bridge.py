@@ -209,15 +209,29 @@ COMMANDER = textwrap.dedent(
     x = np.asarray(client.joints.latest().position)
     speed = np.array([0.0, 0.0, 20.0, 0.0, 0.0])
     print("commanding", flush=True)
+    ahead = np.array([0.0, 0.0, 5.0, 0.0, 0.0])
     while True:  # a backend mid-scan: a fresh target every 20 ms, insertion at 20 mm/s
         x = x + np.array([0.0, 0.0, 0.4, 0.0, 0.0])
-        client.send_joint_command(x, velocity_limit=speed)
+        # The target runs 5 mm ahead: without a hold the joint would go on for 250 ms.
+        client.send_joint_command(x + ahead, velocity_limit=speed)
         time.sleep(0.02)
     """
 )
 
 
-def test_killing_the_client_mid_scan_holds_the_twin_within_100_ms(twin_config) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize(
+    ("how", "bound_s"),
+    [
+        # Killed: its zenoh link drops, its liveliness token vanishes at once.
+        (signal.SIGKILL, 0.1),
+        # Hung (stopped): its session stays open, so only the heartbeat timeout and the command
+        # watchdog (100 ms after the last command, which came before the stop) can catch it; the
+        # bound adds the 10 ms between joint states that the observer sees motion by.
+        (signal.SIGSTOP, 0.12),
+    ],
+    ids=["killed", "hung"],
+)
+def test_losing_the_client_mid_scan_holds_the_twin_within_100_ms(twin_config, how, bound_s) -> None:  # type: ignore[no-untyped-def]
     config = twin_config()
     endpoint = config.bridge.endpoint
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -252,7 +266,7 @@ def test_killing_the_client_mid_scan_holds_the_twin_within_100_ms(twin_config) -
             raise AssertionError("the twin never moved")
         time.sleep(0.3)
         t_kill = time.monotonic()
-        os.kill(commander.pid, signal.SIGKILL)
+        os.kill(commander.pid, how)
         time.sleep(0.6)
         with lock:
             after = [s for s in samples if s[0] >= t_kill]
@@ -264,12 +278,12 @@ def test_killing_the_client_mid_scan_holds_the_twin_within_100_ms(twin_config) -
             if abs(z - previous) > 1e-9:
                 moving_until = t
             previous = z
-        assert moving_until - t_kill <= 0.1, (
-            f"still moving {moving_until - t_kill:.3f} s after the kill"
-        )
+        delay_s = moving_until - t_kill
+        print(f"last motion {delay_s * 1e3:.1f} ms after the kill")  # shown with pytest -s
+        assert delay_s <= bound_s, f"still moving {delay_s:.3f} s after the kill"
         assert after[-1][2] == msg.JointState.MOTION_HOLDING
     finally:
-        commander.kill()
+        commander.kill()  # SIGKILL also ends a stopped process
         commander.wait()
         observer.close()
         bridge.send_signal(signal.SIGTERM)
