@@ -349,3 +349,32 @@ def test_realtime_streams_come_at_their_rates_and_age_when_the_bridge_stops(twin
         assert not client.presence().alive
     finally:
         client.close()
+
+
+def test_a_flood_of_garbage_in_real_time_is_counted_and_moves_nothing(twin_config) -> None:  # type: ignore[no-untyped-def]
+    config = twin_config()
+    bridge = BridgeSim(config)
+    bridge.start()
+    client = BridgeClient(session_settings(config, "backend"), subscribe_images=False)
+    try:
+        client.wait_for_bridge(10.0)
+        x0 = _position(client)
+        rng = np.random.default_rng(0)
+        good = cdr.encode(msg.JointCommand(position=x0 + 1.0))
+        n = 400
+        for i in range(n):
+            data = bytearray(good)
+            for j in rng.integers(0, len(data), 4):
+                data[j] = int(rng.integers(0, 256))
+            payload = bytes(data[: int(rng.integers(0, len(data)))])  # always cut short
+            key = keys.CMD_JOINTS if i % 2 == 0 else keys.HEARTBEAT_BACKEND
+            client.session.put(keys.key(ROBOT, key), payload)
+        status = _wait_status(client, lambda s: s.rejected_malformed >= n)
+        assert status.commands_accepted == 0
+        beats = client.bridge_heartbeat.received
+        time.sleep(0.3)
+        assert client.bridge_heartbeat.received > beats, "the bridge stopped beating"
+        assert np.array_equal(_position(client), x0)
+    finally:
+        client.close()
+        bridge.stop()

@@ -140,6 +140,16 @@ class BridgeSim:
         self._publish_status()
 
     def _on_backend_heartbeat(self, sample: zenoh.Sample) -> None:
+        try:
+            beat = cdr.decode(msg.Heartbeat, sample.payload.to_bytes())
+        except cdr.ProtocolError as exc:
+            with self.lock:
+                self.sim.reject_malformed(f"heartbeat: {exc}")
+            return
+        if beat.header.protocol_version != msg.PROTOCOL_VERSION:
+            with self.lock:
+                self.sim.reject_version(f"heartbeat v{beat.header.protocol_version}")
+            return
         self._last_backend_heartbeat = time.monotonic()
         with self.lock:
             if self._backend_token and not self.sim.backend_alive:
