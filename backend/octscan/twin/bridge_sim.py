@@ -159,6 +159,8 @@ class BridgeSim:
         alive = sample.kind == zenoh.SampleKind.PUT
         with self.lock:
             self._backend_token = alive
+            if alive and not self.sim.backend_alive:
+                self._last_seen_command_seq = -1  # a new backend counts from 0
             self.sim.set_backend_alive(alive)
         self._log(f"backend {'appeared' if alive else 'vanished'}")
         self._flush_faults()
