@@ -30,8 +30,7 @@ import yaml
 from octscan.bridge.client import BridgeClient, BridgeError
 from octscan.bridge.messages import GroundTruth
 from octscan.control.contact_state import ContactState
-from octscan.sim.disturbance import perturb_in_cone
-from octscan.sim.runner import Measurement
+from octscan.sim.runner import Measurement, normal_estimate
 from octscan.sim.scenario import Scenario
 from octscan.twin.bridge_sim import session_settings
 from octscan.types import FloatArray
@@ -205,14 +204,7 @@ class BridgePlant:
         return self.scenario.camera.project(t_d - self.camera_position())
 
     def normal_estimate(self) -> FloatArray:
-        sc = self.scenario
-        cfg = sc.config.sim
-        return perturb_in_cone(
-            sc.plane.m,
-            math.radians(cfg.normal_noise_cone_deg),
-            self.rng,
-            by_solid_angle=cfg.normal_noise_sampling == "uniform_solid_angle",
-        )
+        return normal_estimate(self.scenario, self.rng)
 
     def close(self) -> None:
         client = getattr(self, "client", None)

@@ -87,6 +87,17 @@ class Measurement:
     """Commanded penetration that the rigid tissue absorbed [mm]."""
 
 
+def normal_estimate(scenario: Scenario, rng: np.random.Generator) -> FloatArray:
+    """M as the controller gets it: the true m disturbed within the cone psi (Table I)."""
+    cfg = scenario.config.sim
+    return perturb_in_cone(
+        scenario.plane.m,
+        math.radians(cfg.normal_noise_cone_deg),
+        rng,
+        by_solid_angle=cfg.normal_noise_sampling == "uniform_solid_angle",
+    )
+
+
 class KinematicSim:
     """The true robot, the tissue and the sensors of Section V's simulation."""
 
@@ -150,15 +161,7 @@ class KinematicSim:
         return self.scenario.camera.project(t_d - self.camera_position())
 
     def normal_estimate(self) -> FloatArray:
-        """M as the controller gets it: the true m disturbed within the cone psi (Table I)."""
-        sc = self.scenario
-        cfg = sc.config.sim
-        return perturb_in_cone(
-            sc.plane.m,
-            math.radians(cfg.normal_noise_cone_deg),
-            self.rng,
-            by_solid_angle=cfg.normal_noise_sampling == "uniform_solid_angle",
-        )
+        return normal_estimate(self.scenario, self.rng)
 
 
 class Plant(Protocol):

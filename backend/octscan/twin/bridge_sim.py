@@ -18,6 +18,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -25,7 +26,7 @@ from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.transport import SessionSettings, TypedPublisher, open_session
 from octscan.config import Config
-from octscan.twin.simulator import NS, TwinSimulator
+from octscan.twin.simulator import NS, TruthSnapshot, TwinSimulator
 
 RATE_WINDOW_S = 1.0
 
@@ -207,25 +208,26 @@ class BridgeSim:
             return self.pub_state.publish(state, stamp), self.pub_truth.publish(truth, stamp)
 
     def _acquire_frame(self) -> int:
-        with self.lock:
-            snapshot = self.sim.truth()
-            stamp = self._stamp(self.sim.sim_time_ns)
-        frame = self.sim.endoscope_frame(snapshot)
-        with self.lock:
-            seq = self.pub_frame.publish(frame, stamp)
-            self.sim.frame_seq = seq
-        self._rates["camera"].tick(time.monotonic())
+        seq = self._acquire(self.sim.endoscope_frame, self.pub_frame, "camera")
+        self.sim.frame_seq = seq
         return seq
 
     def _acquire_bscan(self) -> int:
+        seq = self._acquire(self.sim.bscan, self.pub_bscan, "oct")
+        self.sim.bscan_seq = seq
+        return seq
+
+    def _acquire(
+        self, sense: Callable[[TruthSnapshot], Any], publisher: TypedPublisher[Any], rate: str
+    ) -> int:
+        """Take a sensor image of the true state now: snapshot under the lock, render outside."""
         with self.lock:
             snapshot = self.sim.truth()
             stamp = self._stamp(self.sim.sim_time_ns)
-        scan = self.sim.bscan(snapshot)
+        image = sense(snapshot)
         with self.lock:
-            seq = self.pub_bscan.publish(scan, stamp)
-            self.sim.bscan_seq = seq
-        self._rates["oct"].tick(time.monotonic())
+            seq = publisher.publish(image, stamp)
+        self._rates[rate].tick(time.monotonic())
         return seq
 
     # -- lock-step ----------------------------------------------------------------------------

@@ -13,6 +13,7 @@ and moves its messages over zenoh.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, replace
 
@@ -65,6 +66,17 @@ def true_camera(config: Config) -> PinholeCamera:
         c.width_px,
         c.height_px,
     )
+
+
+def encode_image(image: np.ndarray, encoding: str, jpeg_quality: int = 90) -> bytes:
+    """The bytes of an image as the protocol's ``encoding`` names it (raw rows, JPEG or PNG)."""
+    if encoding in ("bgr8", "mono8"):
+        return image.tobytes()
+    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if encoding == "jpeg" else []
+    ok, buf = cv2.imencode(".jpg" if encoding == "jpeg" else ".png", image, params)
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode a {encoding} image")
+    return bytes(buf.tobytes())
 
 
 def render_settings(config: Config) -> RenderSettings:
@@ -341,21 +353,13 @@ class TwinSimulator:
         return msg.BridgeStatus.STATE_OK
 
     def status(self, time_mode: str, rates_hz: tuple[float, float, float]) -> msg.BridgeStatus:
-        c = self.counters
         return msg.BridgeStatus(
             bridge_name=self.name,
             time_mode=time_mode,
             state=self.state_code(),
             backend_alive=self.backend_alive,
             sim_time_ns=self.sim_time_ns,
-            commands_accepted=c.commands_accepted,
-            rejected_malformed=c.rejected_malformed,
-            rejected_version=c.rejected_version,
-            rejected_nonfinite=c.rejected_nonfinite,
-            rejected_estop=c.rejected_estop,
-            rejected_stale=c.rejected_stale,
-            clamped_to_limits=c.clamped_to_limits,
-            watchdog_trips=c.watchdog_trips,
+            **dataclasses.asdict(self.counters),
             joint_loop_hz=rates_hz[0],
             camera_hz=rates_hz[1],
             oct_hz=rates_hz[2],
@@ -383,7 +387,8 @@ class TwinSimulator:
         )
         self.last_visible = np.asarray(rendered.marker_visible_fraction, dtype=float)
         image = rendered.image_bgr
-        data = self._encode_image(image)
+        tw = self.config.twin
+        data = encode_image(image, tw.frame_encoding, tw.jpeg_quality)
         c = self.config.camera
         return msg.EndoscopeFrame(
             encoding=self.config.twin.frame_encoding,
@@ -397,16 +402,6 @@ class TwinSimulator:
             data=data,
         )
 
-    def _encode_image(self, image: np.ndarray) -> bytes:
-        enc = self.config.twin.frame_encoding
-        if enc == "bgr8":
-            return image.tobytes()
-        params = [cv2.IMWRITE_JPEG_QUALITY, self.config.twin.jpeg_quality] if enc == "jpeg" else []
-        ok, buf = cv2.imencode(".jpg" if enc == "jpeg" else ".png", image, params)
-        if not ok:
-            raise RuntimeError(f"OpenCV could not encode a {enc} frame")
-        return buf.tobytes()
-
     def bscan(self, t: TruthSnapshot) -> msg.BScan:
         """Acquire the radial B-scan of the true state ``t`` (thread-safe like endoscope_frame)."""
         scan = synthesize_bscan(
@@ -414,16 +409,12 @@ class TwinSimulator:
         )
         polar = scan.polar
         s = self._bscan_settings
-        if self.config.twin.bscan_encoding == "png":
-            ok, buf = cv2.imencode(".png", polar)
-            data = buf.tobytes()
-        else:
-            data = polar.tobytes()
+        encoding = self.config.twin.bscan_encoding
         return msg.BScan(
-            encoding=self.config.twin.bscan_encoding,
+            encoding=encoding,
             a_lines=polar.shape[1],
             depth_samples=polar.shape[0],
             start_radius_mm=s.sheath_inner_radius_mm,
             depth_pixel_mm=s.depth_pixel_mm,
-            data=data,
+            data=encode_image(polar, encoding),
         )
