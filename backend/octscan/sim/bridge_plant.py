@@ -30,6 +30,7 @@ import yaml
 from octscan.bridge.client import BridgeClient, BridgeError
 from octscan.bridge.messages import GroundTruth
 from octscan.control.contact_state import ContactState
+from octscan.sim.contact_model import oct_gap_mm
 from octscan.sim.runner import Measurement, normal_estimate
 from octscan.sim.scenario import Scenario
 from octscan.twin.bridge_sim import session_settings
@@ -160,22 +161,19 @@ class BridgePlant:
         noise = sc.config.sim.image_noise_px
         s = probe.s_ck_px + (self.rng.normal(0.0, noise, 2) if noise > 0 else 0.0)
         gap = t.gap_mm if t.gap_mm < 1e8 else math.inf
-        pushed = 0.0
         if sc.config.sim.tissue == "rigid":
-            from octscan.sim.contact_model import oct_gap_mm
-
             # The commanded penetration the rigid tissue absorbed, as the in-process sim reports.
-            raw = sc.model.probe(np.asarray(t.q_true))
-            pushed = max(
-                0.0, -oct_gap_mm(raw.t_c0_oct, raw.n, sc.plane, sc.config.robot.sheath_radius_mm)
-            )
+            sheath = sc.config.robot.sheath_radius_mm
+            pushed = max(0.0, -oct_gap_mm(model.t_c0_oct, model.n, sc.plane, sheath))
+        else:
+            pushed = t.penetration_mm
         return Measurement(
             n=probe.n,
             s_px=s,
             contact=ContactState(t.contact_state),
             gap_mm=gap,
             truth=probe,
-            pushed_mm=pushed if sc.config.sim.tissue == "rigid" else t.penetration_mm,
+            pushed_mm=pushed,
         )
 
     def command(self, q_cmd: FloatArray) -> None:
