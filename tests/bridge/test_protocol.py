@@ -17,7 +17,8 @@ from octscan.bridge import cdr, generate, keys, messages
 from octscan.bridge.jsonview import from_json, to_json
 from octscan.bridge.msgdef import MsgDefError, parse_msg
 
-VECTORS = sorted(p for p in generate.VECTORS_DIR.glob("*.json") if p.name != "invalid.json")
+NOT_MESSAGES = ("invalid.json", "commands.json")
+VECTORS = sorted(p for p in generate.VECTORS_DIR.glob("*.json") if p.name not in NOT_MESSAGES)
 
 
 @pytest.fixture(scope="module")

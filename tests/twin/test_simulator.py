@@ -136,3 +136,43 @@ def test_rigid_tissue_deflects_the_probe_onto_its_surface() -> None:
     _drive(twin, _q_to_x(twin, q))
     t = twin.truth()
     assert t.penetration_mm == 0.0 and t.gap_mm == pytest.approx(0.0, abs=1e-9)
+
+
+COUNTERS = (
+    "commands_accepted", "rejected_malformed", "rejected_version", "rejected_nonfinite",
+    "rejected_estop", "rejected_stale", "clamped_to_limits",
+)  # fmt: skip
+
+
+def _command_cases() -> list[dict]:
+    import json
+
+    from octscan.bridge import generate
+
+    return json.loads((generate.VECTORS_DIR / "commands.json").read_text())["cases"]
+
+
+@pytest.mark.parametrize("case", _command_cases(), ids=lambda c: c["name"])
+def test_the_twin_does_what_the_command_vectors_say(case: dict) -> None:
+    """shared/vectors/commands.json: the behaviour every bridge must have, on the twin."""
+    import dataclasses
+
+    twin = _twin()
+    for step in case["steps"]:
+        before = dataclasses.asdict(twin.counters)
+        payload = bytes.fromhex(step["cdr_hex"])
+        if step["key"].endswith("cmd/joints"):
+            twin.receive_command(step["key_version"], payload)
+        else:
+            twin.receive_estop(step["key_version"], payload)
+        after = dataclasses.asdict(twin.counters)
+        changed = {k for k in COUNTERS if after[k] != before[k]}
+        expect = step["expect"]
+        if expect == "estop":
+            assert twin.estop_engaged, step
+        elif expect == "reset":
+            assert not twin.estop_engaged, step
+        elif expect == "clamped_to_limits":
+            assert changed == {"clamped_to_limits", "commands_accepted"}, step
+        else:
+            assert changed == {expect}, (step, changed)

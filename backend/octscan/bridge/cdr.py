@@ -105,6 +105,8 @@ def _string_codec(name: str) -> tuple[_Encoder, _Decoder]:
         raw = bytes(view[pos : pos + length])
         if raw[-1] != 0:
             raise ProtocolError(f"{name}: string is not NUL-terminated")
+        if 0 in raw[:-1]:
+            raise ProtocolError(f"{name}: string contains a NUL before its end")
         try:
             text = raw[:-1].decode("utf-8")
         except UnicodeDecodeError as exc:

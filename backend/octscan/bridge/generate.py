@@ -61,6 +61,7 @@ def keys_document() -> str:
                 "reliable": s.reliable,
                 "priority": s.priority,
                 "drop_when_congested": s.drop_when_congested,
+                "express": s.express,
                 "rate_hz": s.rate_hz,
                 "doc": s.doc,
             }
@@ -149,6 +150,7 @@ def _invalid_vectors() -> str:
     good = cdr.encode(example_messages()["JointCommand"][0])
     hb = cdr.encode(example_messages()["Heartbeat"][0])
     estop = cdr.encode(example_messages()["EStop"][0])
+    frame = cdr.encode(example_messages()["EndoscopeFrame"][0])
     # Offsets after the 4-byte encapsulation: the Envelope takes 24 bytes (uint16, uint16, pad,
     # uint64, int64), so Heartbeat.sender's length is at 28 and its text ("bridge") at 32.
     cases = [
@@ -160,6 +162,10 @@ def _invalid_vectors() -> str:
         ("Heartbeat", hb[:38] + b"X" + hb[39:], "string not NUL-terminated"),
         ("EStop", estop[:28] + b"\x02" + estop[29:], "bool byte 2"),
         ("JointState", hb, "a Heartbeat, not a JointState"),
+        ("Heartbeat", hb[:32] + b"\xff" + hb[33:], "string not UTF-8"),
+        ("Heartbeat", hb[:34] + b"\x00" + hb[35:], "string with a NUL before its end"),
+        ("EndoscopeFrame", frame[:-10] + b"\xff\xff\xff\x00" + frame[-6:], "count past the end"),
+        ("Heartbeat", hb + b"\x00\x00\x07", "non-zero bytes after the message"),
     ]  # fmt: skip
     doc = {
         "doc": "Payloads a receiver must reject as malformed (and count), never act on.",
@@ -171,11 +177,98 @@ def _invalid_vectors() -> str:
     return json.dumps(doc, indent=2) + "\n"
 
 
+def _command_vectors() -> str:
+    """What a bridge must do with a sequence of commands and E-stops (shared/PROTOCOL.md §4)."""
+    from octscan.bridge import cdr
+    from octscan.bridge import messages as m
+
+    x = [-3.14159, 1.08, 55.0, 0.25, -1.5]
+
+    def cmd(seq: int, stamp_ns: int, position: list[float] | None = None, version: int = 1,
+            speed: list[float] | None = None) -> bytes:  # fmt: skip
+        c = m.JointCommand(
+            position=np.array(position or x), velocity_limit=np.array(speed or [0.0] * 5)
+        )
+        c.header = m.Envelope(protocol_version=version, seq=seq, stamp_ns=stamp_ns)
+        return cdr.encode(c)
+
+    def estop(engage: bool, version: int = 1) -> bytes:
+        e = m.EStop(engage=engage, reason="")
+        e.header = m.Envelope(protocol_version=version)
+        return cdr.encode(e)
+
+    nan, inf = float("nan"), float("inf")
+    ok = cmd(1, 1000)
+    cases = {
+        "accepted then stale": [
+            ("cmd", 1, ok, "commands_accepted"),
+            ("cmd", 1, ok, "rejected_stale"),  # same seq
+            ("cmd", 1, cmd(0, 2000), "rejected_stale"),  # older seq
+            ("cmd", 1, cmd(2, 500), "rejected_stale"),  # newer seq, older stamp
+            ("cmd", 1, cmd(2, 2000), "commands_accepted"),
+        ],
+        "non-finite values": [
+            ("cmd", 1, cmd(1, 1000, [x[0], nan, *x[2:]]), "rejected_nonfinite"),
+            ("cmd", 1, cmd(2, 1000, [x[0], x[1], inf, *x[3:]]), "rejected_nonfinite"),
+            ("cmd", 1, cmd(3, 1000, speed=[0.0, -inf, 0.0, 0.0, 0.0]), "rejected_nonfinite"),
+        ],
+        "versions": [
+            ("cmd", 1, cmd(1, 1000, version=2), "rejected_version"),  # header version
+            ("cmd", 2, ok, "rejected_version"),  # a v2 key
+            ("cmd", 1, ok, "commands_accepted"),
+        ],
+        "malformed": [
+            ("cmd", 1, ok[:-8], "rejected_malformed"),
+            ("cmd", 1, cmd(1, 1000, speed=[0.0, -1.0, 0.0, 0.0, 0.0]), "rejected_malformed"),
+            ("cmd", 1, b"", "rejected_malformed"),
+        ],
+        "clamped to the joint limits": [
+            ("cmd", 1, cmd(1, 1000, [x[0], x[1], 1e6, x[3], x[4]]), "clamped_to_limits"),
+        ],
+        "E-stop latches until reset": [
+            ("cmd", 1, ok, "commands_accepted"),
+            ("estop", 1, estop(True), "estop"),
+            ("cmd", 1, cmd(2, 2000), "rejected_estop"),
+            ("estop", 1, estop(False), "reset"),
+            ("cmd", 1, cmd(3, 3000), "commands_accepted"),
+        ],
+        "only a readable v1 E-stop resets": [
+            ("estop", 1, estop(True), "estop"),
+            ("estop", 2, estop(False), "estop"),  # a reset on a v2 key engages
+            ("estop", 1, estop(False, version=2), "estop"),  # so does one of header version 2
+            ("estop", 1, estop(False)[:-3], "estop"),  # and an unreadable one
+            ("estop", 1, estop(False), "reset"),
+        ],
+    }
+    doc = {
+        "doc": "Sequences a bridge receives from one backend, each from a fresh start, and what it "
+        "must do with each message: the BridgeStatus counter it increments (a clamped command is "
+        "also accepted), or for E-stops the state after it (estop: STATE_ESTOP; reset: not).",
+        "cases": [
+            {
+                "name": name,
+                "steps": [
+                    {
+                        "key": f"octscan/v{v}/<robot>/cmd/{'joints' if kind == 'cmd' else 'estop'}",
+                        "key_version": v,
+                        "cdr_hex": payload.hex(),
+                        "expect": expect,
+                    }
+                    for kind, v, payload, expect in steps
+                ],  # fmt: skip
+            }
+            for name, steps in cases.items()
+        ],
+    }
+    return json.dumps(doc, indent=2) + "\n"
+
+
 def expected_files() -> dict[Path, str]:
     files = {MSGDEFS_PY: msgdefs_source(), KEYS_JSON: keys_document()}
     for name, text in _valid_vectors().items():
         files[VECTORS_DIR / name] = text
     files[VECTORS_DIR / "invalid.json"] = _invalid_vectors()
+    files[VECTORS_DIR / "commands.json"] = _command_vectors()
     return files
 
 

@@ -33,6 +33,11 @@ class Stream:
     """Nominal rate; 0 for events."""
     doc: str
 
+    @property
+    def express(self) -> bool:
+        """Sent at once, not batched (zenoh's express flag): the real-time streams."""
+        return self.priority == "real_time"
+
 
 STREAMS: tuple[Stream, ...] = (
     Stream("cmd/joints", "JointCommand", "backend->bridge", True, "real_time", False, 50.0,

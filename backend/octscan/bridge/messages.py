@@ -59,7 +59,7 @@ class JointState:
     position: FloatArray = field(default_factory=lambda: _zeros(5))
     velocity: FloatArray = field(default_factory=lambda: _zeros(5))
     target: FloatArray = field(default_factory=lambda: _zeros(5))
-    last_command_seq: int = 0
+    last_command_seq: int = -1
     motion: int = 0
 
 

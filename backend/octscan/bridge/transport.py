@@ -109,7 +109,7 @@ class TypedPublisher(Generic[M]):
             reliability=zenoh.Reliability.RELIABLE
             if stream.reliable
             else zenoh.Reliability.BEST_EFFORT,
-            express=stream.priority == "real_time",
+            express=stream.express,
         )
         self._lock = threading.Lock()
         self.next_seq = 0

@@ -108,35 +108,20 @@ class BridgeSim:
 
     # -- inputs (zenoh threads) ---------------------------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:
-        version = keys.version_of_key(str(sample.key_expr))
         with self.lock:
-            if version != msg.PROTOCOL_VERSION:
-                self.sim.reject_version(f"key {sample.key_expr}")
-                return
-            try:
-                cmd = cdr.decode(msg.JointCommand, sample.payload.to_bytes())
-            except cdr.ProtocolError as exc:
-                self.sim.reject_malformed(str(exc))
-                return
-            self.sim.command(cmd)
-            self._last_seen_command_seq = max(self._last_seen_command_seq, cmd.header.seq)
-            self._command_arrived.notify_all()
+            cmd = self.sim.receive_command(
+                keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
+            )
+            if cmd is not None:
+                self._last_seen_command_seq = max(self._last_seen_command_seq, cmd.header.seq)
+                self._command_arrived.notify_all()
         self._flush_faults()
 
     def _on_estop(self, sample: zenoh.Sample) -> None:
         with self.lock:
-            if keys.version_of_key(str(sample.key_expr)) != msg.PROTOCOL_VERSION:
-                # An E-stop of another version still stops: stopping is always safe.
-                self.sim.estop(True, f"E-stop on {sample.key_expr}")
-            else:
-                try:
-                    e = cdr.decode(msg.EStop, sample.payload.to_bytes())
-                except cdr.ProtocolError as exc:
-                    # Unreadable E-stop: stop anyway, and count it.
-                    self.sim.reject_malformed(f"E-stop: {exc}")
-                    self.sim.estop(True, "unreadable E-stop message")
-                else:
-                    self.sim.estop(e.engage, e.reason)
+            self.sim.receive_estop(
+                keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
+            )
         self._flush_faults()
         self._publish_status()
 
@@ -349,13 +334,13 @@ class BridgeSim:
         every = max(1, round(tw.joint_rate_hz / tw.state_rate_hz))
         count = [0]
 
-        last_state = [self.sim.state_code()]
+        last_state = [self._status_key()]
 
         def joint_tick() -> None:
             with self.lock:
                 self._check_backend_heartbeat()
                 self.sim.tick(joint_dt)
-                state = self.sim.state_code()
+                state = self._status_key()
             self._rates["joint"].tick(time.monotonic())
             count[0] += 1
             if count[0] % every == 0:
@@ -368,6 +353,10 @@ class BridgeSim:
         self._periodic("joints", joint_dt, joint_tick)
         self._periodic("camera", 1.0 / tw.camera_rate_hz, self._acquire_frame)
         self._periodic("oct", 1.0 / tw.oct_rate_hz, self._acquire_bscan)
+
+    def _status_key(self) -> tuple[int, bool, frozenset[str]]:
+        """What a status is sent at once for when it changes (shared/PROTOCOL.md, BridgeStatus)."""
+        return self.sim.state_code(), self.sim.backend_alive, frozenset(self.sim.active_faults)
 
     def _status_tick(self) -> None:
         if self.time_mode == "lockstep":

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from octscan.bridge import cdr
 from octscan.bridge import messages as msg
 from octscan.config import Config
 from octscan.control.contact_state import ContactState
@@ -168,6 +169,7 @@ class TwinSimulator:
         self.faults: list[msg.Fault] = []
         """Fault events not yet published (the bridge drains them)."""
         self.active_faults: set[str] = set()
+        self._last_rejection_event_ns = -NS
         seeds = np.random.SeedSequence(e.seed).spawn(2)
         self.render_rng = np.random.default_rng(seeds[0])
         self.oct_rng = np.random.default_rng(seeds[1])
@@ -180,6 +182,12 @@ class TwinSimulator:
 
     # -- commands and safety ------------------------------------------------------------------
     def _raise(self, code: str, severity: int, active: bool, text: str) -> None:
+        if code == "command_rejected":
+            # An event, not a condition: at most one per second (the counters have the rest),
+            # so that a flood of garbage does not become a flood of faults.
+            if self.sim_time_ns - self._last_rejection_event_ns < NS:
+                return
+            self._last_rejection_event_ns = self.sim_time_ns
         if active:
             self.active_faults.add(code)
         else:
@@ -193,6 +201,46 @@ class TwinSimulator:
     def reject_version(self, why: str) -> None:
         self.counters.rejected_version += 1
         self._raise("command_rejected", msg.Fault.SEVERITY_WARNING, False, f"version: {why}")
+
+    def receive_command(self, key_version: int | None, payload: bytes) -> msg.JointCommand | None:
+        """A JointCommand payload as it arrived on a key of ``key_version``.
+
+        The checks run in the order of shared/PROTOCOL.md section 4: key version, decoding,
+        header version, then :meth:`command`'s. Returns the decoded command (accepted or not),
+        None when it could not be read.
+        """
+        if key_version != msg.PROTOCOL_VERSION:
+            self.reject_version(f"JointCommand on a v{key_version} key")
+            return None
+        try:
+            cmd = cdr.decode(msg.JointCommand, payload)
+        except cdr.ProtocolError as exc:
+            self.reject_malformed(str(exc))
+            return None
+        self.command(cmd)
+        return cmd
+
+    def receive_estop(self, key_version: int | None, payload: bytes) -> None:
+        """An EStop payload: only a readable v1 message may reset; anything else engages.
+
+        Stopping is always safe, so an E-stop on another version's key, one that cannot be
+        decoded, or one of another header version engages the stop (and the latter two are
+        counted as rejected).
+        """
+        if key_version != msg.PROTOCOL_VERSION:
+            self.estop(True, f"E-stop on a v{key_version} key")
+            return
+        try:
+            e = cdr.decode(msg.EStop, payload)
+        except cdr.ProtocolError as exc:
+            self.reject_malformed(f"E-stop: {exc}")
+            self.estop(True, "unreadable E-stop message")
+            return
+        if e.header.protocol_version != msg.PROTOCOL_VERSION:
+            self.reject_version(f"E-stop protocol_version {e.header.protocol_version}")
+            self.estop(True, "E-stop of another protocol version")
+            return
+        self.estop(e.engage, e.reason)
 
     def command(self, cmd: msg.JointCommand) -> bool:
         """Apply a decoded JointCommand; returns whether it was accepted."""
@@ -269,7 +317,8 @@ class TwinSimulator:
         self.sim_time_ns += round(dt_s * NS)
         last = self._last_command_time_ns
         watchdog_ns = round(self.config.twin.watchdog_s * NS)
-        if not self.holding and last is not None and self.sim_time_ns - last > watchdog_ns:
+        expired = last is not None and self.sim_time_ns - last > watchdog_ns
+        if expired and not self.holding and not self.estop_engaged:
             self._hold(
                 "watchdog_hold",
                 f"no valid command for {self.config.twin.watchdog_s * 1e3:g} ms: holding",
@@ -341,7 +390,7 @@ class TwinSimulator:
             position=self.servo.x.copy(),
             velocity=self.servo.velocity.copy(),
             target=self.servo.target.copy(),
-            last_command_seq=max(self.last_command_seq, 0),
+            last_command_seq=self.last_command_seq,
             motion=self.motion(),
         )
 
