@@ -8,7 +8,11 @@ ToyJoints class by its motor drivers and keeps the rest (codec, safety logic, st
 
     python bridge.py --endpoint tcp/127.0.0.1:7447 --robot myrobot [--duration S]
     python bridge.py --zenoh-config ../../configs/zenoh/bridge-client.json5 --robot myrobot
-    python bridge.py --selftest [--vectors DIR]      # codec against shared/vectors/*.json
+    python bridge.py --selftest [--vectors DIR]   # codec and behaviour against shared/vectors/
+
+Layout: the CDR codec (encode/decode), ToyJoints (the robot), BridgeCore (the checks of
+section 4 and the safety of section 6, no network: what --selftest replays commands.json into)
+and ZenohBridge (session, streams and the 200 Hz loop around a BridgeCore).
 """
 import argparse
 import glob
@@ -27,12 +31,11 @@ PROTOCOL_MINOR = 0    # fields this bridge knows; newer minors may append fields
 
 # ---------------------------------------------------------------------------------------------
 # Message schemas: the fields of shared/octscan_msgs/msg/*.msg, in order (constants are below).
-# ---------------------------------------------------------------------------------------------
 SCHEMAS = {
     "Envelope": "uint16 protocol_version, uint16 protocol_minor, uint64 seq, int64 stamp_ns",
     "JointCommand": "Envelope header, float64[5] position, float64[5] velocity_limit",
     "JointState": "Envelope header, float64[5] position, float64[5] velocity, float64[5] target,"
-                  " uint64 last_command_seq, uint8 motion",
+                  " int64 last_command_seq, uint8 motion",
     "EStop": "Envelope header, bool engage, string reason",
     "Heartbeat": "Envelope header, string sender, float64 period_s",
     "BridgeStatus": "Envelope header, string bridge_name, string time_mode, uint8 state,"
@@ -87,7 +90,6 @@ ENCAPSULATION = b"\x00\x01\x00\x00"  # plain CDR, little-endian
 # ---------------------------------------------------------------------------------------------
 # CDR codec (PROTOCOL.md section 3). Alignment counts from the byte after the 4-byte
 # encapsulation header, hence the "- 4" in both align() methods.
-# ---------------------------------------------------------------------------------------------
 class CdrError(ValueError):
     """A payload that must be rejected as malformed (rejected_malformed)."""
 
@@ -105,7 +107,7 @@ class _Writer:
         self.buf += struct.pack("<" + code, int(value) if typ == "bool" else value)
 
     def string(self, s):
-        raw = s.encode("utf-8") + b"\x00"   # the length counts the terminating NUL
+        raw = s.encode("utf-8") + b"\x00"   # the length counts the terminating NUL (never 0)
         self.prim("uint32", len(raw))
         self.buf += raw
 
@@ -118,7 +120,7 @@ class _Reader:
         self.pos += (-(self.pos - 4)) % n
 
     def take(self, n):
-        if n < 0 or self.pos + n > len(self.data):
+        if self.pos + n > len(self.data):
             raise CdrError("payload too short")
         out = self.data[self.pos:self.pos + n]
         self.pos += n
@@ -135,16 +137,19 @@ class _Reader:
             value = bool(value)
         return value
 
-    def count(self):
+    def count(self, element_size=1):
+        """A length or count, rejected early when the rest of the payload cannot hold it."""
         n = self.prim("uint32")
-        if n > len(self.data) - self.pos:  # every element takes >= 1 byte: reject early
+        if n * element_size > len(self.data) - self.pos:
             raise CdrError("count %d larger than the payload" % n)
         return n
 
     def string(self):
         raw = self.take(self.count())
-        if not raw or raw[-1] != 0:
-            raise CdrError("string without its NUL")
+        if not raw:                         # length 0: accepted as "" (writers never send it)
+            return ""
+        if raw[-1] != 0 or 0 in raw[:-1]:
+            raise CdrError("string without its final NUL, or with a NUL inside")
         try:
             return raw[:-1].decode("utf-8")
         except UnicodeDecodeError:
@@ -156,16 +161,16 @@ def _write_fields(w, msg_type, values):
         v = values[name]
         if typ in FIELDS:                       # nested message: its fields in place
             _write_fields(w, typ, v)
-        elif count == -1 and typ == "uint8":    # uint8[]: count, then raw bytes
-            w.prim("uint32", len(v))
-            w.buf += bytes(v)
         elif count is not None:                 # T[N] (no count) or T[] (count first)
             if count == -1:
                 w.prim("uint32", len(v))
             elif len(v) != count:
                 raise ValueError("%s needs %d elements" % (name, count))
-            for item in v:
-                w.string(item) if typ == "string" else w.prim(typ, item)
+            if typ == "uint8":                  # bytes (images): as they are
+                w.buf += bytes(v)
+            else:
+                for item in v:
+                    w.string(item) if typ == "string" else w.prim(typ, item)
         elif typ == "string":
             w.string(v)
         else:
@@ -177,11 +182,11 @@ def _read_fields(r, msg_type):
     for name, typ, count in FIELDS[msg_type]:
         if typ in FIELDS:
             out[name] = _read_fields(r, typ)
-        elif count == -1 and typ == "uint8":
-            out[name] = bytes(r.take(r.count()))
-        elif count is not None:
-            n = r.count() if count == -1 else count
-            out[name] = [r.string() if typ == "string" else r.prim(typ) for _ in range(n)]
+        elif count is not None:   # T[N] or T[]; a string takes at least its 4-byte length
+            n = count if count != -1 else r.count(4 if typ == "string" else
+                                                  struct.calcsize(PRIMS[typ]))
+            out[name] = (bytes(r.take(n)) if typ == "uint8" else
+                         [r.string() if typ == "string" else r.prim(typ) for _ in range(n)])
         elif typ == "string":
             out[name] = r.string()
         else:
@@ -197,73 +202,31 @@ def encode(msg_type, values):
 
 
 def decode(msg_type, payload):
-    """CDR payload -> fields; raises CdrError on everything section 4 calls malformed."""
+    """CDR payload -> fields; raises CdrError on everything section 3 calls malformed."""
     data = bytes(payload)
-    if len(data) < 4 or data[:2] != ENCAPSULATION[:2]:
+    if len(data) < 4 or data[:2] != ENCAPSULATION[:2]:  # bytes 2-3 (options) are ignored
         raise CdrError("not little-endian plain CDR (encapsulation %s)" % data[:4].hex())
     r = _Reader(data)
     out = _read_fields(r, msg_type)
     rest = data[r.pos:]
-    # Up to 3 zero bytes may pad the end (some CDR writers align the size to 4); more is
-    # malformed, unless the sender's minor version is newer: minors append fields we ignore.
+    # Up to 3 zero bytes may pad the end; more is malformed unless the sender's minor version
+    # is newer than ours: minors append fields, which we ignore (section 4).
     minor = out["header"]["protocol_minor"] if "header" in out else out.get("protocol_minor", 0)
     if (len(rest) > 3 or any(rest)) and minor <= PROTOCOL_MINOR:
-        raise CdrError("%d trailing bytes" % len(rest))
+        raise CdrError("%d bytes after the last field" % len(rest))
     return out
 
 
-def peek_version(payload):
-    """header.protocol_version without decoding the rest (its layout may differ in vN)."""
-    data = bytes(payload)
-    if len(data) >= 6 and data[:2] == ENCAPSULATION[:2]:
-        return struct.unpack_from("<H", data, 4)[0]
-    return None
-
-
-def selftest(vectors_dir):
-    """Run the codec against every shared/vectors file; returns the number of failures."""
-    def from_json(msg_type, fields):  # uint8[] travels as hex in the vectors
-        out = dict(fields)
-        for name, typ, count in FIELDS[msg_type]:
-            if typ in FIELDS:
-                out[name] = from_json(typ, fields[name])
-            elif typ == "uint8" and count == -1:
-                out[name] = bytes.fromhex(fields[name])
-        return out
-
-    failures, checked = 0, 0
-    for path in sorted(glob.glob(os.path.join(vectors_dir, "*.json"))):
-        with open(path) as f:
-            doc = json.load(f)
-        for v in doc["vectors"]:
-            msg_type = v.get("message", doc.get("message")).split("/")[-1]
-            payload, checked = bytes.fromhex(v["cdr_hex"]), checked + 1
-            label = "%s %s" % (os.path.basename(path), v.get("why", msg_type))
-            if "fields" not in v:            # invalid.json: must be rejected
-                try:
-                    decode(msg_type, payload)
-                    failures += 1
-                    print("FAIL  %s: accepted" % label)
-                except CdrError as e:
-                    print("ok    %s: rejected (%s)" % (label, e))
-                continue
-            want = from_json(msg_type, v["fields"])
-            try:
-                got, again = decode(msg_type, payload), encode(msg_type, want)
-            except (CdrError, ValueError, struct.error) as e:
-                got, again = e, b""
-            ok = got == want and again == payload
-            failures += not ok
-            print("ok    %s: decodes and re-encodes (%d bytes)" % (label, len(payload)) if ok else
-                  "FAIL  %s: decoded %r, re-encoded %s" % (label, got, again.hex()))
-    print("%d vectors, %d failures" % (checked, failures))
-    return failures if checked else 1
+def parse_key_version(key):
+    """'octscan/v1/<robot>/...' -> 1; None when the segment is not v<digits>."""
+    parts = str(key).split("/")
+    m = re.fullmatch(r"v([0-9]+)", parts[1]) if len(parts) > 1 else None
+    return int(m.group(1)) if m else None
 
 
 # ---------------------------------------------------------------------------------------------
 # The robot. REPLACE THIS CLASS by your motor drivers: step() sends targets to the drives and
 # reads back the encoders, stop() is your drives' quick stop.
-# ---------------------------------------------------------------------------------------------
 class ToyJoints:
     """Five ideal joints x = [rotation_rad, bending_tendon_mm, insertion_mm, q_c1_mm, q_c2_mm]
     that move toward a target at a bounded speed (no dynamics, no acceleration limit)."""
@@ -288,238 +251,356 @@ class ToyJoints:
 
 
 # ---------------------------------------------------------------------------------------------
-# The bridge: zenoh streams + the robot-side safety of PROTOCOL.md section 6.
-# ---------------------------------------------------------------------------------------------
-class Bridge:
-    LOOP_HZ = 200.0           # position loop and JointState rate (protocol: >= 100 Hz)
-    HEARTBEAT_HZ = 50.0
-    STATUS_HZ = 10.0
-    TIMEOUT_S = 0.100         # command watchdog and backend heartbeat timeout
+# BridgeCore: input checks (section 4) and robot-side safety (sections 5 and 6), no network.
+# Time is passed in (`now`, monotonic seconds), so the selftest can drive it without a clock.
+# Not thread-safe: ZenohBridge calls it under one lock.
+class BridgeCore:
+    TIMEOUT_S = 0.100          # command watchdog and backend heartbeat timeout
+    REJECT_EVENT_S = 1.0       # at most one command_rejected event per second
     COUNTERS = ["commands_accepted", "rejected_malformed", "rejected_version",
                 "rejected_nonfinite", "rejected_estop", "rejected_stale",
                 "clamped_to_limits", "watchdog_trips"]
+    INPUTS = {"cmd/joints": "JointCommand", "cmd/estop": "EStop", "heartbeat/backend": "Heartbeat"}
+
+    def __init__(self, joints=None):
+        self.joints = joints or ToyJoints()
+        self.counters = dict.fromkeys(self.COUNTERS, 0)
+        self.faults = {}              # active faults: code -> message
+        self.events = []              # Fault messages (fields) waiting to be published
+        self.estop = False
+        self.armed = False            # a command was accepted since the last hold
+        self.motion = MOTION_HOLDING  # a bridge holds from its start (section 6.2)
+        self.target = list(self.joints.position)  # the last accepted command's (clamped) target
+        self.hold = list(self.joints.position)    # what we track while not following
+        self.speed = list(ToyJoints.SPEED)
+        self.last_cmd = None          # (seq, stamp_ns) for the staleness check
+        self.last_command_seq = -1    # JointState.last_command_seq: -1 before the first
+        self.last_cmd_time = None     # `now` of the last accepted command, for the watchdog
+        self.last_hb_time = None      # `now` of the last valid backend heartbeat
+        self.backend_tokens = 0       # live backend liveliness tokens
+        self.backend_alive = False
+        self.last_reject_event, self.rejects_since_event = None, 0
+
+    # -- inputs ----------------------------------------------------------------------------------
+    def handle(self, stream, key_version, payload, now):
+        """One input (stream: a key of INPUTS; key_version: the int of the key's v<N> segment or
+        None) through section 4. Returns the counters it incremented. Never raises."""
+        before = dict(self.counters)
+        try:
+            msg = self._check(self.INPUTS[stream], key_version, bytes(payload), now)
+            if stream == "cmd/estop":
+                self._estop(msg)
+            elif msg is not None and stream == "cmd/joints":
+                self._command(msg, now)
+            elif msg is not None:
+                self.last_hb_time = now  # only a heartbeat that passes the checks counts
+        except Exception as e:  # a bug must not crash the bridge or move the robot (6.6)
+            self._reject("rejected_malformed", "%s handler: %r" % (stream, e), now)
+            if stream == "cmd/estop":
+                self._engage("unreadable E-stop: engaged anyway")
+        return [k for k in self.COUNTERS if self.counters[k] != before[k]]
+
+    def _check(self, msg_type, key_version, payload, now):
+        """Checks 1-3 of section 4: the decoded message, or None once the rejection is counted."""
+        if key_version != PROTOCOL_VERSION:
+            return self._reject("rejected_version", "%s on a v%s key" % (msg_type, key_version),
+                                now)
+        try:
+            msg = decode(msg_type, payload)
+        except CdrError as e:
+            return self._reject("rejected_malformed", "malformed %s: %s" % (msg_type, e), now)
+        if msg["header"]["protocol_version"] != PROTOCOL_VERSION:
+            return self._reject("rejected_version", "%s of protocol_version %d"
+                                % (msg_type, msg["header"]["protocol_version"]), now)
+        return msg
+
+    def _command(self, cmd, now):
+        """Check 4 of section 4, then accept (5)."""
+        seq, stamp = cmd["header"]["seq"], cmd["header"]["stamp_ns"]
+        if not all(map(math.isfinite, cmd["position"] + cmd["velocity_limit"])):
+            return self._reject("rejected_nonfinite", "non-finite value in command %d" % seq, now)
+        if any(v < 0 for v in cmd["velocity_limit"]):
+            return self._reject("rejected_malformed", "negative velocity_limit in command %d"
+                                % seq, now)
+        if self.estop:
+            return self._reject("rejected_estop", "E-stop engaged: command %d refused" % seq, now)
+        # seq 0 with a newer stamp: a restarted backend (section 4), even before its token shows
+        restart = seq == 0 and self.last_cmd is not None and stamp > self.last_cmd[1]
+        if self.last_cmd and not restart and (seq <= self.last_cmd[0] or stamp < self.last_cmd[1]):
+            return self._reject("rejected_stale", "stale command %d (last accepted %d)"
+                                % (seq, self.last_cmd[0]), now)
+        lo, hi = ToyJoints.LOWER, ToyJoints.UPPER
+        target = [min(max(x, lo[i]), hi[i]) for i, x in enumerate(cmd["position"])]
+        if target != cmd["position"]:
+            self.counters["clamped_to_limits"] += 1  # one per command, not per joint
+        # velocity_limit 0 = our own limit; a command may slow a joint, never speed it up
+        self.speed = [min(v, s) if v > 0 else s
+                      for v, s in zip(cmd["velocity_limit"], ToyJoints.SPEED)]
+        self.target, self.armed = target, True
+        self.last_cmd, self.last_command_seq, self.last_cmd_time = (seq, stamp), seq, now
+        self.counters["commands_accepted"] += 1
+        self._set_fault("watchdog_hold", False, "a command arrived: following again")
+
+    def _estop(self, msg):
+        """Only a readable v1 E-stop (msg) resets; any other engages, whatever it says."""
+        if msg is None:
+            self._engage("E-stop on another version, or unreadable: engaged anyway")
+        elif msg["engage"]:
+            self._engage(msg["reason"] or "E-stop")
+        elif self.estop:
+            self.estop = self.armed = False  # after a reset nothing moves until a new command
+            self.hold = list(self.joints.position)
+            self._set_fault("estop", False, "E-stop reset: holding until a new command")
+
+    def _engage(self, reason):
+        """Stop at once (here, in the handler, not at the next loop tick) and latch."""
+        self.joints.stop()  # a real bridge calls its drives' quick stop here
+        self.estop, self.armed, self.motion = True, False, MOTION_STOPPED
+        self.hold = list(self.joints.position)
+        self._set_fault("estop", True, reason, SEVERITY_ERROR)
+
+    def on_backend_token(self, present):
+        """The backend's liveliness token appeared (present) or vanished."""
+        if present:
+            self.backend_tokens += 1
+            self.last_cmd = None  # a (re)started backend numbers its commands from 0 again
+            self._set_fault("backend_lost", False, "backend token appeared")
+        else:
+            self.backend_tokens = max(0, self.backend_tokens - 1)
+
+    # -- faults and rejections -------------------------------------------------------------------
+    def _set_fault(self, code, active, message, severity=SEVERITY_WARNING):
+        """Raise or clear a fault, only on change; a clear is an info event."""
+        if active == (code in self.faults):
+            return
+        if active:
+            self.faults[code] = message
+        else:
+            del self.faults[code]
+            severity = SEVERITY_INFO
+        self.events.append({"code": code, "severity": severity, "active": active,
+                            "message": message})
+
+    def _reject(self, counter, why, now):
+        """Count a rejected input (never act on it); a command_rejected event at most 1/s."""
+        self.counters[counter] += 1
+        last = self.last_reject_event
+        if last is not None and now - last < self.REJECT_EVENT_S:
+            self.rejects_since_event += 1
+            return None
+        more = " (+%d more since the last event)" % self.rejects_since_event
+        self.events.append({"code": "command_rejected", "severity": SEVERITY_WARNING,
+                            "active": False, "message": "%s: %s%s" % (counter, why, more)})
+        self.last_reject_event, self.rejects_since_event = now, 0
+        return None
+
+    # -- the position loop -------------------------------------------------------------------
+    def tick(self, now, dt):
+        """Backend presence, watchdog, then one step of the joints. Returns JointState fields."""
+        following = self.motion == MOTION_FOLLOWING
+        alive = (self.backend_tokens > 0 and self.last_hb_time is not None
+                 and now - self.last_hb_time <= self.TIMEOUT_S)
+        if alive != self.backend_alive:
+            self.backend_alive = alive
+            if alive:
+                self._set_fault("backend_lost", False, "backend back (token and heartbeat)")
+            else:                 # hold; motion resumes with the next accepted command
+                self.armed = False
+                if following:
+                    self._set_fault("backend_lost", True, "backend token gone or no heartbeat"
+                                    " for 100 ms: holding")
+        elif following and now - self.last_cmd_time > self.TIMEOUT_S:   # section 6.3
+            self.armed = False
+            self.counters["watchdog_trips"] += 1
+            self._set_fault("watchdog_hold", True, "no valid command for 100 ms: holding")
+        # Following needs a live backend: a bridge that has never seen one simply holds (6.4).
+        motion = (MOTION_STOPPED if self.estop else
+                  MOTION_FOLLOWING if self.armed and alive else MOTION_HOLDING)
+        if motion != MOTION_FOLLOWING and self.motion == MOTION_FOLLOWING:
+            self.hold = list(self.joints.position)  # hold where we are now, not at the target
+        self.motion = motion
+        tracked = self.target if motion == MOTION_FOLLOWING else self.hold
+        self.joints.step(tracked, self.speed if motion == MOTION_FOLLOWING else ToyJoints.SPEED,
+                         dt)
+        return {"position": list(self.joints.position), "velocity": list(self.joints.velocity),
+                "target": list(tracked), "last_command_seq": self.last_command_seq,
+                "motion": motion}
+
+    def state(self):
+        # STATE_FAULT: for your own latched faults (drive error, limit switch); the toy has none
+        if self.estop:
+            return STATE_ESTOP
+        return STATE_OK if self.motion == MOTION_FOLLOWING else STATE_HOLDING
+
+    def status_key(self):
+        """What makes a status go out at once when it changes (not the counters)."""
+        return self.state(), self.backend_alive, tuple(sorted(self.faults))
+
+
+# ---------------------------------------------------------------------------------------------
+# --selftest: the codec against every vectors/*.json, the behaviour against commands.json.
+def _from_json(msg_type, fields):
+    """Vector fields -> encode()'s input: uint8[] travels as hex in the vectors."""
+    out = dict(fields)
+    for name, typ, count in FIELDS[msg_type]:
+        if typ in FIELDS:
+            out[name] = _from_json(typ, fields[name])
+        elif typ == "uint8" and count == -1:
+            out[name] = bytes.fromhex(fields[name])
+    return out
+
+
+def selftest_codec(vectors_dir):
+    """Every valid vector decodes to its fields and re-encodes to its bytes; every invalid one
+    is rejected. Returns (vectors, failures)."""
+    checked = failures = 0
+    for path in sorted(glob.glob(os.path.join(vectors_dir, "*.json"))):
+        with open(path) as f:
+            doc = json.load(f)
+        for v in doc.get("vectors", []):    # (commands.json has "cases" instead)
+            msg_type = v.get("message", doc.get("message")).split("/")[-1]
+            payload, checked = bytes.fromhex(v["cdr_hex"]), checked + 1
+            label = "%s %s" % (os.path.basename(path), v.get("why", msg_type))
+            try:
+                got = decode(msg_type, payload)
+                want = _from_json(msg_type, v["fields"]) if "fields" in v else None
+                again = encode(msg_type, want) if want else b""
+            except (CdrError, ValueError, struct.error) as e:
+                got, want, again = e, None, b""
+            if "fields" not in v:            # invalid.json: must be rejected
+                ok, what = isinstance(got, CdrError), "rejected (%s)" % got
+            else:
+                ok, what = got == want and again == payload, "decodes and re-encodes"
+            failures += not ok
+            print("%s %s: %s" % ("ok  " if ok else "FAIL", label, what if ok else
+                                 "decoded %r, re-encoded %s" % (got, again.hex())))
+    return checked, failures
+
+
+def selftest_commands(path):
+    """Replay every case of commands.json into a fresh BridgeCore and check each step's expect:
+    the counters it incremented, or the E-stop state after it. Returns (cases, steps, failures)."""
+    with open(path) as f:
+        cases = json.load(f)["cases"]
+    steps = failures = 0
+    for case in cases:
+        core = BridgeCore()
+        for i, step in enumerate(case["steps"]):
+            key_version, expect = parse_key_version(step["key"]), step["expect"]
+            got = core.handle(step["key"].split("/", 3)[3], key_version,
+                              bytes.fromhex(step["cdr_hex"]), now=0.001 * i)
+            if expect in ("estop", "reset"):
+                ok = core.estop == (core.state() == STATE_ESTOP) == (expect == "estop")
+                got = "estop" if core.estop else "reset"
+            else:                            # a clamped command is also an accepted one
+                ok = set(got) == {expect} | ({"commands_accepted"}
+                                             if expect == "clamped_to_limits" else set())
+            ok = ok and key_version == step["key_version"]
+            steps, failures = steps + 1, failures + (not ok)
+            print("%s commands.json %s, step %d: expected %s, got %s"
+                  % ("ok  " if ok else "FAIL", case["name"], i + 1, expect, got))
+    return len(cases), steps, failures
+
+
+def selftest(vectors_dir):
+    """Returns the number of failures (1 if nothing was checked)."""
+    checked, failures = selftest_codec(vectors_dir)
+    cases, steps, cfail = selftest_commands(os.path.join(vectors_dir, "commands.json"))
+    print("codec: %d vectors, %d failures; behaviour: %d cases, %d steps, %d failures"
+          % (checked, failures, cases, steps, cfail))
+    return failures + cfail if checked and steps else 1
+
+
+# ---------------------------------------------------------------------------------------------
+# ZenohBridge: the session, the streams and the loop around a BridgeCore.
+class ZenohBridge:
+    LOOP_HZ = 200.0           # position loop and JointState rate (protocol: >= 100 Hz)
+    HEARTBEAT_HZ = 50.0
+    STATUS_HZ = 10.0
 
     def __init__(self, robot, endpoint, zenoh_config=None):
-        import zenoh  # imported here so that --selftest runs without zenoh
+        import zenoh  # imported here so that --selftest and `import bridge` need no zenoh
         self.zenoh, self.robot = zenoh, robot
-        self.joints = ToyJoints()
+        self.core = BridgeCore()
         self.lock = threading.Lock()  # zenoh calls the handlers on its own threads
-        self.counters = dict.fromkeys(self.COUNTERS, 0)
-        self.faults = {}              # active faults: code -> (severity, message)
-        self.pending_faults = []      # Fault events for the loop thread to publish
         self.seq = {}                 # per-key sequence numbers of what we publish
-        self.estop = False
-        self.armed = False            # an accepted command is to be followed
-        self.target = list(self.joints.position)  # the last accepted command's (clamped) target
-        self.hold = list(self.joints.position)    # where we stand while not following
-        self.speed = list(ToyJoints.SPEED)
-        self.last_cmd = None          # (seq, stamp_ns) of the last accepted command
-        self.last_cmd_time = None     # monotonic time of it, for the watchdog
-        self.last_hb_time = None      # monotonic time of the last valid backend heartbeat
-        self.backend_tokens = 0       # live backend liveliness tokens
-        self.backend_alive = self.backend_seen = False
-        self.motion, self.state = MOTION_HOLDING, STATE_HOLDING
-        self.status_dirty = True
+        self.start_ns = time.monotonic_ns()
         self.loop_hz = 0.0
 
         if zenoh_config:  # e.g. configs/zenoh/bridge-client.json5, to go through a router
             conf = zenoh.Config.from_file(zenoh_config)
-        else:             # PROTOCOL.md section 1: peer, listening, no multicast scouting
+        else:             # PROTOCOL.md section 1: peer, listening, no multicast or gossip
             conf = zenoh.Config()
             conf.insert_json5("mode", '"peer"')
             conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-            conf.insert_json5("scouting/multicast/enabled", "false")
-            conf.insert_json5("scouting/gossip/enabled", "false")
+            conf.insert_json5("scouting", '{multicast: {enabled: false}, gossip: {enabled: false}}')
         self.session = zenoh.open(conf)
         P, CC = zenoh.Priority, zenoh.CongestionControl
-        # QoS of keys.json: sensors/state drop when congested (old data is worthless), faults block
-        qos = {"state/joints": (P.INTERACTIVE_HIGH, CC.DROP),
-               "heartbeat/bridge": (P.REAL_TIME, CC.DROP),
-               "status": (P.INTERACTIVE_HIGH, CC.DROP), "fault": (P.INTERACTIVE_HIGH, CC.BLOCK)}
+        # QoS of keys.json: (priority, congestion control, express)
+        qos = {"state/joints": (P.INTERACTIVE_HIGH, CC.DROP, False),
+               "heartbeat/bridge": (P.REAL_TIME, CC.DROP, True),
+               "status": (P.INTERACTIVE_HIGH, CC.DROP, False),
+               "fault": (P.INTERACTIVE_HIGH, CC.BLOCK, False)}
         self.pubs = {s: self.session.declare_publisher(
-            self.key(s), priority=p, congestion_control=c, reliability=zenoh.Reliability.RELIABLE)
-            for s, (p, c) in qos.items()}
-        # Subscribe across versions (`*`) so that a v2 key is seen, counted as rejected_version,
-        # and, for an E-stop, still stops the robot (section 5, EStop).
-        any_version = "octscan/*/%s/" % robot
-        self.subs = [self.session.declare_subscriber(any_version + "cmd/joints", self.on_command),
-                     self.session.declare_subscriber(any_version + "cmd/estop", self.on_estop),
-                     self.session.declare_subscriber(any_version + "heartbeat/backend",
-                                                     self.on_heartbeat),
-                     self.session.liveliness().declare_subscriber(
-                         self.key("alive/backend"), self.on_backend_token, history=True)]
+            self.key(s), priority=p, congestion_control=c, express=x,
+            reliability=zenoh.Reliability.RELIABLE) for s, (p, c, x) in qos.items()}
+        # Inputs on every version (`*`): another version's command or heartbeat is counted as
+        # rejected_version, and another version's E-stop still stops the robot (section 1).
+        self.subs = [self.session.declare_subscriber("octscan/*/%s/%s" % (robot, stream),
+                                                     self._on_input(stream))
+                     for stream in BridgeCore.INPUTS]
+        # with history: a backend whose token was declared before we started is seen
+        self.subs.append(self.session.liveliness().declare_subscriber(
+            self.key("alive/backend"), self._on_backend_token, history=True))
         self.token = self.session.liveliness().declare_token(self.key("alive/bridge"))
 
     def key(self, suffix):
         return "octscan/v%d/%s/%s" % (PROTOCOL_VERSION, self.robot, suffix)
 
-    # -- publishing (called from the loop thread only) ------------------------------------------
+    def _on_input(self, stream):
+        def handler(sample):
+            key_version, payload = parse_key_version(sample.key_expr), sample.payload.to_bytes()
+            with self.lock:
+                self.core.handle(stream, key_version, payload, time.monotonic())
+        return handler
+
+    def _on_backend_token(self, sample):
+        with self.lock:
+            self.core.on_backend_token(sample.kind == self.zenoh.SampleKind.PUT)
+
     def publish(self, suffix, msg_type, fields):
+        """Called from the loop thread only."""
         seq = self.seq.get(suffix, 0)  # per key, from 0
         self.seq[suffix] = seq + 1
         fields["header"] = {"protocol_version": PROTOCOL_VERSION, "protocol_minor": PROTOCOL_MINOR,
                             "seq": seq, "stamp_ns": time.time_ns()}
         self.pubs[suffix].put(encode(msg_type, fields))
 
-    def set_fault(self, code, active, severity=SEVERITY_WARNING, message=""):
-        """Raise or clear a fault: an event on `fault` and a status update, only on change."""
-        if active == (code in self.faults):
-            return
-        if active:
-            self.faults[code] = (severity, message)
-        else:
-            severity, _ = self.faults.pop(code)
-            message = "cleared"
-        self.pending_faults.append({"code": code, "severity": severity, "active": active,
-                                    "message": message})
-        self.status_dirty = True
-
-    def reject(self, counter, why, is_command=True):
-        """Count a rejected payload; never act on it."""
-        self.counters[counter] += 1
-        if is_command:
-            self.set_fault("command_rejected", True, SEVERITY_WARNING, why)
-
-    # -- inputs (zenoh threads) ------------------------------------------------------------------
-    def _version_ok(self, sample, is_command=True):
-        """Key of version v1 and header.protocol_version 1; otherwise count rejected_version."""
-        key_version = str(sample.key_expr).split("/")[1]
-        version = peek_version(sample.payload.to_bytes())
-        if key_version != "v%d" % PROTOCOL_VERSION or version not in (None, PROTOCOL_VERSION):
-            self.reject("rejected_version",
-                        "protocol version %s on %s" % (version, sample.key_expr), is_command)
-            return False
-        return True
-
-    def on_command(self, sample):
-        with self.lock:
-            try:
-                if not self._version_ok(sample):
-                    return
-                cmd = decode("JointCommand", sample.payload.to_bytes())
-                seq, stamp = cmd["header"]["seq"], cmd["header"]["stamp_ns"]
-                if self.estop:
-                    return self.reject("rejected_estop", "E-stop engaged: command %d refused" % seq)
-                if not all(map(math.isfinite, cmd["position"] + cmd["velocity_limit"])):
-                    return self.reject("rejected_nonfinite", "non-finite value in command %d" % seq)
-                if self.last_cmd and (seq <= self.last_cmd[0] or stamp < self.last_cmd[1]):
-                    return self.reject("rejected_stale", "stale command %d" % seq)
-                self.accept(cmd)
-            except CdrError as e:
-                self.reject("rejected_malformed", "malformed command: %s" % e)
-            except Exception as e:  # never crash on input (section 6.5)
-                self.reject("rejected_malformed", "command handler: %r" % e)
-
-    def accept(self, cmd):
-        lo, hi = ToyJoints.LOWER, ToyJoints.UPPER
-        target = [min(max(x, lo[i]), hi[i]) for i, x in enumerate(cmd["position"])]
-        if target != cmd["position"]:
-            self.counters["clamped_to_limits"] += 1  # one per command, not per joint
-        # velocity_limit 0 = our own limit; a command may slow a joint, never speed it up.
-        # abs(): a negative cap is not defined by the protocol; read it as a magnitude.
-        self.speed = [min(abs(v), s) if v else s
-                      for v, s in zip(cmd["velocity_limit"], ToyJoints.SPEED)]
-        self.target = target
-        self.last_cmd = (cmd["header"]["seq"], cmd["header"]["stamp_ns"])
-        self.last_cmd_time = time.monotonic()
-        self.armed = True
-        self.counters["commands_accepted"] += 1
-        self.set_fault("command_rejected", False)
-        self.set_fault("watchdog_hold", False)  # "resume on the next valid command"
-
-    def on_estop(self, sample):
-        with self.lock:
-            try:
-                if not self._version_ok(sample):
-                    return self.engage("E-stop on another protocol version: engaged anyway")
-                msg = decode("EStop", sample.payload.to_bytes())
-            except Exception as e:  # an E-stop we cannot read still stops the robot
-                self.reject("rejected_malformed", "malformed E-stop: %s" % e)
-                return self.engage("undecodable E-stop: engaged anyway")
-            if msg["engage"]:
-                self.engage(msg["reason"] or "E-stop")
-            elif self.estop:
-                self.estop = self.armed = False  # after a reset nothing moves until a new command
-                self.set_fault("estop", False)
-
-    def engage(self, reason):
-        """Stop at once (here, in the handler, not at the next loop tick) and latch."""
-        self.joints.stop()  # a real bridge calls its drives' quick stop here
-        self.estop, self.armed = True, False
-        self.hold = list(self.joints.position)
-        self.set_fault("estop", True, SEVERITY_ERROR, reason)
-
-    def on_heartbeat(self, sample):
-        with self.lock:
-            try:
-                if self._version_ok(sample, is_command=False):
-                    decode("Heartbeat", sample.payload.to_bytes())
-                    self.last_hb_time = time.monotonic()
-            except Exception:
-                self.reject("rejected_malformed", "", is_command=False)
-
-    def on_backend_token(self, sample):
-        with self.lock:
-            if sample.kind == self.zenoh.SampleKind.PUT:
-                self.backend_tokens += 1
-            else:
-                self.backend_tokens = max(0, self.backend_tokens - 1)
-            # A backend that comes (back) counts its seq from 0: forget the last one's seq.
-            self.last_cmd = None
-
-    # -- the loop (main thread) -----------------------------------------------------------------
-    def update_safety(self, now):
-        """Watchdog, backend presence and the resulting motion/state (section 6.2-6.4)."""
-        hb_fresh = self.last_hb_time is not None and now - self.last_hb_time <= self.TIMEOUT_S
-        alive = self.backend_tokens > 0 and hb_fresh
-        if alive != self.backend_alive:
-            self.backend_alive, self.status_dirty = alive, True
-            if alive:
-                self.backend_seen = True
-            # "lost" needs to have been there: a bridge waiting for its first backend just holds
-            self.set_fault("backend_lost", not alive and self.backend_seen, SEVERITY_WARNING,
-                           "backend liveliness token gone or no heartbeat for 100 ms: holding")
-        if self.armed and not self.estop and now - self.last_cmd_time > self.TIMEOUT_S:
-            self.armed = False
-            self.counters["watchdog_trips"] += 1
-            self.set_fault("watchdog_hold", True, SEVERITY_WARNING,
-                           "no valid command for 100 ms: holding position")
-        motion = (MOTION_STOPPED if self.estop else
-                  MOTION_FOLLOWING if self.armed and alive else MOTION_HOLDING)
-        if motion != MOTION_FOLLOWING and self.motion == MOTION_FOLLOWING:
-            self.hold = list(self.joints.position)  # hold where we are now, not at the target
-        state = {MOTION_STOPPED: STATE_ESTOP, MOTION_HOLDING: STATE_HOLDING}.get(motion, STATE_OK)
-        if (motion, state) != (self.motion, self.state):
-            self.motion, self.state, self.status_dirty = motion, state, True
-
     def status_fields(self):
-        return dict(self.counters, bridge_name=self.robot, time_mode="realtime", state=self.state,
-                    backend_alive=self.backend_alive, sim_time_ns=time.time_ns(),
+        c = self.core
+        return dict(c.counters, bridge_name=self.robot, time_mode="realtime", state=c.state(),
+                    backend_alive=c.backend_alive,
+                    sim_time_ns=time.monotonic_ns() - self.start_ns,  # our clock since start
                     joint_loop_hz=self.loop_hz, camera_hz=0.0, oct_hz=0.0,
-                    active_faults=sorted(self.faults))
+                    active_faults=sorted(c.faults))
 
     def run(self, duration=None):
         period = 1.0 / self.LOOP_HZ
         hb_every = round(self.LOOP_HZ / self.HEARTBEAT_HZ)
         status_every = round(self.LOOP_HZ / self.STATUS_HZ)
         start = last = next_tick = time.monotonic()
-        tick, window_start, window_ticks = 0, start, 0
+        tick, window_start, window_ticks, sent_key = 0, start, 0, None
         while duration is None or last - start < duration:
             now = time.monotonic()
             dt, last = min(now - last, 4 * period), now  # a late tick must not jump the joints
             with self.lock:
-                self.update_safety(now)
-                tracked = self.target if self.motion == MOTION_FOLLOWING else self.hold
-                self.joints.step(tracked, self.speed, dt)  # holding = tracking the hold position
-                state = {"position": list(self.joints.position),
-                         "velocity": list(self.joints.velocity), "target": list(tracked),
-                         "last_command_seq": self.last_cmd[0] if self.last_cmd else 0,
-                         "motion": self.motion}
-                faults, self.pending_faults = self.pending_faults, []
+                state = self.core.tick(now, dt)
+                faults, self.core.events = self.core.events, []
                 status = None
-                if self.status_dirty or tick % status_every == 0:
-                    status, self.status_dirty = self.status_fields(), False
-            # publish outside the lock: a blocking put must not stall the command handlers
+                key = self.core.status_key()  # at 10 Hz, and at once on a change
+                if key != sent_key or tick % status_every == 0:
+                    status, sent_key = self.status_fields(), key
+            # publish outside the lock: a blocking put must not stall the input handlers
             self.publish("state/joints", "JointState", state)
             for fault in faults:
                 self.publish("fault", "Fault", fault)
@@ -548,15 +629,16 @@ def main():
     ap.add_argument("--robot", default="myrobot", help="robot name in octscan/v1/<robot>/...")
     ap.add_argument("--zenoh-config", help="zenoh config file (replaces --endpoint)")
     ap.add_argument("--duration", type=float, help="exit after S seconds (default: run forever)")
-    ap.add_argument("--selftest", action="store_true", help="check the codec against the vectors")
+    ap.add_argument("--selftest", action="store_true",
+                    help="check the codec and the input handling against the vectors")
     ap.add_argument("--vectors", default=os.path.join(os.path.dirname(os.path.abspath(__file__)),
                                                       "..", "..", "shared", "vectors"))
     args = ap.parse_args()
     if args.selftest:
         sys.exit(1 if selftest(args.vectors) else 0)
-    if not re.fullmatch(r"[a-z0-9_]+", args.robot):
-        ap.error("--robot: lower-case letters, digits and _ only (PROTOCOL.md section 1)")
-    bridge = Bridge(args.robot, args.endpoint, args.zenoh_config)
+    if not re.fullmatch(r"[a-z][a-z0-9_]*", args.robot):
+        ap.error("--robot: lower-case letters, digits and _, starting with a letter (section 1)")
+    bridge = ZenohBridge(args.robot, args.endpoint, args.zenoh_config)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # SIGTERM too: close the session cleanly
     print("bridge %s listening on %s" % (bridge.key(""), args.endpoint), flush=True)
     try:

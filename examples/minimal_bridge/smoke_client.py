@@ -5,7 +5,8 @@
 
 By default it starts bridge.py itself as a subprocess; with --no-spawn it connects to a running
 bridge. It declares the backend liveliness token, sends heartbeats and JointCommands, and checks
-motion, watchdog, backend-lost, E-stop, rejection counters and rates. Exit code 0 = all passed.
+motion, watchdog, backend-lost, E-stop, rejection counters, fault events and rates.
+Exit code 0 = all passed.
 """
 import argparse
 import json
@@ -59,7 +60,7 @@ class Backend:
                                                      history=True)
         self.token = self.session.liveliness().declare_token(self.key("alive/backend"))
         self.seq = {}
-        self.heartbeats = True      # toggled to simulate a hung backend
+        self.heartbeats = True      # False: a hung backend; "bad": heartbeats of version 2
         self.streaming = None       # (position, velocity_limit) streamed at 50 Hz, or None
         self.running = True
         threading.Thread(target=self._loop, daemon=True).start()
@@ -97,18 +98,28 @@ class Backend:
     def command(self, position, velocity_limit=(0.0,) * 5, header=None, version=1):
         fields = {"header": header or self.header("cmd/joints"), "position": list(position),
                   "velocity_limit": list(velocity_limit)}
-        self.session.put(self.key("cmd/joints", version), B.encode("JointCommand", fields))
+        self.put(self.key("cmd/joints", version), B.encode("JointCommand", fields))
 
-    def estop(self, engage, version=1):
-        fields = {"header": self.header("cmd/estop"), "engage": engage, "reason": "smoke test"}
-        self.session.put(self.key("cmd/estop", version), B.encode("EStop", fields))
+    def estop(self, engage, version=1, header=None):
+        fields = {"header": header or self.header("cmd/estop"), "engage": engage,
+                  "reason": "smoke test"}
+        self.put(self.key("cmd/estop", version), B.encode("EStop", fields))
+
+    def put(self, key, payload, block=True):
+        """QoS of keys.json: commands and E-stops real-time, express, never dropped."""
+        self.session.put(key, payload, priority=zenoh.Priority.REAL_TIME, express=True,
+                         congestion_control=zenoh.CongestionControl.BLOCK if block
+                         else zenoh.CongestionControl.DROP)
 
     def _loop(self):
         while self.running:
             if self.heartbeats:
-                self.session.put(self.key("heartbeat/backend"), B.encode(
-                    "Heartbeat", {"header": self.header("heartbeat/backend"), "sender": "backend",
-                                  "period_s": 0.02}))
+                header = self.header("heartbeat/backend")
+                if self.heartbeats == "bad":   # fails check 3: must not count as a heartbeat
+                    header["protocol_version"] = 2
+                self.put(self.key("heartbeat/backend"), B.encode(
+                    "Heartbeat", {"header": header, "sender": "backend", "period_s": 0.02}),
+                    block=False)
             if self.streaming:
                 self.command(*self.streaming)
             time.sleep(0.02)
@@ -143,6 +154,8 @@ def main():
     check("backend seen alive", wait_for(lambda: be.st()["backend_alive"], 1))
     check("holding before any command", be.st()["state"] == B.STATE_HOLDING
           and be.state["motion"] == B.MOTION_HOLDING)
+    check("last_command_seq -1 before the first", be.state["last_command_seq"] == -1,
+          be.state["last_command_seq"])
 
     # --- rates over one second
     with be.lock:
@@ -184,26 +197,42 @@ def main():
     check("position frozen on hold", near(p1, be.pos()) and be.pos()[2] - p_stop[2] < 2.0,
           (p_stop[2], p1[2]))
     check("watchdog_trips + 1", be.st()["watchdog_trips"] == trips + 1)
-    check("watchdog_hold fault raised", any(f["code"] == "watchdog_hold" and f["active"]
-                                            for f in be.faults[nf:]))
+    check("watchdog_hold fault raised (warning)", any(
+        f["code"] == "watchdog_hold" and f["active"] and f["severity"] == B.SEVERITY_WARNING
+        for f in be.faults[nf:]))
     check("watchdog_hold in active_faults", "watchdog_hold" in be.st()["active_faults"])
     be.streaming = ([0.5, 1.0, 10.0, 1.0, -1.0], (0.0,) * 5)
     check("resumes on the next command", wait_for(lambda: be.state["motion"] == 0, 0.3))
     check("watchdog_hold cleared",
           wait_for(lambda: "watchdog_hold" not in be.st()["active_faults"], 0.3))
+    check("its clear is an info event", any(
+        f["code"] == "watchdog_hold" and not f["active"] and f["severity"] == B.SEVERITY_INFO
+        for f in be.faults[nf:]))
 
     # --- E-stop
     be.streaming = ([0.5, 1.0, 60.0, 1.0, -1.0], (0.0,) * 5)
     time.sleep(0.3)
-    rej = be.st()["rejected_estop"]
+    rej, nf = be.st()["rejected_estop"], len(be.faults)
     be.estop(True)
     check("E-stop stops", wait_for(lambda: be.state["motion"] == B.MOTION_STOPPED, 0.1))
     check("state ESTOP", wait_for(lambda: be.st()["state"] == B.STATE_ESTOP, 0.1))
+    check("estop fault (error)", any(f["code"] == "estop" and f["active"]
+                                     and f["severity"] == B.SEVERITY_ERROR for f in be.faults[nf:]))
     p1 = be.pos()
+    with be.lock:
+        n_status = be.counts["status"]
     time.sleep(0.5)
+    with be.lock:
+        n_status = be.counts["status"] - n_status
     check("E-stop refuses motion", near(p1, be.pos()), (p1[2], be.pos()[2]))
     check("commands counted as rejected_estop", be.st()["rejected_estop"] - rej >= 20,
           be.st()["rejected_estop"] - rej)
+    check("status not sent per counter change (~10 Hz)", n_status <= 7, n_status)
+    rejected = [f for f in be.faults[nf:] if f["code"] == "command_rejected"]
+    check("command_rejected: events, at most 1/s", 1 <= len(rejected) <= 2
+          and not any(f["active"] for f in rejected), len(rejected))
+    check("command_rejected never in active_faults",
+          "command_rejected" not in be.st()["active_faults"])
     be.streaming = None
     time.sleep(0.2)
     be.estop(False)
@@ -220,8 +249,8 @@ def main():
     with open(os.path.join(HERE, "..", "..", "shared", "vectors", "invalid.json")) as f:
         invalid = [bytes.fromhex(v["cdr_hex"]) for v in json.load(f)["vectors"]]
     for raw in invalid + [b"garbage", b"\x00\x01\x00\x00" + b"\xff" * 200]:
-        be.session.put(be.key("cmd/joints"), raw)
-    be.session.put(be.key("heartbeat/backend"), b"not a heartbeat")
+        be.put(be.key("cmd/joints"), raw)
+    be.put(be.key("heartbeat/backend"), b"not a heartbeat")
     be.command([math.nan, 0, 10, 0, 0])
     be.command([0, 0, 10, 0, math.inf])
     last = be.header("cmd/joints")
@@ -235,9 +264,9 @@ def main():
           and be.state["last_command_seq"] == last["seq"], be.state["target"])
     time.sleep(0.25)
     s1 = be.st()
-    d = {k: s1[k] - s0[k] for k in B.Bridge.COUNTERS}
-    # the 0xff-filled payload has protocol_version 0xffff: the bridge counts it as a version
-    # rejection (it checks the version before decoding the rest)
+    d = {k: s1[k] - s0[k] for k in B.BridgeCore.COUNTERS}
+    # the 0xff-filled payload decodes (its protocol_minor 0xffff is newer than ours, so the
+    # trailing bytes are ignored), then fails check 3: protocol_version 0xffff
     check("malformed counted", d["rejected_malformed"] == len(invalid) + 2, d)
     check("non-finite counted", d["rejected_nonfinite"] == 2)
     check("stale counted", d["rejected_stale"] == 2)
@@ -252,13 +281,20 @@ def main():
     check("clamped_to_limits + 1", be.st()["clamped_to_limits"] == s1["clamped_to_limits"] + 1)
     time.sleep(0.2)
 
-    # --- undecodable / other-version E-stops still stop
-    for raw_put in [lambda: be.session.put(be.key("cmd/estop"), b"\x00\x01\x00\x00junk"),
-                    lambda: be.estop(False, version=2)]:
+    # --- only a readable v1 E-stop resets: undecodable / other-version ones engage
+    for name, counter, raw_put in [
+            ("undecodable", "rejected_malformed",
+             lambda: be.put(be.key("cmd/estop"), b"\x00\x01\x00\x00junk")),
+            ("v2 key, engage false", "rejected_version", lambda: be.estop(False, version=2)),
+            ("protocol_version 2, engage false", "rejected_version",
+             lambda: be.estop(False, header=dict(be.header("cmd/estop"), protocol_version=2)))]:
+        n = be.st()[counter]
         raw_put()
-        check("bad E-stop still engages", wait_for(lambda: be.st()["state"] == B.STATE_ESTOP, 0.2))
+        check("%s E-stop engages" % name,
+              wait_for(lambda: be.st()["state"] == B.STATE_ESTOP, 0.2))
+        check("  and is counted as %s" % counter, be.st()[counter] == n + 1)
         be.estop(False)
-        check("E-stop reset", wait_for(lambda: be.st()["state"] == B.STATE_HOLDING, 0.2))
+        check("  v1 reset", wait_for(lambda: be.st()["state"] == B.STATE_HOLDING, 0.2))
 
     # --- backend lost: heartbeats stop while commands keep coming (a hung control loop)
     be.streaming = ([0.0, 0.0, 20.0, 0.0, 0.0], (0.0,) * 5)
@@ -267,8 +303,9 @@ def main():
     be.heartbeats = False
     check("no heartbeat -> hold", wait_for(lambda: be.state["motion"] == B.MOTION_HOLDING, 0.3))
     check("backend_alive false", wait_for(lambda: not be.st()["backend_alive"], 0.2))
-    check("backend_lost fault", any(f["code"] == "backend_lost" and f["active"]
-                                    for f in be.faults[nf:]))
+    check("backend_lost fault (warning)", any(
+        f["code"] == "backend_lost" and f["active"] and f["severity"] == B.SEVERITY_WARNING
+        for f in be.faults[nf:]))
     p1 = be.pos()
     time.sleep(0.3)
     check("holds while lost", near(p1, be.pos()))
@@ -276,14 +313,23 @@ def main():
     check("heartbeat back -> follows", wait_for(lambda: be.state["motion"] == 0, 0.3))
     check("backend_lost cleared",
           wait_for(lambda: "backend_lost" not in be.st()["active_faults"], 0.3))
+    # heartbeats that fail the checks (protocol_version 2) do not count
+    ver = be.st()["rejected_version"]
+    be.heartbeats = "bad"
+    check("invalid heartbeats -> hold", wait_for(lambda: be.state["motion"] == 1, 0.3))
+    check("  and are counted", wait_for(lambda: be.st()["rejected_version"] >= ver + 5, 0.3))
+    be.heartbeats = True
+    check("valid heartbeats -> follows", wait_for(lambda: be.state["motion"] == 0, 0.3))
 
     # --- backend lost: liveliness token gone
+    trips = be.st()["watchdog_trips"]
     be.token.undeclare()
     check("token gone -> hold", wait_for(lambda: be.state["motion"] == B.MOTION_HOLDING, 0.5))
     check("token gone -> backend_alive false", wait_for(lambda: not be.st()["backend_alive"], 0.3))
     # a restarted backend: new token, seq from 0 again
     be.streaming = None
     time.sleep(0.3)
+    check("no watchdog trip while holding already", be.st()["watchdog_trips"] == trips)
     acc = be.st()["commands_accepted"]
     be.token = be.session.liveliness().declare_token(be.key("alive/backend"))
     time.sleep(0.1)

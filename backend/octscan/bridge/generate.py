@@ -177,6 +177,21 @@ def _invalid_vectors() -> str:
     return json.dumps(doc, indent=2) + "\n"
 
 
+def _command_step(
+    kind: str, version: int, payload: bytes, expect: str, counter: str | None = None
+) -> dict[str, Any]:
+    stream = "joints" if kind == "cmd" else "estop"
+    step: dict[str, Any] = {
+        "key": f"octscan/v{version}/<robot>/cmd/{stream}",
+        "key_version": version,
+        "cdr_hex": payload.hex(),
+        "expect": expect,
+    }
+    if counter is not None:
+        step["counter"] = counter
+    return step
+
+
 def _command_vectors() -> str:
     """What a bridge must do with a sequence of commands and E-stops (shared/PROTOCOL.md §4)."""
     from octscan.bridge import cdr
@@ -199,13 +214,20 @@ def _command_vectors() -> str:
 
     nan, inf = float("nan"), float("inf")
     ok = cmd(1, 1000)
-    cases = {
+    cases: dict[str, list[tuple[Any, ...]]] = {
         "accepted then stale": [
-            ("cmd", 1, ok, "commands_accepted"),
-            ("cmd", 1, ok, "rejected_stale"),  # same seq
-            ("cmd", 1, cmd(0, 2000), "rejected_stale"),  # older seq
-            ("cmd", 1, cmd(2, 500), "rejected_stale"),  # newer seq, older stamp
-            ("cmd", 1, cmd(2, 2000), "commands_accepted"),
+            ("cmd", 1, cmd(5, 1000), "commands_accepted"),
+            ("cmd", 1, cmd(5, 1000), "rejected_stale"),  # same seq
+            ("cmd", 1, cmd(4, 2000), "rejected_stale"),  # older seq
+            ("cmd", 1, cmd(6, 500), "rejected_stale"),  # newer seq, older stamp
+            ("cmd", 1, cmd(6, 2000), "commands_accepted"),
+            ("cmd", 1, cmd(7, 2000), "commands_accepted"),  # the same stamp is not older
+        ],
+        "seq 0 with a newer stamp restarts (a restarted backend)": [
+            ("cmd", 1, cmd(5, 1000), "commands_accepted"),
+            ("cmd", 1, cmd(0, 2000), "commands_accepted"),
+            ("cmd", 1, cmd(1, 2100), "commands_accepted"),
+            ("cmd", 1, cmd(0, 1500), "rejected_stale"),  # an old seq 0 replayed
         ],
         "non-finite values": [
             ("cmd", 1, cmd(1, 1000, [x[0], nan, *x[2:]]), "rejected_nonfinite"),
@@ -234,28 +256,23 @@ def _command_vectors() -> str:
         ],
         "only a readable v1 E-stop resets": [
             ("estop", 1, estop(True), "estop"),
-            ("estop", 2, estop(False), "estop"),  # a reset on a v2 key engages
-            ("estop", 1, estop(False, version=2), "estop"),  # so does one of header version 2
-            ("estop", 1, estop(False)[:-3], "estop"),  # and an unreadable one
+            ("estop", 2, estop(False), "estop", "rejected_version"),  # a v2 key's reset engages
+            ("estop", 1, estop(False, version=2), "estop", "rejected_version"),  # header v2 too
+            ("estop", 1, estop(False)[:-3], "estop", "rejected_malformed"),  # an unreadable one too
             ("estop", 1, estop(False), "reset"),
         ],
     }
     doc = {
-        "doc": "Sequences a bridge receives from one backend, each from a fresh start, and what it "
-        "must do with each message: the BridgeStatus counter it increments (a clamped command is "
-        "also accepted), or for E-stops the state after it (estop: STATE_ESTOP; reset: not).",
+        "doc": "Sequences a bridge receives, each from a fresh start, and what it must do "
+        "with each message: the BridgeStatus counter it increments (a clamped command is "
+        "also accepted), or for E-stops the state after it (estop: engaged; reset: not) "
+        "and the counter, if any. "
+        "They assume joint limits that contain the position x used here and exclude an "
+        "insertion of 1e6 mm.",
         "cases": [
             {
                 "name": name,
-                "steps": [
-                    {
-                        "key": f"octscan/v{v}/<robot>/cmd/{'joints' if kind == 'cmd' else 'estop'}",
-                        "key_version": v,
-                        "cdr_hex": payload.hex(),
-                        "expect": expect,
-                    }
-                    for kind, v, payload, expect in steps
-                ],  # fmt: skip
+                "steps": [_command_step(*step) for step in steps],
             }
             for name, steps in cases.items()
         ],

@@ -96,7 +96,9 @@ class BridgeSim:
         self._subs = [
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_ESTOP), self._on_estop),
-            s.declare_subscriber(keys.key(r, keys.HEARTBEAT_BACKEND), self._on_backend_heartbeat),
+            s.declare_subscriber(
+                keys.any_version_key(r, keys.HEARTBEAT_BACKEND), self._on_backend_heartbeat
+            ),
             s.liveliness().declare_subscriber(
                 keys.key(r, keys.LIVELINESS_BACKEND), self._on_backend_liveliness, history=True
             ),
@@ -126,6 +128,10 @@ class BridgeSim:
         self._publish_status()
 
     def _on_backend_heartbeat(self, sample: zenoh.Sample) -> None:
+        if keys.version_of_key(str(sample.key_expr)) != msg.PROTOCOL_VERSION:
+            with self.lock:
+                self.sim.reject_version(f"heartbeat on {sample.key_expr}")
+            return
         try:
             beat = cdr.decode(msg.Heartbeat, sample.payload.to_bytes())
         except cdr.ProtocolError as exc:

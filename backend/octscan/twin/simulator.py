@@ -224,10 +224,10 @@ class TwinSimulator:
         """An EStop payload: only a readable v1 message may reset; anything else engages.
 
         Stopping is always safe, so an E-stop on another version's key, one that cannot be
-        decoded, or one of another header version engages the stop (and the latter two are
-        counted as rejected).
+        decoded, or one of another header version engages the stop, and is counted as rejected.
         """
         if key_version != msg.PROTOCOL_VERSION:
+            self.reject_version(f"E-stop on a v{key_version} key")
             self.estop(True, f"E-stop on a v{key_version} key")
             return
         try:
@@ -262,7 +262,10 @@ class TwinSimulator:
         if self.estop_engaged:
             c.rejected_estop += 1
             return False
-        if (
+        # seq 0 with a newer stamp starts a new sequence: a restarted backend whose first
+        # commands arrive before its liveliness token does (shared/PROTOCOL.md section 4).
+        restart = cmd.header.seq == 0 and cmd.header.stamp_ns > self.last_command_stamp_ns
+        if not restart and (
             cmd.header.seq <= self.last_command_seq
             or cmd.header.stamp_ns < self.last_command_stamp_ns
         ):
@@ -295,7 +298,10 @@ class TwinSimulator:
 
     def set_backend_alive(self, alive: bool) -> None:
         if self.backend_alive and not alive:
-            self._hold("backend_lost", "the backend is gone: holding position")
+            if self.holding:  # already still: only say so
+                self._raise("backend_lost", msg.Fault.SEVERITY_WARNING, True, "the backend is gone")
+            else:
+                self._hold("backend_lost", "the backend is gone: holding position")
         if alive and not self.backend_alive:
             # A (re)started backend numbers its commands from 0 again.
             self.last_command_seq = -1

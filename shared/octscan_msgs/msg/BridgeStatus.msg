@@ -1,16 +1,16 @@
-# Bridge -> backend, at 10 Hz and on every change: state, health and counters.
+# Bridge -> backend, at 10 Hz and at once when state, backend_alive or active_faults change.
 
 uint8 STATE_OK=0          # following commands
-uint8 STATE_HOLDING=1     # holding position (no valid command within the watchdog timeout)
+uint8 STATE_HOLDING=1     # holding position: no command yet, watchdog, or backend lost
 uint8 STATE_ESTOP=2       # E-stop engaged
-uint8 STATE_FAULT=3       # a latched fault (see active_faults)
+uint8 STATE_FAULT=3       # a bridge's own latched fault, e.g. a drive error (the twin has none)
 
 Envelope header
 string bridge_name
 string time_mode          # "realtime" or "lockstep"
 uint8 state               # one of STATE_*
 bool backend_alive        # the bridge sees the backend's liveliness and heartbeat
-int64 sim_time_ns         # the bridge's clock (simulated time in lock-step mode)
+int64 sim_time_ns         # elapsed on the bridge's monotonic clock since it started (simulated in lock-step)
 uint64 commands_accepted
 uint64 rejected_malformed # undecodable payload, wrong length, wrong message type
 uint64 rejected_version   # protocol_version (or key version) not this bridge's

@@ -7,5 +7,5 @@ uint8 SEVERITY_ERROR=2
 Envelope header
 string code               # stable identifier, e.g. "watchdog_hold", "estop", "command_rejected"
 uint8 severity            # one of SEVERITY_*
-bool active               # true when raised, false when cleared
+bool active               # true when raised; false when cleared, or for an event (command_rejected)
 string message            # one line for a person
