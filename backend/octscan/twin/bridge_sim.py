@@ -64,12 +64,11 @@ class BridgeSim:
     def __init__(
         self,
         config: Config,
-        time_mode: str | None = None,
         session: zenoh.Session | None = None,
         log: Callable[[str], None] | None = None,
     ) -> None:
         self.config = config
-        self.time_mode = time_mode or config.twin.time_mode
+        self.time_mode = config.twin.time_mode
         self.robot = config.bridge.robot_id
         self.sim = TwinSimulator(config, name=f"octscan twin ({self.robot})")
         self.lock = threading.RLock()

@@ -337,20 +337,18 @@ class TwinSimulator:
     # -- ground truth -------------------------------------------------------------------------
     def truth(self) -> TruthSnapshot:
         sc = self.scenario
-        probe = self.robot.probe()
+        raw = self.robot.probe()
         sheath = self.config.robot.sheath_radius_mm
-        penetration = 0.0
-        if self.config.sim.tissue == "rigid":
-            probe, _ = rest_on_surface(probe, sc.plane, sheath, self.true_camera)
+        rigid = self.config.sim.tissue == "rigid"
+        probe = rest_on_surface(raw, sc.plane, sheath, self.true_camera)[0] if rigid else raw
         gap = oct_gap_mm(probe.t_c0_oct, probe.n, sc.plane, sheath)
-        if self.config.sim.tissue != "rigid" and gap < 0:
-            penetration = -gap
+        penetration = 0.0 if rigid else max(0.0, -gap)
         q = self.robot.q
         camera = np.array([q[3], q[4], 0.0])
         lens_sigma = self.true_model.instrument.lens_sigma_mm
         R = self.true_model.frame_ck(q[:3], lens_sigma)
         uv = np.zeros(4)
-        lift = probe.t_c0_oct - (self.robot.probe().t_c0_oct)
+        lift = probe.t_c0_oct - raw.t_c0_oct  # the rigid tissue's deflection, else 0
         for i, offset in enumerate(MARKER_OFFSETS_FROM_LENS_MM):
             point, _ = self.true_model.point_ck(q[:3], lens_sigma - offset)
             uv[2 * i : 2 * i + 2] = self.true_camera.project(point + lift)
