@@ -24,7 +24,7 @@ robot:
   q_initial: [-3.14159, 0.9, 55.0, 0.0, 0.0]
 control:
   weights: {orientation: 1.0, image: 1.0, depth: 1.0, camera: 1.0e-5, regularization: 1.0e-6}
-  eta: {no_object_mm: 2.0, near_mm: 0.2, contact_mm: -0.1}
+  eta: {no_object_mm: 2.0, near_mm: 0.2, contact_mm: null}   # null: -0.1 (model), -0.01 (images)
   horizon_steps: 5.0               # N of eq. (20)
   visibility_rect_px: [40.0, 40.0, 600.0, 440.0]
   use_thresholds: true             # Algorithm 1; false = Fig. 6 (b)
@@ -55,17 +55,19 @@ sim:
   seed: 0
   normal_noise_cone_deg: 0.0
   image_noise_px: 0.0
-  backlash_bending_tendon_mm: 0.0
-  backlash_endoscope_tendon_mm: 0.0
-  jc_scale_error: 1.0
-  jc_rotation_error_deg: 0.0
+  # Model errors of the true robot (true - model); null = the mode's default: none with
+  # perception.mode model, the twin's (docs/perception.md) with perception.mode images.
+  backlash_bending_tendon_mm: null
+  backlash_endoscope_tendon_mm: null
+  jc_scale_error: null
+  jc_rotation_error_deg: null
   tissue: rigid                    # rigid | penetrable | compliant
   transport: inprocess             # inprocess | bridge (drive a bridge-sim process over zenoh)
   bridge_process: spawn            # spawn a bridge-sim on a free port | connect to bridge.endpoint
-  bending_length_error_mm: 0.0     # model errors of the twin: true - model
-  probe_length_error_mm: 0.0
-  focal_error_ratio: 1.0
-  principal_point_error_px: [0.0, 0.0]
+  bending_length_error_mm: null
+  probe_length_error_mm: null
+  focal_error_ratio: null
+  principal_point_error_px: null
 twin:                              # octscan bridge-sim
   time_mode: realtime              # realtime | lockstep
   camera_rate_hz: 30.0
@@ -83,6 +85,9 @@ twin:                              # octscan bridge-sim
     noise_sigma_dn: 0.0
     occluded_marker: -1
     occluded_fraction: 0.0
+    hide_marker: -1                # marker covered in frames hide_from_frame .. + hide_frames - 1
+    hide_from_frame: 0
+    hide_frames: 0
 bridge:
   robot_id: twin
   endpoint: tcp/127.0.0.1:7447     # the bridge listens, the backend connects
@@ -90,3 +95,26 @@ bridge:
   heartbeat_period_s: 0.02
   heartbeat_timeout_s: 0.1
   connect_timeout_s: 10.0
+perception:
+  mode: model                      # model (ground truth, Section V) | images (Section VI)
+  markers:
+    hsv_ranges: [[[40, 110, 40], [85, 255, 255]], [[90, 110, 40], [130, 255, 255]]]
+    offsets_from_lens_mm: [0.0, 25.0]
+    min_pixels: 6
+    search_radius_px: 40.0
+    detection_sigma_px: 1.0
+    process_sigma_px: 2.0
+    gate_sigmas: 6.0
+  registration:
+    iterations: 3
+    damping_px2: 1.0e-2
+    prior_sigma: [0.05, 0.05, 1.0]   # encoders' prior [rad, rad, mm]; null: images alone
+    lost_prior_scale: 0.2          # the prior's sigmas times this while a marker is lost
+  board:                           # the ChArUco board on the tissue
+    squares_x: 9
+    squares_y: 7
+    square_mm: 10.0
+    marker_mm: 7.5
+    dictionary: DICT_4X4_50
+  oct:
+    marker_thickness_mm: 0.08      # h_m; h_s comes from the B-scan layout

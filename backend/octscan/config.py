@@ -107,7 +107,10 @@ class EtaConfig(_Model):
 
     no_object_mm: float = 2.0
     near_mm: float = 0.2
-    contact_mm: float = -0.1
+    contact_mm: float | None = None
+    """eta_3, the retraction of a contact step. null: the mode's default, Section V's -0.1 with
+    perception.mode model, -0.01 with images (docs/interpretations.md: the chattering trade-off
+    of Section V, Fig. 4 (d))."""
 
 
 class SolverConfig(_Model):
@@ -208,11 +211,13 @@ class SimConfig(_Model):
     """How the disturbed m is drawn inside the cone (docs/interpretations.md)."""
     image_noise_px: float = Field(0.0, ge=0)
     """Standard deviation of the noise on the measured image positions."""
-    backlash_bending_tendon_mm: float = Field(0.0, ge=0)
-    backlash_endoscope_tendon_mm: float = Field(0.0, ge=0)
-    jc_scale_error: float = Field(1.0, gt=0)
+    # The model errors of the true robot. null: the mode's default, none in perception.mode
+    # model, the twin's (octscan.sim.model_errors.TWIN_MODEL_ERRORS) in perception.mode images.
+    backlash_bending_tendon_mm: float | None = Field(None, ge=0)
+    backlash_endoscope_tendon_mm: float | None = Field(None, ge=0)
+    jc_scale_error: float | None = Field(None, gt=0)
     """The true J_c is the controller's scaled by this..."""
-    jc_rotation_error_deg: float = 0.0
+    jc_rotation_error_deg: float | None = None
     """...and rotated by this about the optical axis."""
     tissue: Literal["rigid", "penetrable", "compliant"] = "rigid"
     """rigid: the instrument deflects and the sheath rests on the surface when the model would
@@ -225,19 +230,19 @@ class SimConfig(_Model):
     bridge_process: Literal["spawn", "connect"] = "spawn"
     """With transport bridge: start a bridge-sim process (on a free loopback port) or connect to
     the one at bridge.endpoint (or bridge.zenoh_config)."""
-    bending_length_error_mm: float = 0.0
+    bending_length_error_mm: float | None = None
     """The true bending section is this much longer than the model's (model error of the twin)."""
-    probe_length_error_mm: float = 0.0
+    probe_length_error_mm: float | None = None
     """The true probe (bending tip to lens) is this much longer than the model's."""
-    focal_error_ratio: float = Field(1.0, gt=0)
+    focal_error_ratio: float | None = Field(None, gt=0)
     """The true camera's focal lengths are the calibrated ones times this."""
-    principal_point_error_px: list[float] = [0.0, 0.0]
+    principal_point_error_px: list[float] | None = None
     """The true principal point is the calibrated one plus this."""
 
     @field_validator("principal_point_error_px", mode="after")
     @classmethod
-    def _pp(cls, v: list[float]) -> list[float]:
-        return _finite_vector(v, 2)
+    def _pp(cls, v: list[float] | None) -> list[float] | None:
+        return None if v is None else _finite_vector(v, 2)
 
 
 class TwinRenderConfig(_Model):
@@ -250,6 +255,12 @@ class TwinRenderConfig(_Model):
     occluded_marker: int = Field(-1, ge=-1, le=1)
     """Marker (0 at the lens, 1 25 mm behind) partly covered by an occluder; -1 for none."""
     occluded_fraction: float = Field(0.0, ge=0, le=1)
+    hide_marker: int = Field(-1, ge=-1, le=1)
+    """Marker covered entirely (a mucus blob) in frames hide_from_frame .. + hide_frames - 1;
+    -1 for none: a marker lost for a while mid-scan."""
+    hide_from_frame: int = Field(0, ge=0)
+    """header.seq of the first frame in which ``hide_marker`` is covered."""
+    hide_frames: int = Field(0, ge=0)
 
 
 class TwinConfig(_Model):
@@ -299,6 +310,113 @@ class BridgeConfig(_Model):
     """How long ``sim run`` waits for its bridge to come up."""
 
 
+class MarkerConfig(_Model):
+    """The probe's two coloured markers and their Kalman filter (Section VI-A)."""
+
+    hsv_ranges: list[list[list[int]]] = [
+        [[40, 110, 40], [85, 255, 255]],
+        [[90, 110, 40], [130, 255, 255]],
+    ]
+    """Per marker (0 at the lens, 1 25 mm behind), the OpenCV HSV [low, high] it is segmented by
+    (H in 0..180)."""
+    offsets_from_lens_mm: list[float] = [0.0, 25.0]
+    """Where each marker's centre sits on the instrument, measured back from the lens along it."""
+    min_pixels: int = Field(6, ge=1)
+    """Fewer segmented pixels than this: the marker is lost in that frame."""
+    search_radius_px: float = Field(40.0, gt=0)
+    """Half-size of the window searched around the filter's prediction (whole frame: lost)."""
+    detection_sigma_px: float = Field(1.0, gt=0)
+    """Standard deviation of a detected centre (R of the Kalman filter)."""
+    process_sigma_px: float = Field(2.0, gt=0)
+    """Standard deviation of the model's prediction per control step (Q): backlash, lengths."""
+    gate_sigmas: float = Field(6.0, gt=0)
+    """A detection farther than this many standard deviations from the prediction is refused."""
+
+    @field_validator("hsv_ranges", mode="after")
+    @classmethod
+    def _ranges(cls, v: list[list[list[int]]]) -> list[list[list[int]]]:
+        if len(v) != 2:
+            raise ValueError(f"needs one [low, high] range per marker (2), got {len(v)}")
+        for i, pair in enumerate(v):
+            if len(pair) != 2 or any(len(x) != 3 for x in pair):
+                raise ValueError(f"marker {i}: needs [[h, s, v], [h, s, v]]")
+            if any(not 0 <= c <= 255 for x in pair for c in x) or any(
+                lo > hi for lo, hi in zip(pair[0], pair[1], strict=True)
+            ):
+                raise ValueError(f"marker {i}: every bound in 0..255 and low <= high")
+        return v
+
+    @field_validator("offsets_from_lens_mm", mode="after")
+    @classmethod
+    def _offsets(cls, v: list[float]) -> list[float]:
+        _finite_vector(v, 2)
+        if abs(v[1] - v[0]) < 1.0:
+            raise ValueError("the two markers must be >= 1 mm apart to fix the probe's direction")
+        return v
+
+
+class RegistrationConfig(_Model):
+    """The registration QP of eqs. (21)-(22): q_ins = [alpha, beta, d] from the markers."""
+
+    iterations: int = Field(3, ge=1, le=50)
+    """Gauss-Newton passes per step, each one QP (22) linearized at the latest estimate."""
+    damping_px2: float = Field(1.0e-2, ge=0)
+    """Weight of ||Delta q_ins||^2 added to M_reg: keeps the QP positive definite where a
+    marker's motion does not see a joint (alpha with beta near 0)."""
+    prior_sigma: list[float] | None = [0.05, 0.05, 1.0]
+    """[alpha_rad, beta_rad, d_mm]: standard deviation of the joint encoders' configuration as a
+    prior of the registration (null: the images alone, eq. 22 as printed)."""
+
+    lost_prior_scale: float = Field(0.2, gt=0, le=1)
+    """While a marker is lost, the prior's standard deviations times this: with one marker or
+    none the images no longer fix q_ins, and the encoders, corrected by the offset the markers
+    showed when last seen, are trusted more (the model-only update of Section VI-A)."""
+
+    @field_validator("prior_sigma", mode="after")
+    @classmethod
+    def _sigma(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and (len(v) != 3 or not all(math.isfinite(x) and x > 0 for x in v)):
+            raise ValueError("needs 3 positive numbers [alpha_rad, beta_rad, d_mm], or null")
+        return v
+
+
+class BoardConfig(_Model):
+    """The ChArUco board on the tissue (Section VI: the QR board), as OpenCV describes it."""
+
+    squares_x: int = Field(9, ge=3)
+    squares_y: int = Field(7, ge=3)
+    square_mm: float = Field(10.0, gt=0)
+    marker_mm: float = Field(7.5, gt=0)
+    dictionary: str = Field("DICT_4X4_50", pattern=r"^DICT_(4X4|5X5|6X6|7X7)_(50|100|250|1000)$")
+    """An OpenCV predefined ArUco dictionary."""
+
+    @model_validator(mode="after")
+    def _check_marker(self) -> BoardConfig:
+        if self.marker_mm >= self.square_mm:
+            raise ValueError("marker_mm: must be smaller than square_mm")
+        return self
+
+
+class OctContactConfig(_Model):
+    """Calibration of the B-scan contact detection (Section VI-B)."""
+
+    marker_thickness_mm: float = Field(0.08, ge=0)
+    """h_m: thickness of the marker sleeve crossed by the beam (the sheath's h_s comes from the
+    B-scan's layout and ``robot.sheath_radius_mm``)."""
+
+
+class PerceptionConfig(_Model):
+    """Where the controller's observations come from (Section VI)."""
+
+    mode: Literal["model", "images"] = "model"
+    """model: the core's loop on ground truth (Section V); images: the twin's endoscope frames and
+    B-scans through markers, registration, OCT contact detection and the board (Section VI)."""
+    markers: MarkerConfig = MarkerConfig()
+    registration: RegistrationConfig = RegistrationConfig()
+    board: BoardConfig = BoardConfig()
+    oct: OctContactConfig = OctContactConfig()
+
+
 class Config(_Model):
     """The whole configuration."""
 
@@ -311,6 +429,7 @@ class Config(_Model):
     sim: SimConfig = SimConfig()
     twin: TwinConfig = TwinConfig()
     bridge: BridgeConfig = BridgeConfig()
+    perception: PerceptionConfig = PerceptionConfig()
 
     @model_validator(mode="after")
     def _check_path(self) -> Config:

@@ -34,3 +34,10 @@ class SolverError(OctscanError):
     def __init__(self, message: str, problem: object | None = None) -> None:
         self.problem = problem
         super().__init__(message)
+
+
+class PerceptionError(OctscanError):
+    """The images cannot give what the controller needs.
+
+    No board in the drawing frame, an undecodable frame, markers neither seen nor predictable.
+    """

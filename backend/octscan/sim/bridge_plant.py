@@ -27,9 +27,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from octscan.bridge import keys
+from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient, BridgeError
 from octscan.bridge.messages import GroundTruth
+from octscan.bridge.transport import StreamCache
 from octscan.control.contact_state import ContactState
+from octscan.perception.joint_history import JointHistory
 from octscan.sim.contact_model import oct_gap_mm
 from octscan.sim.runner import Measurement, normal_estimate
 from octscan.sim.scenario import Scenario
@@ -83,7 +87,7 @@ class BridgeProcess:
 class BridgePlant:
     """The true robot of a scan, reached over the wire protocol."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, subscribe_images: bool = False) -> None:
         self.scenario = scenario
         cfg = scenario.config
         self.rng = np.random.default_rng(cfg.sim.seed)
@@ -104,7 +108,7 @@ class BridgePlant:
                 session_settings(config, "backend"),
                 robot=cfg.bridge.robot_id,
                 heartbeat_period_s=cfg.bridge.heartbeat_period_s,
-                subscribe_images=False,
+                subscribe_images=subscribe_images,
             )
             self._wait_until_up(cfg.bridge.connect_timeout_s)
         except BaseException:
@@ -210,3 +214,64 @@ class BridgePlant:
             client.close()
         if self.process is not None:
             self.process.close()
+
+
+class BridgeSensorPlant(BridgePlant):
+    """The twin over zenoh with its images, for ``perception.mode: images``.
+
+    The interface of :class:`~octscan.sim.twin_plant.TwinPlant`: the newest frame and B-scan,
+    the joint states by stamp, the ground truth. In lock-step ``sim_step`` returns once the
+    images it announced have arrived.
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.joints = JointHistory()
+        super().__init__(scenario, subscribe_images=True)
+        self._joint_history = StreamCache(
+            self.client.session,
+            self.client.robot,
+            keys.STATE_JOINTS,
+            msg.JointState,
+            lambda state: self.joints.add(state.header.stamp_ns, state.position),
+        )
+        self._frame_seq = -1
+        self._bscan_seq = -1
+        if self.client.frames is None or self.client.bscans is None:
+            raise BridgeError("the bridge client does not receive images")
+        deadline = time.monotonic() + scenario.config.bridge.connect_timeout_s
+        # Run still until the first frame and B-scan are in (the path is drawn on that frame).
+        while self.client.frames.latest() is None or self.client.bscans.latest() is None:
+            if time.monotonic() > deadline:
+                raise BridgeError("the bridge sends no endoscope frames or B-scans")
+            if self.lockstep:
+                self.client.sim_step(self.period_s)
+            else:
+                time.sleep(0.01)
+        latest = self.client.joints.latest()
+        if latest is not None:
+            self.joints.add(latest.header.stamp_ns, latest.position)
+
+    def new_frame(self) -> msg.EndoscopeFrame | None:
+        frames = self.client.frames
+        frame = None if frames is None else frames.latest()
+        if frame is None or frame.header.seq <= self._frame_seq:
+            return None
+        self._frame_seq = frame.header.seq
+        return frame
+
+    def new_bscan(self) -> msg.BScan | None:
+        bscans = self.client.bscans
+        scan = None if bscans is None else bscans.latest()
+        if scan is None or scan.header.seq <= self._bscan_seq:
+            return None
+        self._bscan_seq = scan.header.seq
+        return scan
+
+    def ground_truth(self) -> msg.GroundTruth:
+        return self._truth()
+
+    def command(self, q_cmd: FloatArray) -> None:
+        super().command(q_cmd)
+        latest = self.client.joints.latest()
+        if latest is not None:  # the state sim_step waited for, in case the history lags
+            self.joints.add(latest.header.stamp_ns, latest.position)

@@ -23,6 +23,7 @@ from octscan.errors import SolverError
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
 from octscan.sim.disturbance import perturb_in_cone
+from octscan.sim.model_errors import model_errors
 from octscan.sim.scenario import Scenario
 from octscan.sim.true_robot import TrueRobot, rotated_scaled_jc
 from octscan.types import FloatArray
@@ -36,9 +37,20 @@ TIMELINE_COLUMNS = (
     "n_x", "n_y", "n_z",
     "s_u_px", "s_v_px", "pd_u_px", "pd_v_px",
     "orientation_err", "image_err_px", "depth_err_mm", "err3d_mm", "gap_mm", "pushed_mm",
-    "thresholds_held", "solver", "osqp_iterations", "step_ms", "solve_ms",
+    "thresholds_held", "solver", "osqp_iterations", "step_ms", "solve_ms", "contact_detected",
+    "marker0_err_px", "marker1_err_px", "probe_position_err_mm", "probe_direction_err_deg",
+    "normal_err_deg", "path_err_px", "markers_seen", "perception_ms", "board_ms",
 )  # fmt: skip
 """Columns of the per-step timeline (each step measured after its motion)."""
+
+PERCEPTION_COLUMNS = (
+    "marker0_err_px", "marker1_err_px", "probe_position_err_mm", "probe_direction_err_deg",
+    "normal_err_deg", "path_err_px", "markers_seen", "perception_ms", "board_ms",
+)  # fmt: skip
+"""Perception against the ground truth (NaN in perception.mode model): each marker's filtered
+position, the registered lens position (in F_ck) and direction, the board's normal, the desired
+point carried by the board; markers detected this step; wall times of the control path's
+perception and of the board."""
 
 Q_COLUMNS = ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")
 """The commanded configuration q after the step."""
@@ -102,9 +114,9 @@ class KinematicSim:
     """The true robot, the tissue and the sensors of Section V's simulation."""
 
     def __init__(self, scenario: Scenario) -> None:
-        cfg = scenario.config.sim
+        cfg = model_errors(scenario.config)
         self.scenario = scenario
-        self.rng = np.random.default_rng(cfg.seed)
+        self.rng = np.random.default_rng(scenario.config.sim.seed)
         true_jc = rotated_scaled_jc(
             scenario.mapping.J_c, cfg.jc_scale_error, cfg.jc_rotation_error_deg
         )
@@ -184,23 +196,126 @@ def make_plant(scenario: Scenario) -> Plant:
     return KinematicSim(scenario)
 
 
+@dataclass(frozen=True)
+class Sensed:
+    """What the controller believes after a step's motion (for Algorithm 1's line 14)."""
+
+    n: FloatArray
+    s_px: FloatArray
+    contact: ContactState
+
+
+@dataclass(frozen=True)
+class StepTruth:
+    """The ground truth after a step, for the metrics (the controller never sees it)."""
+
+    t_c0_mm: FloatArray
+    n: FloatArray
+    s_px: FloatArray
+    """The lens in the current true image [px]."""
+    p_d_px: FloatArray
+    """The desired point in the current true image [px]."""
+    contact: ContactState
+    gap_mm: float
+    pushed_mm: float
+    true_q: FloatArray
+    perception: dict[str, float] = field(default_factory=dict)
+    """Perception errors against this truth (images mode; NaN in model mode)."""
+
+
+class Sensing(Protocol):
+    """Where a scan's observations come from: the ground truth (model) or the images."""
+
+    def initial(self) -> Sensed: ...
+    def sense(self, q_cmd: FloatArray, dq: FloatArray) -> Sensed: ...
+    def normal(self) -> FloatArray: ...
+    def model(self, q_cmd: FloatArray) -> ProbeKinematics: ...
+    def desired_px(self, k: int) -> FloatArray: ...
+    def command(self, q_cmd: FloatArray) -> None: ...
+    def truth(self, k: int) -> StepTruth: ...
+    def close(self) -> None: ...
+
+
+class ModelSensing:
+    """perception.mode model: the plant's ground truth as measurements (Section V).
+
+    The measurements carry the configured noise; the Jacobians come from the model at the
+    commanded configuration.
+    """
+
+    def __init__(self, scenario: Scenario, plant: Plant) -> None:
+        self.scenario = scenario
+        self.plant = plant
+        self.meas = plant.measure()
+
+    def sense(self, q_cmd: FloatArray, dq: FloatArray) -> Sensed:
+        self.meas = self.plant.measure()
+        return self.initial()
+
+    def initial(self) -> Sensed:
+        return Sensed(self.meas.n, self.meas.s_px, self.meas.contact)
+
+    def normal(self) -> FloatArray:
+        return self.plant.normal_estimate()
+
+    def model(self, q_cmd: FloatArray) -> ProbeKinematics:
+        return self.scenario.model.probe(q_cmd)
+
+    def desired_px(self, k: int) -> FloatArray:
+        return self.plant.desired_in_image(self.scenario.path_axis_mm[k])
+
+    def command(self, q_cmd: FloatArray) -> None:
+        self.plant.command(q_cmd)
+
+    def truth(self, k: int) -> StepTruth:
+        meas = self.meas
+        true = meas.truth
+        return StepTruth(
+            t_c0_mm=true.t_c0_oct,
+            n=true.n,
+            s_px=true.s_ck_px,
+            p_d_px=self.desired_px(k),
+            contact=meas.contact,
+            gap_mm=meas.gap_mm,
+            pushed_mm=meas.pushed_mm,
+            true_q=self.plant.true_q(),
+        )
+
+    def close(self) -> None:
+        self.plant.close()
+
+
+def make_sensing(scenario: Scenario, plant: Plant | None = None) -> Sensing:
+    """The sensing that ``perception.mode`` (and ``sim.transport``) name."""
+    if scenario.config.perception.mode == "images":
+        if plant is not None:
+            raise ValueError("perception.mode images runs on the twin's images, not on a Plant")
+        from octscan.sim.image_sensing import ImageSensing
+
+        return ImageSensing(scenario)
+    return ModelSensing(scenario, make_plant(scenario) if plant is None else plant)
+
+
 def run_scan(
     scenario: Scenario, keep_problems: bool = False, plant: Plant | None = None
 ) -> ScanResult:
-    """Run Algorithm 1 until the path is done or max_steps on ``plant`` (default: sim.transport)."""
-    own = plant is None
-    sim = make_plant(scenario) if plant is None else plant
+    """Run Algorithm 1 until the path is done or max_steps.
+
+    On ``plant`` (default: the plant of ``sim.transport``; in ``perception.mode: images``, the
+    twin's images).
+    """
+    start = time.perf_counter()
+    sensing = make_sensing(scenario, plant)
     try:
-        start = time.perf_counter()
-        result = _run(scenario, sim, keep_problems)
+        result = _run(scenario, sensing, keep_problems)
         result.wall_time_s = time.perf_counter() - start
         return result
     finally:
-        if own:
-            sim.close()
+        if plant is None:
+            sensing.close()
 
 
-def _run(scenario: Scenario, sim: Plant, keep_problems: bool) -> ScanResult:
+def _run(scenario: Scenario, sensing: Sensing, keep_problems: bool) -> ScanResult:
     cfg = scenario.config
     controller = Controller(
         scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
@@ -211,21 +326,21 @@ def _run(scenario: Scenario, sim: Plant, keep_problems: bool) -> ScanResult:
     q_cmd = scenario.q_initial.copy()
     result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
     row = result.timeline
-    meas = sim.measure()
+    sensed = sensing.initial()
     for step in range(cfg.control.max_steps):
         if progress.done:
             break
         mode = progress.mode
         k = progress.k
         t_d = path[k]
-        m_est = sim.normal_estimate()
+        m_est = sensing.normal()
         obs = Observation(
-            model=scenario.model.probe(q_cmd),
-            n=meas.n,
-            s_m_px=meas.s_px,
-            p_d_px=sim.desired_in_image(t_d),
+            model=sensing.model(q_cmd),
+            n=sensed.n,
+            s_m_px=sensed.s_px,
+            p_d_px=sensing.desired_px(k),
             m=m_est,
-            contact=meas.contact,
+            contact=sensed.contact,
         )
         try:
             out = controller.step(obs)
@@ -237,24 +352,24 @@ def _run(scenario: Scenario, sim: Plant, keep_problems: bool) -> ScanResult:
         if keep_problems:
             result.problems.append(out.problem)
         q_cmd = q_cmd + out.dq
-        sim.command(q_cmd)
-        meas = sim.measure()
+        sensing.command(q_cmd)
+        sensed = sensing.sense(q_cmd, out.dq)
         # The controller's estimates of its errors, for Algorithm 1 (line 14).
-        p_d_now = sim.desired_in_image(t_d)
+        p_d_est = sensing.desired_px(k)
         held = progress.finish_step(
-            abs(float(meas.n @ m_est)),
-            float(np.linalg.norm(meas.s_px - p_d_now)),
-            meas.contact is ContactState.CONTACT,
+            abs(float(sensed.n @ m_est)),
+            float(np.linalg.norm(sensed.s_px - p_d_est)),
+            sensed.contact is ContactState.CONTACT,
         )
         # Ground truth for the metrics.
-        true = meas.truth
-        true_q = sim.true_q()
-        err = true.t_c0_oct - t_d
+        true = sensing.truth(k)
+        err = true.t_c0_mm - t_d
         values: dict[str, float | int | str] = {
             "step": step,
             "mode": mode.value,
             "k": k,
-            "contact_state": int(meas.contact),
+            "contact_state": int(true.contact),
+            "contact_detected": int(sensed.contact),
             "eta_mm": out.eta_mm,
             "thresholds_held": int(held),
             "solver": out.solution.source,
@@ -262,22 +377,24 @@ def _run(scenario: Scenario, sim: Plant, keep_problems: bool) -> ScanResult:
             "step_ms": out.step_time_s * 1e3,
             "solve_ms": out.solution.solve_time_s * 1e3,
             "orientation_err": abs(float(true.n @ m_true)),
-            "image_err_px": float(np.linalg.norm(true.s_ck_px - p_d_now)),
+            "image_err_px": float(np.linalg.norm(true.s_px - true.p_d_px)),
             "depth_err_mm": abs(float(m_true @ err)),
             "err3d_mm": float(np.linalg.norm(err)),
-            "gap_mm": meas.gap_mm,
-            "pushed_mm": meas.pushed_mm,
-            "true_qx_mm": float(true_q[3]),
-            "true_qy_mm": float(true_q[4]),
-            "s_u_px": float(true.s_ck_px[0]),
-            "s_v_px": float(true.s_ck_px[1]),
-            "pd_u_px": float(p_d_now[0]),
-            "pd_v_px": float(p_d_now[1]),
+            "gap_mm": true.gap_mm,
+            "pushed_mm": true.pushed_mm,
+            "true_qx_mm": float(true.true_q[3]),
+            "true_qy_mm": float(true.true_q[4]),
+            "s_u_px": float(true.s_px[0]),
+            "s_v_px": float(true.s_px[1]),
+            "pd_u_px": float(true.p_d_px[0]),
+            "pd_v_px": float(true.p_d_px[1]),
         }
+        for name in PERCEPTION_COLUMNS:
+            values[name] = true.perception.get(name, math.nan)
         for names, vector in (
             (Q_COLUMNS, q_cmd),
             (DQ_COLUMNS, out.dq),
-            (("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_oct),
+            (("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_mm),
             (("td_x_mm", "td_y_mm", "td_z_mm"), t_d),
             (("n_x", "n_y", "n_z"), true.n),
         ):

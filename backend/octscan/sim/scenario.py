@@ -57,6 +57,19 @@ def model_from_config(config: Config, camera: PinholeCamera) -> RobotModel:
     )
 
 
+ETA_CONTACT_MM = {"model": -0.1, "images": -0.01}
+"""eta_3 by perception mode when ``control.eta.contact_mm`` is null: Section V's value in the
+kinematic simulation; in the loop through images, where the retraction costs contact on most
+steps (rigid board), a tenth of it."""
+
+
+def eta_levels(config: Config) -> EtaLevels:
+    """eta_1..3 of the config, eta_3 by the perception mode where it is null."""
+    e = config.control.eta
+    contact = ETA_CONTACT_MM[config.perception.mode] if e.contact_mm is None else e.contact_mm
+    return EtaLevels(no_object_mm=e.no_object_mm, near_mm=e.near_mm, contact_mm=contact)
+
+
 def build_scenario(config: Config) -> Scenario:
     """Turn a config into the objects of a scan; raises PathError for an unusable path."""
     camera = camera_from_config(config)
@@ -80,7 +93,7 @@ def build_scenario(config: Config) -> Scenario:
     dq_max = np.array(r.dq_max)
     controller = ControllerParams(
         weights=Weights(**c.weights.model_dump()),
-        eta=EtaLevels(**c.eta.model_dump()),
+        eta=eta_levels(config),
         horizon_steps=c.horizon_steps,
         visibility_rect_px=(
             c.visibility_rect_px[0],

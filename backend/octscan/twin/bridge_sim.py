@@ -26,7 +26,7 @@ from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.transport import SessionSettings, TypedPublisher, open_session
 from octscan.config import Config
-from octscan.twin.simulator import NS, TruthSnapshot, TwinSimulator
+from octscan.twin.simulator import NS, TruthSnapshot, TwinSimulator, lockstep_ticks
 
 RATE_WINDOW_S = 1.0
 
@@ -258,33 +258,22 @@ class BridgeSim:
 
     def advance(self, advance_ns: int) -> msg.SimStepReply:
         """Run the twin over ``advance_ns`` of simulated time, publishing what falls due."""
-        tw = self.config.twin
-        joint_dt_ns = round(NS / tw.joint_rate_hz)
-        frame_ns = round(NS / tw.camera_rate_hz)
-        bscan_ns = round(NS / tw.oct_rate_hz)
-        state_ns = round(NS / tw.state_rate_hz)
         frames = bscans = 0
         with self.lock:
-            end = self.sim.sim_time_ns + advance_ns
-        while True:
+            start = self.sim.sim_time_ns
+        for tick in lockstep_ticks(start, advance_ns, self.config.twin):
             with self.lock:
-                now = self.sim.sim_time_ns
-                if now >= end:
-                    break
-                dt = min(joint_dt_ns, end - now)
-                self.sim.tick(dt / NS)
-                now = self.sim.sim_time_ns
+                self.sim.tick(tick.dt_ns / NS)
             self._rates["joint"].tick(time.monotonic())
-            # Sensors sample at multiples of their period of simulated time. In lock-step an
-            # image nobody subscribes to is not rendered: nothing could observe it, and a
-            # headless scan on the model runs several times faster.
-            if now // frame_ns != (now - dt) // frame_ns and self.pub_frame.has_subscribers():
+            # In lock-step an image nobody subscribes to is not rendered: nothing could observe
+            # it, and a headless scan on the model runs several times faster.
+            if tick.frame and self.pub_frame.has_subscribers():
                 self._acquire_frame()
                 frames += 1
-            if now // bscan_ns != (now - dt) // bscan_ns and self.pub_bscan.has_subscribers():
+            if tick.bscan and self.pub_bscan.has_subscribers():
                 self._acquire_bscan()
                 bscans += 1
-            if now // state_ns != (now - dt) // state_ns and now < end:
+            if tick.state:
                 self._publish_state()
         state_seq, truth_seq = self._publish_state()
         self._flush_faults()

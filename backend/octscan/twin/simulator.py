@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -22,12 +23,13 @@ import numpy as np
 
 from octscan.bridge import cdr
 from octscan.bridge import messages as msg
-from octscan.config import Config
+from octscan.config import Config, TwinConfig
 from octscan.control.contact_state import ContactState
 from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.instrument import InstrumentGeometry
 from octscan.kinematics.robot import ProbeKinematics, RobotModel
 from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
+from octscan.sim.model_errors import model_errors
 from octscan.sim.scenario import Scenario, build_scenario
 from octscan.sim.true_robot import TrueRobot, rotated_scaled_jc
 from octscan.twin.endoscope_render import EndoscopeScene, RenderSettings, render_endoscope
@@ -36,6 +38,42 @@ from octscan.twin.oct_bscan import BScanSettings, synthesize_bscan
 from octscan.types import FloatArray
 
 NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One period of the twin's joint loop in simulated time, and what falls due at its end."""
+
+    dt_ns: int
+    end_ns: int
+    frame: bool
+    """A camera period boundary was crossed: take an endoscope frame."""
+    bscan: bool
+    state: bool
+    """A state period boundary was crossed (before the very end of the advance)."""
+
+
+def lockstep_ticks(start_ns: int, advance_ns: int, twin: TwinConfig) -> Iterator[Tick]:
+    """The joint-loop periods over ``advance_ns`` from ``start_ns`` and the sensors due in each.
+
+    Sensors sample at multiples of their period of simulated time, so a frame or B-scan stream
+    keeps its rate whatever the step size; the bridge and the in-process twin share this schedule.
+    """
+    joint_dt_ns = round(NS / twin.joint_rate_hz)
+    frame_ns = round(NS / twin.camera_rate_hz)
+    bscan_ns = round(NS / twin.oct_rate_hz)
+    state_ns = round(NS / twin.state_rate_hz)
+    now, end = start_ns, start_ns + advance_ns
+    while now < end:
+        dt = min(joint_dt_ns, end - now)
+        before, now = now, now + dt
+        yield Tick(
+            dt_ns=dt,
+            end_ns=now,
+            frame=now // frame_ns != before // frame_ns,
+            bscan=now // bscan_ns != before // bscan_ns,
+            state=now // state_ns != before // state_ns and now < end,
+        )
 
 
 def joint_limits(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
@@ -58,7 +96,7 @@ def joint_limits(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
 
 def true_camera(config: Config) -> PinholeCamera:
     """The camera as it really is: the calibrated one with the configured intrinsic errors."""
-    c, e = config.camera, config.sim
+    c, e = config.camera, model_errors(config)
     return PinholeCamera(
         c.fx_px * e.focal_error_ratio,
         c.fy_px * e.focal_error_ratio,
@@ -78,6 +116,18 @@ def encode_image(image: np.ndarray, encoding: str, jpeg_quality: int = 90) -> by
     if not ok:
         raise RuntimeError(f"OpenCV could not encode a {encoding} image")
     return bytes(buf.tobytes())
+
+
+def bscan_settings(config: Config) -> BScanSettings:
+    """The twin's B-scan layout, for the configured sheath and perception depth.
+
+    Tissue is seen as far as ``oct.perception_depth_mm`` beyond the sheath, so that state II
+    (near) is exactly "tissue in the image".
+    """
+    return BScanSettings(
+        sheath_outer_radius_mm=config.robot.sheath_radius_mm,
+        range_mm=config.oct.perception_depth_mm,
+    )
 
 
 def render_settings(config: Config) -> RenderSettings:
@@ -132,7 +182,8 @@ class TwinSimulator:
         self.name = name
         self.scenario = build_scenario(config)
         sc = self.scenario
-        e = config.sim
+        e = model_errors(config)
+        self.model_errors = e
         nominal = sc.model.instrument
         self.true_camera = true_camera(config)
         self.true_model = RobotModel(
@@ -170,7 +221,7 @@ class TwinSimulator:
         """Fault events not yet published (the bridge drains them)."""
         self.active_faults: set[str] = set()
         self._last_rejection_event_ns = -NS
-        seeds = np.random.SeedSequence(e.seed).spawn(2)
+        seeds = np.random.SeedSequence(config.sim.seed).spawn(2)
         self.render_rng = np.random.default_rng(seeds[0])
         self.oct_rng = np.random.default_rng(seeds[1])
         self.frame_seq = -1
@@ -178,7 +229,7 @@ class TwinSimulator:
         self.bscan_seq = -1
         self.last_visible = np.ones(2)
         self.render_settings = render_settings(config)
-        self._bscan_settings = BScanSettings(sheath_outer_radius_mm=config.robot.sheath_radius_mm)
+        self._bscan_settings = bscan_settings(config)
 
     # -- commands and safety ------------------------------------------------------------------
     def _raise(self, code: str, severity: int, active: bool, text: str) -> None:
@@ -426,6 +477,9 @@ class TwinSimulator:
         that guards the simulation; its random draws use their own generator.
         """
         sc = self.scenario
+        r = self.config.twin.render
+        seq = self.frame_seq + 1  # the sequence number this frame will be published with
+        hidden = r.hide_marker >= 0 and r.hide_from_frame <= seq < r.hide_from_frame + r.hide_frames
         rendered = render_endoscope(
             EndoscopeScene(
                 camera=self.true_camera,
@@ -434,6 +488,7 @@ class TwinSimulator:
                 q_ins=t.q_true[:3],
                 plane=sc.plane,
                 penetration_mm=t.penetration_mm,
+                hidden_markers=(r.hide_marker,) if hidden else (),
             ),
             self.render_settings,
             self.render_rng,

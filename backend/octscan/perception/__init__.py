@@ -1,0 +1,1 @@
+"""Perception from images: markers, registration, OCT contact, board and path (Section VI)."""
