@@ -7,7 +7,9 @@ marker sleeve (h_m rows) are the bright band at the top. The paper's processing,
 
 1. pixels closer than h_s + h_m rows to the top are discarded (``band_rows_px``: from the layout,
    :meth:`ContactDetectorSettings.from_layout`, or calibrated on empty B-scans,
-   :func:`calibrate_band_rows`); the first kept row is ``ceil(h_s + h_m)``;
+   :func:`calibrate_band_rows`); the first kept row is ``ceil(h_s + h_m)``, or the first row
+   after it that is not bright across the A-lines (a ghost line at the band's edge extends the
+   band, :func:`bright_leading_rows`);
 2. "white" pixels: grey >= ``threshold``, and above the background of their row by
    ``background_margin`` (a ghost line, an internal reflection drawn at a fixed depth across all
    A-lines, raises the background of its rows, so it is not white; tissue, seen by at most about
@@ -18,12 +20,14 @@ marker sleeve (h_m rows) are the bright band at the top. The paper's processing,
    is dropped;
 4. groups: 8-connected groups of fewer than ``min_group_px`` pixels are dropped;
 5. h_i, the shortest vertical distance from the probe to what remains: the first remaining row
-   gives the A-lines nearest to the tissue, and the surface reflection's peak, averaged over
-   those A-lines, places the surface to a fraction of a row (the first white row alone lies
-   ~2 rows above the surface: the log display widens the reflection's point-spread function).
-   State III CONTACT when h_i reaches the band (h_i <= ceil(h_s + h_m) + ``contact_tolerance_px``:
-   the band's edge read at pixel resolution), II NEAR when tissue remains farther, I NO_OBJECT
-   when nothing remains.
+   gives the A-lines nearest to the tissue, and the grey profile averaged over those A-lines
+   places the surface (:func:`surface_row_estimate`): at the first kept row when the profile
+   does not rise from it (the reflection peaks inside the band: the tissue touches it), else
+   at the reflection's peak, to a fraction of a row (the first white row alone lies ~1.5 rows
+   above the surface: the log display widens the reflection's point-spread function).
+   The paper's states: III CONTACT when h_i = h_s + h_m, read at the image's resolution as
+   h_i <= first kept row + ``contact_tolerance_px`` (the band's edge is seen from row
+   ceil(h_s + h_m) on); II NEAR when tissue remains farther; I NO_OBJECT when nothing remains.
 
 Why ``cv2.connectedComponentsWithStats`` rather than ``findContours`` + ``contourArea`` for
 step 4: the paper counts "the number of image pixels within a contour"; the stats give exactly
@@ -75,7 +79,7 @@ def _is_real(value: object) -> bool:
     return (
         isinstance(value, int | float | np.integer | np.floating)
         and not isinstance(value, bool)
-        and math.isfinite(float(value))  # type: ignore[arg-type]
+        and math.isfinite(float(value))
     )
 
 
@@ -125,8 +129,10 @@ class ContactDetectorSettings:
     On the twin the rise is < 10 in contact and > 35 at 1.5 rows for the default reflectivity,
     and the two overlap only for a surface reflection 8x weaker under a tissue 4 dB brighter."""
     contact_tolerance_px: float = 0.5
-    """CONTACT when h_i <= first kept row + this [rows]: the surface peaks in the first kept row,
-    i.e. within half a row of the band's edge at the image's resolution."""
+    """CONTACT when h_i <= first kept row + this [rows]. h_i is the first kept row exactly when
+    the tissue touches the band; a surface seen below it peaks at >= 0.5 rows further (parabola
+    between rows), so 0.5 separates the two. The ambiguity left is the image's: a gap under
+    about one row (0.013 mm on the twin) looks like contact."""
 
     def __post_init__(self) -> None:
         _check(
@@ -156,6 +162,10 @@ class ContactDetectorSettings:
         _check(
             _is_real(self.streak_fraction) and 0 < self.streak_fraction <= 1,
             f"streak_fraction: must be in (0, 1], got {self.streak_fraction!r}",
+        )
+        _check(
+            _is_real(self.surface_rise_grey) and self.surface_rise_grey >= 0,
+            f"surface_rise_grey: must be a finite number >= 0, got {self.surface_rise_grey!r}",
         )
         _check(
             _is_real(self.contact_tolerance_px) and self.contact_tolerance_px >= 0,
@@ -288,8 +298,9 @@ def remove_small_groups(kept: UInt8Array, min_group_px: int) -> UInt8Array:
     # block): OpenCV's sequential labeller, ~3x faster here than its threaded 32-bit one.
     fits_16 = ((rows + 1) // 2) * ((cols + 1) // 2) < 65535
     ltype = cv2.CV_16U if fits_16 else cv2.CV_32S
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(kept, connectivity=8, ltype=ltype)
-    big = (stats[:, cv2.CC_STAT_AREA] >= min_group_px).astype(np.uint8)
+    n, labels_mat, stats, _ = cv2.connectedComponentsWithStats(kept, connectivity=8, ltype=ltype)
+    labels = np.asarray(labels_mat)
+    big = (np.asarray(stats)[:, cv2.CC_STAT_AREA] >= min_group_px).astype(np.uint8)
     big[0] = 0
     if n <= 1 or not big.any():
         return np.zeros_like(kept)
@@ -298,8 +309,8 @@ def remove_small_groups(kept: UInt8Array, min_group_px: int) -> UInt8Array:
     if n <= 256:
         lut = np.zeros(256, dtype=np.uint8)
         lut[:n] = big
-        return cv2.LUT(labels.astype(np.uint8), lut)
-    return np.take(big, labels)
+        return np.asarray(cv2.LUT(labels.astype(np.uint8), lut), dtype=np.uint8)
+    return np.take(big, labels.astype(np.intp, copy=False))
 
 
 def first_rows(kept: UInt8Array) -> npt.NDArray[np.intp]:
@@ -314,23 +325,21 @@ def first_rows(kept: UInt8Array) -> npt.NDArray[np.intp]:
     return np.where(found, np.argmax(kept, axis=0), -1)
 
 
-def surface_row_estimate(
-    roi: UInt8Array, background: FloatArray, first: npt.NDArray[np.intp], rise_grey: float
-) -> float:
+def surface_row_estimate(roi: UInt8Array, first: npt.NDArray[np.intp], rise_grey: float) -> float:
     """Step 5: sub-row position of the nearest tissue surface, in rows of roi.
 
     Args:
         roi: (rows, a_lines) the kept rows of the B-scan (grey).
-        background: (rows,) their row backgrounds (:func:`row_background`).
         first: (a_lines,) first remaining row per A-line (-1 where none), at least one >= 0.
         rise_grey: see :attr:`ContactDetectorSettings.surface_rise_grey`.
 
-    The profile is the grey level less the row background (a ghost line adds the same to all
-    A-lines), averaged over the A-lines whose first remaining row is within one row of the
-    nearest. When the nearest is roi's first row, the surface lies below it only if the profile
-    rises from it (the next two rows brighter by ``rise_grey`` on average); otherwise 0 is
-    returned: the surface is at or above the first kept row. Else the surface is the profile's
-    peak at or below the first remaining row (where the reflection is), refined by a parabola.
+    The profile is the grey level averaged over the A-lines whose first remaining row is within
+    one row of the nearest (grey, not less the row background: in the log display a ghost's
+    tail under tissue adds nearly nothing, and subtracting it would fake a rise). When the
+    nearest is roi's first row, the surface lies below it only if the profile rises from it
+    (the next two rows brighter by ``rise_grey`` on average); otherwise 0 is returned: the
+    surface is at or above the first kept row. Else the surface is the profile's peak at or
+    below the first remaining row (where the reflection is), refined by a parabola.
     """
     valid = first >= 0
     nearest = int(first[valid].min())
@@ -414,7 +423,7 @@ def detect_contact(polar: UInt8Array, settings: ContactDetectorSettings) -> Cont
     if not found.any():
         return _no_object(mask)
     surface_row_px = np.where(found, first + start, np.nan).astype(np.float64)
-    h_i_px = start + surface_row_estimate(roi, background, first, settings.surface_rise_grey)
+    h_i_px = start + surface_row_estimate(roi, first, settings.surface_rise_grey)
     if h_i_px <= start + settings.contact_tolerance_px:
         state, gap_mm = ContactState.CONTACT, 0.0
     else:
@@ -486,12 +495,12 @@ __all__ = [
     "ContactDetection",
     "ContactDetectorSettings",
     "UInt8Array",
+    "bright_leading_rows",
     "calibrate_band_rows",
     "detect_contact",
     "first_kept_row",
-    "remove_noise",
-    "bright_leading_rows",
     "first_rows",
+    "remove_noise",
     "remove_small_groups",
     "row_background",
     "surface_row_estimate",

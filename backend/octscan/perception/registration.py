@@ -176,7 +176,7 @@ def _bounded_qp(M: FloatArray, c: FloatArray, lo: FloatArray, hi: FloatArray) ->
         max_iter=4000,
         polishing=True,
     )
-    result = solver.solve()
+    result = solver.solve(raise_error=False)
     x = np.asarray(result.x, dtype=float)
     if not np.all(np.isfinite(x)):
         return np.clip(np.zeros(N_INS), lo, hi)

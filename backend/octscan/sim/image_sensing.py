@@ -147,6 +147,8 @@ class ImageSensing:
             "normal_err_deg": _angle_deg(e.m, np.asarray(gt.tissue_normal_c0)),
             "path_err_px": float(np.linalg.norm(e.path_px[k] - p_d_true)),
             "markers_seen": float(np.sum(e.markers.updated)),
+            "marker0_frames_lost": float(e.markers.frames_lost[0]),
+            "marker1_frames_lost": float(e.markers.frames_lost[1]),
             "perception_ms": e.control_path_s * 1e3,
             "board_ms": e.board_s * 1e3 if e.new_frame else math.nan,
         }

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from octscan.control.contact_state import ContactState
-from octscan.sim.runner import ScanResult, tracking_mask
+from octscan.sim.runner import PERCEPTION_COLUMNS, ScanResult, tracking_mask
 
 ERROR_KEYS = ("orientation_err", "image_err_px", "depth_err_mm", "err3d_mm")
 
@@ -77,4 +77,63 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     """The scan's duration at the control rate (one step per twin.control_period_s)."""
     out["seed"] = cfg.sim.seed
     out["normal_noise_cone_deg"] = cfg.sim.normal_noise_cone_deg
+    out.update(perception_metrics(result))
+    return out
+
+
+CONTACT_NAMES = {int(s): s.name.lower() for s in ContactState}
+
+
+def _finite_stat(values: np.ndarray, fn: Any) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(fn(v)) if v.size else None
+
+
+def perception_metrics(result: ScanResult) -> dict[str, Any]:
+    """Perception against the twin's ground truth over all steps (Section VI; null in model mode).
+
+    Marker errors are the filtered positions against the true projections of the markers'
+    centres; the probe's position and direction are the registered model's against the true
+    lens, in the camera frame F_ck; the contact confusion counts, for every step, the true state
+    (rows) against the detected one (columns).
+    """
+    cfg = result.scenario.config
+    out: dict[str, Any] = {"perception_mode": cfg.perception.mode}
+    images = cfg.perception.mode == "images"
+    col = {c: result.column(c).astype(float) for c in PERCEPTION_COLUMNS}
+    p99 = lambda v: np.percentile(v, 99)  # noqa: E731
+    markers = np.concatenate([col["marker0_err_px"], col["marker1_err_px"]])
+    stats: list[tuple[str, np.ndarray, Any]] = [
+        ("marker_err_px_mean", markers, np.mean),
+        ("marker_err_px_max", markers, np.max),
+        ("marker0_err_px_mean", col["marker0_err_px"], np.mean),
+        ("marker0_err_px_max", col["marker0_err_px"], np.max),
+        ("probe_position_err_mm_mean", col["probe_position_err_mm"], np.mean),
+        ("probe_position_err_mm_max", col["probe_position_err_mm"], np.max),
+        ("probe_direction_err_deg_mean", col["probe_direction_err_deg"], np.mean),
+        ("probe_direction_err_deg_max", col["probe_direction_err_deg"], np.max),
+        ("normal_err_deg_median", col["normal_err_deg"], np.median),
+        ("normal_err_deg_max", col["normal_err_deg"], np.max),
+        ("path_err_px_mean", col["path_err_px"], np.mean),
+        ("path_err_px_max", col["path_err_px"], np.max),
+        ("perception_ms_p50", col["perception_ms"], np.median),
+        ("perception_ms_p99", col["perception_ms"], p99),
+        ("board_ms_p50", col["board_ms"], np.median),
+        ("board_ms_p99", col["board_ms"], p99),
+    ]
+    for key, values, fn in stats:
+        out[key] = _finite_stat(values, fn) if images else None
+    truth = result.column("contact_state").astype(int)
+    detected = result.column("contact_detected").astype(int)
+    if images and truth.size:
+        out["contact_accuracy"] = float(np.mean(truth == detected))
+        out["contact_confusion"] = {
+            CONTACT_NAMES[t]: {
+                CONTACT_NAMES[d]: int(np.sum((truth == t) & (detected == d))) for d in CONTACT_NAMES
+            }  # fmt: skip
+            for t in CONTACT_NAMES
+        }
+    else:
+        out["contact_accuracy"] = None
+        out["contact_confusion"] = None
     return out

@@ -39,17 +39,20 @@ TIMELINE_COLUMNS = (
     "orientation_err", "image_err_px", "depth_err_mm", "err3d_mm", "gap_mm", "pushed_mm",
     "thresholds_held", "solver", "osqp_iterations", "step_ms", "solve_ms", "contact_detected",
     "marker0_err_px", "marker1_err_px", "probe_position_err_mm", "probe_direction_err_deg",
-    "normal_err_deg", "path_err_px", "markers_seen", "perception_ms", "board_ms",
+    "normal_err_deg", "path_err_px", "markers_seen", "marker0_frames_lost", "marker1_frames_lost",
+    "perception_ms", "board_ms",
 )  # fmt: skip
 """Columns of the per-step timeline (each step measured after its motion)."""
 
 PERCEPTION_COLUMNS = (
     "marker0_err_px", "marker1_err_px", "probe_position_err_mm", "probe_direction_err_deg",
-    "normal_err_deg", "path_err_px", "markers_seen", "perception_ms", "board_ms",
+    "normal_err_deg", "path_err_px", "markers_seen", "marker0_frames_lost", "marker1_frames_lost",
+    "perception_ms", "board_ms",
 )  # fmt: skip
 """Perception against the ground truth (NaN in perception.mode model): each marker's filtered
 position, the registered lens position (in F_ck) and direction, the board's normal, the desired
-point carried by the board; markers detected this step; wall times of the control path's
+point carried by the board; markers detected this step and the frames each has been lost for;
+wall times of the control path's
 perception and of the board."""
 
 Q_COLUMNS = ("alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm")

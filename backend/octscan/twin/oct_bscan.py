@@ -371,10 +371,11 @@ def synthesize_bscan(
     surface_row = np.full(n_al, np.nan)
     arc = 0.0
     hits: SurfaceHits | None = None
-    # Beyond range_mm outside the sheath the probe sees nothing (Section II-A); half a row of
-    # slack so that the tissue at exactly range_mm is still drawn on the last row.
+    # Beyond range_mm outside the sheath the probe sees nothing (Section II-A): tissue is drawn
+    # exactly when the label says it is in view (gap <= range_mm); A-lines whose surface lies
+    # up to half a row beyond the last row still show it there.
     rho_max = r_out + s.range_mm + 0.5 * px
-    if not parallel and gap <= s.range_mm + 0.5 * px:
+    if not parallel and gap <= s.range_mm:
         hits = surface_hits(wrap_angle(phi - phi0), d_oct, r_out, s.compression_depth_mm, rho_max)
         surface_row = s.h_s_px + marker_rows + (hits.rho_mm - r_out) / px
         arc = 2.0 * hits.contact_half_angle_rad
