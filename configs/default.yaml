@@ -116,5 +116,12 @@ perception:
     square_mm: 10.0
     marker_mm: 7.5
     dictionary: DICT_4X4_50
-  oct:
+  oct:                             # contact detection (Section VI-B)
     marker_thickness_mm: 0.08      # h_m; h_s comes from the B-scan layout
+    threshold: 120                 # grey level of a white pixel
+    background_margin: 40          # ... and above its row's lower quartile by this (ghosts)
+    min_neighbours: 3              # fewer white neighbours of 8: noise
+    min_group_px: 20               # smaller connected groups: dropped
+    streak_fraction: 0.6           # A-lines white over more of the kept rows: streaks
+    surface_rise_grey: 20.0        # profile rise that tells a surface seen from one touching
+    contact_tolerance_px: 0.5      # CONTACT when h_i is this close to the first kept row

@@ -403,6 +403,22 @@ class OctContactConfig(_Model):
     marker_thickness_mm: float = Field(0.08, ge=0)
     """h_m: thickness of the marker sleeve crossed by the beam (the sheath's h_s comes from the
     B-scan's layout and ``robot.sheath_radius_mm``)."""
+    # The detector's thresholds (octscan.perception.oct_contact.ContactDetectorSettings says why
+    # each default is what it is).
+    threshold: int = Field(120, ge=1, le=255)
+    """Grey level of a white pixel."""
+    background_margin: int = Field(40, ge=0, le=255)
+    """A white pixel also exceeds its row's lower quartile by this [grey] (ghost lines)."""
+    min_neighbours: int = Field(3, ge=0, le=8)
+    """Fewer white neighbours (of 8): a noise pixel."""
+    min_group_px: int = Field(20, ge=1)
+    """Smaller connected groups are dropped."""
+    streak_fraction: float = Field(0.6, gt=0, le=1)
+    """An A-line white over more than this fraction of the kept rows is a streak."""
+    surface_rise_grey: float = Field(20.0, ge=0)
+    """The profile rise below the band that tells a surface seen from one touching it."""
+    contact_tolerance_px: float = Field(0.5, ge=0)
+    """CONTACT when h_i is within this of the first row kept [rows]."""
 
 
 class PerceptionConfig(_Model):

@@ -441,3 +441,14 @@ def test_bad_calibration_frames_raise_value_error():
         calibrate_band_rows([np.full_like(good, 200)])
     with pytest.raises(ValueError, match="threshold"):
         calibrate_band_rows([good], threshold=0)
+
+
+def test_the_configs_detector_keys_default_to_the_detectors_own_defaults():
+    import dataclasses
+
+    from octscan.config import OctContactConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(ContactDetectorSettings)}
+    for name, value in OctContactConfig().model_dump().items():
+        if name != "marker_thickness_mm":
+            assert defaults[name] == value, name

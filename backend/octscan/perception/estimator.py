@@ -188,6 +188,13 @@ class ImageEstimator:
                 scan.depth_pixel_mm,
                 self.config.robot.sheath_radius_mm,
                 o.marker_thickness_mm,
+                threshold=o.threshold,
+                background_margin=o.background_margin,
+                min_neighbours=o.min_neighbours,
+                min_group_px=o.min_group_px,
+                streak_fraction=o.streak_fraction,
+                surface_rise_grey=o.surface_rise_grey,
+                contact_tolerance_px=o.contact_tolerance_px,
             )
         return detect_contact(decode_bscan(scan), self.contact_settings)
 
