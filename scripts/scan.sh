@@ -6,7 +6,8 @@
 # - the same scan through the digital twin, an `octscan bridge-sim` process driven over zenoh in
 #   lock-step: out/circle-twin/;
 # - the same circle with the loop closed through the twin's images (markers, registration, OCT
-#   contact, board; backlash, length and J_c errors on): out/circle-images/;
+#   contact, board; backlash, length and J_c errors on): out/circle-images/, and pictures of what
+#   perception sees mid-scan (the paper's Fig. 5): out/perception/;
 # - sample images of the twin (endoscope view, B-scans in the three contact states): out/twin/.
 # Arguments go to the first circle scan (e.g. --set sim.normal_noise_cone_deg=33).
 set -euo pipefail
@@ -20,6 +21,7 @@ octscan twin samples --out out/twin
 octscan sim run --out out/circle-twin --set sim.transport=bridge --set twin.time_mode=lockstep \
   >/dev/null
 octscan sim run --out out/circle-images --set perception.mode=images >/dev/null
+octscan perception samples --out out/perception
 python - <<'PY'
 import json
 runs = [json.load(open(f"out/{d}/metrics.json")) for d in ("circle", "circle-twin", "circle-images")]

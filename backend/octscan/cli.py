@@ -6,6 +6,7 @@
     octscan bridge-sim [--config FILE] [--set KEY=VALUE ...] [--lockstep] [--endpoint E]
                        [--duration S]
     octscan twin samples --out DIR
+    octscan perception samples --out DIR [--step N]
 
 A problem with the input prints one line ``octscan: error: ...`` on stderr and exits with 2;
 a scan that runs prints its metrics as one JSON object, the last line on stdout.
@@ -24,6 +25,16 @@ from octscan.config import Config, load_config
 from octscan.errors import OctscanError
 
 EXIT_USAGE = 2
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -75,6 +86,15 @@ def _parser() -> argparse.ArgumentParser:
         "samples", help="write sample endoscope frames and B-scans (PNG) of the default scene"
     )
     samples.add_argument("--out", type=Path, required=True, help="directory for the PNGs")
+    perception = sub.add_parser("perception", help="perception from the twin's images")
+    perception_sub = perception.add_subparsers(dest="perception_command", required=True)
+    psamples = perception_sub.add_parser(
+        "samples", help="pictures (PNG) of what perception sees in the middle of a scan (Fig. 5)"
+    )
+    psamples.add_argument("--out", type=Path, required=True, help="directory for the PNGs")
+    psamples.add_argument(
+        "--step", type=_positive_int, default=120, help="the scan step to draw (default 120)"
+    )
 
     cfg = sub.add_parser("config", help="configuration")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True)
@@ -188,6 +208,18 @@ def _cmd_twin_samples(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_perception_samples(args: argparse.Namespace) -> int:
+    from octscan.sim.perception_samples import write_perception_samples
+
+    written = write_perception_samples(args.out, args.step)
+    if not written:
+        print(f"octscan: error: the scan ended before step {args.step}", file=sys.stderr)
+        return 2
+    for path in written:
+        print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
 def _cmd_config_show(args: argparse.Namespace) -> int:
     config: Config = load_config(args.config, args.overrides)
     print(json.dumps(config.model_dump(mode="json"), indent=2))
@@ -203,11 +235,13 @@ def main(argv: list[str] | None = None) -> int:
         ("config", "show"): _cmd_config_show,
         ("bridge-sim", "None"): _cmd_bridge_sim,
         ("twin", "samples"): _cmd_twin_samples,
+        ("perception", "samples"): _cmd_perception_samples,
     }
     sub = (
         getattr(args, "sim_command", None)
         or getattr(args, "config_command", None)
         or getattr(args, "twin_command", None)
+        or getattr(args, "perception_command", None)
     )
     key = (str(args.command), str(sub))
     try:

@@ -143,3 +143,45 @@ def test_twin_samples_writes_the_pngs(tmp_path):
     names = {p.name for p in tmp_path.glob("*.png")}
     assert {"twin_endoscope.png", "twin_bscan_no_object.png", "twin_bscan_near.png",
             "twin_bscan_contact.png"} <= names  # fmt: skip
+
+
+PERCEPTION_KEYS = {
+    "perception_mode", "marker_err_px_mean", "marker_err_px_max", "probe_position_err_mm_mean",
+    "probe_direction_err_deg_mean", "normal_err_deg_median", "path_err_px_mean",
+    "contact_accuracy", "contact_confusion", "perception_ms_p99", "board_ms_p99",
+}  # fmt: skip
+
+
+def test_sim_run_in_images_mode_adds_the_perception_errors(tmp_path):
+    proc = run("sim", "run", "--set", "perception.mode=images", "--set", "control.max_steps=40",
+               "--out", str(tmp_path))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (METRIC_KEYS | PERCEPTION_KEYS) <= set(metrics)
+    assert metrics["perception_mode"] == "images"
+    assert metrics["marker_err_px_mean"] is not None
+    confusion = metrics["contact_confusion"]
+    assert set(confusion) == {"no_object", "near", "contact"}
+    assert sum(sum(row.values()) for row in confusion.values()) == 40
+    header = (tmp_path / "timeline.csv").read_text().splitlines()[0].split(",")
+    assert {"contact_detected", "marker0_err_px", "normal_err_deg", "path_err_px"} <= set(header)
+
+
+def test_model_mode_keeps_the_perception_keys_as_null():
+    proc = run("sim", "run", "--set", "path.radius_mm=5")
+    metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert PERCEPTION_KEYS <= set(metrics)
+    assert metrics["perception_mode"] == "model" and metrics["marker_err_px_mean"] is None
+
+
+def test_perception_samples_writes_the_pictures(tmp_path):
+    proc = run("perception", "samples", "--out", str(tmp_path), "--step", "40")
+    assert proc.returncode == 0, proc.stderr
+    for name in ("perception_endoscope.png", "perception_bscan.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_perception_samples_bad_step_is_one_line():
+    proc = run("perception", "samples", "--out", "unused", "--step", "0")
+    assert proc.returncode == 2
+    assert "must be >= 1" in proc.stderr and "Traceback" not in proc.stderr

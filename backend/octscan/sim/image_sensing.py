@@ -90,7 +90,11 @@ class ImageSensing:
         frame = self.plant.new_frame()
         if frame is None:
             raise PerceptionError("the twin sent no endoscope frame to draw the path on")
-        self.estimate: StepEstimate = self.estimator.start(frame, self.plant.new_bscan(), q0)
+        scan = self.plant.new_bscan()
+        self.last_frame: msg.EndoscopeFrame = frame
+        """The newest endoscope frame received (for pictures of the scan)."""
+        self.last_bscan: msg.BScan | None = scan
+        self.estimate: StepEstimate = self.estimator.start(frame, scan, q0)
 
     # -- the Sensing interface ------------------------------------------------------------------
     def _sensed(self) -> Sensed:
@@ -102,6 +106,9 @@ class ImageSensing:
 
     def sense(self, q_cmd: FloatArray, dq: FloatArray) -> Sensed:
         frame = self.plant.new_frame()
+        scan = self.plant.new_bscan()
+        self.last_frame = frame if frame is not None else self.last_frame
+        self.last_bscan = scan if scan is not None else self.last_bscan
         mapping = self.scenario.mapping
         joints = self.plant.joints
         x_now = joints.latest()
@@ -110,7 +117,7 @@ class ImageSensing:
             q_cmd,
             dq,
             frame,
-            self.plant.new_bscan(),
+            scan,
             q_frame=None if x_frame is None else mapping.to_configuration(x_frame),
             q_now=None if x_now is None else mapping.to_configuration(x_now),
         )

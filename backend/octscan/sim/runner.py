@@ -300,22 +300,26 @@ def make_sensing(scenario: Scenario, plant: Plant | None = None) -> Sensing:
 
 
 def run_scan(
-    scenario: Scenario, keep_problems: bool = False, plant: Plant | None = None
+    scenario: Scenario,
+    keep_problems: bool = False,
+    plant: Plant | None = None,
+    sensing: Sensing | None = None,
 ) -> ScanResult:
     """Run Algorithm 1 until the path is done or max_steps.
 
     On ``plant`` (default: the plant of ``sim.transport``; in ``perception.mode: images``, the
-    twin's images).
+    twin's images), or with the observations of ``sensing`` (which the caller then closes).
     """
     start = time.perf_counter()
-    sensing = make_sensing(scenario, plant)
+    own = sensing is None and plant is None
+    used = make_sensing(scenario, plant) if sensing is None else sensing
     try:
-        result = _run(scenario, sensing, keep_problems)
+        result = _run(scenario, used, keep_problems)
         result.wall_time_s = time.perf_counter() - start
         return result
     finally:
-        if plant is None:
-            sensing.close()
+        if own:
+            used.close()
 
 
 def _run(scenario: Scenario, sensing: Sensing, keep_problems: bool) -> ScanResult:
