@@ -12,7 +12,10 @@ sends them), the B-scans and the joint configurations. The recording is then rep
 - the **board** of each new frame (ChArUco detection, solvePnP, the path carried into the
   frame), which runs at the camera rate off the control path; target p99 <= 15 ms;
 - a **baseline** in the same loop: decoding the frame's JPEG, the least any consumer of the
-  camera does, so that the figures can be read against the machine's speed at the time.
+  camera does, so that the figures can be read against the machine's speed at the time;
+- then the same replay with ``perception.board_worker: true``: the board on its own thread
+  beside the loop (as the service runs it), replayed at the camera's pace (one control period of
+  20 ms per step), to show the control path's time while the board runs on the other core.
 
 Exit status 1 if a target is missed.
 """
@@ -71,15 +74,27 @@ def _stats(ms: list[float]) -> dict[str, float]:
 
 
 def replay(
-    scenario: Any, calls: list[tuple[Any, ...]], start: tuple[Any, ...], repeats: int
+    scenario: Any,
+    calls: list[tuple[Any, ...]],
+    start: tuple[Any, ...],
+    repeats: int,
+    worker: bool = False,
 ) -> dict[str, Any]:
     lim = scenario.controller.limits
     drawn = start_drawn_px(scenario)
+    config = scenario.config
+    if worker:
+        perception = config.perception.model_copy(update={"board_worker": True})
+        config = config.model_copy(update={"perception": perception})
     control, board, baseline = [], [], []
     for _ in range(repeats):
-        est = ImageEstimator(scenario.config, scenario.model, lim.q_min, lim.q_max, drawn)
+        est = ImageEstimator(config, scenario.model, lim.q_min, lim.q_max, drawn)
         est.start(*start[0], **start[1])
+        next_step = time.perf_counter()
         for args, kwargs in calls:
+            if worker:  # the loop's pace: one step per control period
+                next_step += config.twin.control_period_s
+                time.sleep(max(0.0, next_step - time.perf_counter()))
             frame = args[2]
             if frame is not None:
                 t0 = time.perf_counter()
@@ -87,8 +102,9 @@ def replay(
                 baseline.append((time.perf_counter() - t0) * 1e3)
             out = est.step(*args, **kwargs)
             control.append(out.control_path_s * 1e3)
-            if out.new_frame:
+            if out.board is not None:
                 board.append(out.board_s * 1e3)
+        est.close()
     c, b, base = _stats(control), _stats(board), _stats(baseline)
     c["over_baseline_median"] = round(c["median_ms"] / base["median_ms"], 2)
     b["over_baseline_median"] = round(b["median_ms"] / base["median_ms"], 2)
@@ -120,7 +136,9 @@ def main() -> int:
         "steps": len(calls),
         "render": overrides,
         **replay(scenario, calls, start, args.repeats),
+        "board_worker": replay(scenario, calls, start, 1, worker=True),
     }
+    results["pass"] = bool(results["pass"] and results["board_worker"]["pass"])
     text = json.dumps(results, indent=2)
     print(text)
     if args.json is not None:

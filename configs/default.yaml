@@ -116,6 +116,7 @@ perception:
     square_mm: 10.0
     marker_mm: 7.5
     dictionary: DICT_4X4_50
+  board_worker: false              # true: the board on its own thread (off the control path)
   oct:                             # contact detection (Section VI-B)
     marker_thickness_mm: 0.08      # h_m; h_s comes from the B-scan layout
     threshold: 120                 # grey level of a white pixel

@@ -431,6 +431,10 @@ class PerceptionConfig(_Model):
     registration: RegistrationConfig = RegistrationConfig()
     board: BoardConfig = BoardConfig()
     oct: OctContactConfig = OctContactConfig()
+    board_worker: bool = False
+    """true: the board runs on its own thread at the camera rate, off the control path, and the
+    loop takes its newest result (the service); false: right after each new frame's control
+    path, deterministic (``sim run``)."""
 
 
 class Config(_Model):

@@ -123,3 +123,15 @@ def test_the_same_loop_runs_through_a_bridge_over_zenoh():
     # the frames' latency compensation differs a little, the scans not by much.
     assert abs(bridged["image_err_px_mean"] - inproc["image_err_px_mean"]) < 1.0
     assert bridged["contact_accuracy"] >= 0.95
+
+
+def test_with_the_board_on_its_own_thread_the_scan_holds_its_figures():
+    r, m = _scan("perception.mode=images", "perception.board_worker=true")
+    assert m["done"], m["stopped_by"]
+    assert m["image_err_px_mean"] <= PAPER_IMAGE_ERR_MEAN_PX
+    assert m["image_err_px_max"] <= PAPER_IMAGE_ERR_MAX_PX
+    assert m["path_coverage"] >= 0.99
+    assert m["normal_err_deg_median"] < 1.0
+    # The board's results arrived through the worker, at most one per frame.
+    boards = np.isfinite(r.column("board_ms").astype(float)).sum()
+    assert 0.5 * m["steps"] * 30 / 50 <= boards <= m["steps"]

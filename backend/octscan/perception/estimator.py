@@ -33,6 +33,7 @@ from octscan.control.contact_state import ContactState
 from octscan.errors import PerceptionError
 from octscan.kinematics.robot import ProbeKinematics, RobotModel
 from octscan.perception.board import BoardDetector, BoardObservation
+from octscan.perception.board_worker import BoardWorker
 from octscan.perception.marker_tracking import MarkerTracker, TrackedMarkers, TrackerSettings
 from octscan.perception.markers import MarkerDetections, MarkerDetectorSettings, detect_markers
 from octscan.perception.oct_contact import ContactDetection, ContactDetectorSettings, detect_contact
@@ -171,6 +172,9 @@ class ImageEstimator:
             else np.array(p.registration.prior_sigma),
         )
         self.board_detector = BoardDetector(board_spec(config).charuco_board(), model.camera)
+        self.board_worker: BoardWorker | None = None
+        """perception.board_worker: the board on its own thread (else inline, deterministic)."""
+        self._board_index = 0
         self.tracker: MarkerTracker | None = None
         self.path: PlanePath | None = None
         self.contact_settings: ContactDetectorSettings | None = None
@@ -199,11 +203,25 @@ class ImageEstimator:
         return detect_contact(decode_bscan(scan), self.contact_settings)
 
     def _board(
-        self, image: np.ndarray, camera_at_frame_mm: FloatArray
-    ) -> tuple[BoardObservation, float]:
+        self, image: np.ndarray | None, camera_at_frame_mm: FloatArray
+    ) -> tuple[BoardObservation | None, float]:
+        """The step's board: detected inline on a new frame, or the worker's newest result."""
+        latest = self._latest
+        if self.board_worker is not None:
+            if image is not None:
+                self.board_worker.submit(image, camera_at_frame_mm)
+            result = self.board_worker.latest()
+            if result is None or result.index <= self._board_index:
+                return None, 0.0
+            self._board_index = result.index
+            if result.observation.ok and latest is not None:
+                latest.board = result.observation
+                latest.board_camera_mm = result.camera_mm
+            return result.observation, result.duration_s
+        if image is None:
+            return None, 0.0
         t0 = time.perf_counter()
         obs = self.board_detector.detect(image)
-        latest = self._latest
         if obs.ok and latest is not None:
             latest.board = obs
             latest.board_camera_mm = camera_at_frame_mm
@@ -219,6 +237,11 @@ class ImageEstimator:
             raise PerceptionError("ImageEstimator used before start")
         moved = _camera_mm(q_now) - latest.board_camera_mm
         return replace(latest.board, t_cam_board_mm=latest.board.t_cam_board_mm - moved)
+
+    def close(self) -> None:
+        """Stop the board's worker thread, if any."""
+        if self.board_worker is not None:
+            self.board_worker.close()
 
     def path_px(self, q_now: FloatArray) -> FloatArray:
         """(K, 2) the drawn path in the current image (Algorithm 1, line 3)."""
@@ -261,6 +284,8 @@ class ImageEstimator:
             reg = registrar.register(reg.q_ins, tracked.uv_px, tracked.sigma_px, q_cmd[:3])
         detection = self._contact(scan)
         contact = detection.state if detection is not None else ContactState.NO_OBJECT
+        if self.config.perception.board_worker:
+            self.board_worker = BoardWorker(self.board_detector)
         self._latest = _Latest(
             board=board, board_camera_mm=_camera_mm(q_cmd), contact=contact, q_ins=reg.q_ins,
             encoder_offset=reg.q_ins - q_cmd[:3] if np.all(updated) else np.zeros(3),
@@ -314,9 +339,7 @@ class ImageEstimator:
         if detection is not None:
             latest.contact = detection.state
         control_s = time.perf_counter() - t0
-        board, board_s = (None, 0.0)
-        if image is not None:
-            board, board_s = self._board(image, _camera_mm(q_now - since_frame))
+        board, board_s = self._board(image, _camera_mm(q_now - since_frame))
         return self._estimate(q_cmd, q_now, tracked, reg, detection, board, control_s, board_s,
                               image is not None)  # fmt: skip
 

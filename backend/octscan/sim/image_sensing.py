@@ -157,7 +157,7 @@ class ImageSensing:
             "marker0_frames_lost": float(e.markers.frames_lost[0]),
             "marker1_frames_lost": float(e.markers.frames_lost[1]),
             "perception_ms": e.control_path_s * 1e3,
-            "board_ms": e.board_s * 1e3 if e.new_frame else math.nan,
+            "board_ms": e.board_s * 1e3 if e.board is not None else math.nan,
         }
         gap = gt.gap_mm if gt.gap_mm < 1e8 else math.inf
         return StepTruth(
@@ -173,4 +173,7 @@ class ImageSensing:
         )
 
     def close(self) -> None:
+        estimator = getattr(self, "estimator", None)
+        if estimator is not None:
+            estimator.close()
         self.plant.close()
