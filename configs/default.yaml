@@ -24,7 +24,7 @@ robot:
   q_initial: [-3.14159, 0.9, 55.0, 0.0, 0.0]
 control:
   weights: {orientation: 1.0, image: 1.0, depth: 1.0, camera: 1.0e-5, regularization: 1.0e-6}
-  eta: {no_object_mm: 2.0, near_mm: 0.2, contact_mm: null}   # null: -0.1 (model), -0.01 (images)
+  eta: {no_object_mm: 2.0, near_mm: 0.2, contact_mm: null}   # null: -0.1 (model), -0.005 (images)
   horizon_steps: 5.0               # N of eq. (20)
   visibility_rect_px: [40.0, 40.0, 600.0, 440.0]
   use_thresholds: true             # Algorithm 1; false = Fig. 6 (b)

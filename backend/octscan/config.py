@@ -109,7 +109,7 @@ class EtaConfig(_Model):
     near_mm: float = 0.2
     contact_mm: float | None = None
     """eta_3, the retraction of a contact step. null: the mode's default, Section V's -0.1 with
-    perception.mode model, -0.01 with images (docs/interpretations.md: the chattering trade-off
+    perception.mode model, -0.005 with images (docs/interpretations.md: the chattering trade-off
     of Section V, Fig. 4 (d))."""
 
 

@@ -25,8 +25,13 @@ PAPER_IMAGE_ERR_MEAN_PX = 4.64
 """Section VI-D: average image error with the error thresholds."""
 PAPER_IMAGE_ERR_MAX_PX = 10.0
 
-POLYLINE = "path.image_points=[[200, 300], [320, 200], [450, 280]]"
-PATHS = {"circle": (), "polyline": ("path.kind=image_polyline", POLYLINE)}
+PATHS = {
+    "circle": (),
+    "polyline": (
+        "path.kind=image_polyline",
+        "path.image_points=[[200, 300], [320, 200], [450, 280]]",
+    ),
+}
 
 
 def _scan(*overrides: str) -> tuple[ScanResult, dict[str, Any]]:

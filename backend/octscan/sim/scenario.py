@@ -57,10 +57,10 @@ def model_from_config(config: Config, camera: PinholeCamera) -> RobotModel:
     )
 
 
-ETA_CONTACT_MM = {"model": -0.1, "images": -0.01}
+ETA_CONTACT_MM = {"model": -0.1, "images": -0.005}
 """eta_3 by perception mode when ``control.eta.contact_mm`` is null: Section V's value in the
 kinematic simulation; in the loop through images, where the retraction costs contact on most
-steps (rigid board), a tenth of it."""
+steps (rigid board), a twentieth of it."""
 
 
 def eta_levels(config: Config) -> EtaLevels:
