@@ -104,7 +104,7 @@ def test_a_detection_far_outside_the_gate_is_refused():
 
 
 def test_the_perception_config_describes_the_twin_it_runs_on():
-    from octscan.perception.estimator import board_spec
+    from octscan.perception.estimator import charuco_board
     from octscan.twin.endoscope_render import DEFAULT_MARKERS, MARKER_HSV_RANGES
     from octscan.twin.simulator import MARKER_OFFSETS_FROM_LENS_MM
     from octscan.twin.tissue_texture import BoardSpec
@@ -114,5 +114,9 @@ def test_the_perception_config_describes_the_twin_it_runs_on():
     assert [[list(lo), list(hi)] for lo, hi in MARKER_HSV_RANGES] == p.markers.hsv_ranges
     assert list(MARKER_OFFSETS_FROM_LENS_MM) == p.markers.offsets_from_lens_mm
     assert [-m.centre_from_lens_mm for m in DEFAULT_MARKERS] == p.markers.offsets_from_lens_mm
-    assert board_spec(cfg) == BoardSpec()
+    ours, twins = charuco_board(cfg), BoardSpec().charuco_board()
+    assert ours.getChessboardSize() == twins.getChessboardSize()
+    assert ours.getSquareLength() == twins.getSquareLength()
+    assert ours.getMarkerLength() == twins.getMarkerLength()
+    assert np.array_equal(ours.getDictionary().bytesList, twins.getDictionary().bytesList)
     assert p.oct.marker_thickness_mm == pytest.approx(0.08)  # the twin's BScanSettings default

@@ -39,7 +39,6 @@ from octscan.perception.markers import MarkerDetections, MarkerDetectorSettings,
 from octscan.perception.oct_contact import ContactDetection, ContactDetectorSettings, detect_contact
 from octscan.perception.path_update import PlanePath
 from octscan.perception.registration import Registrar, Registration, marker_sigmas_mm
-from octscan.twin.tissue_texture import BoardSpec
 from octscan.types import FloatArray
 
 
@@ -127,15 +126,11 @@ def _camera_mm(q: FloatArray) -> FloatArray:
     return np.array([q[3], q[4], 0.0])
 
 
-def board_spec(config: Config) -> BoardSpec:
+def charuco_board(config: Config) -> cv2.aruco.CharucoBoard:
+    """The board of ``perception.board`` as OpenCV describes it, lengths in mm."""
     b = config.perception.board
-    return BoardSpec(
-        squares_x=b.squares_x,
-        squares_y=b.squares_y,
-        square_mm=b.square_mm,
-        marker_mm=b.marker_mm,
-        dictionary=getattr(cv2.aruco, b.dictionary),
-    )
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, b.dictionary))
+    return cv2.aruco.CharucoBoard((b.squares_x, b.squares_y), b.square_mm, b.marker_mm, dictionary)
 
 
 class ImageEstimator:
@@ -171,7 +166,7 @@ class ImageEstimator:
             if p.registration.prior_sigma is None
             else np.array(p.registration.prior_sigma),
         )
-        self.board_detector = BoardDetector(board_spec(config).charuco_board(), model.camera)
+        self.board_detector = BoardDetector(charuco_board(config), model.camera)
         self.board_worker: BoardWorker | None = None
         """perception.board_worker: the board on its own thread (else inline, deterministic)."""
         self._board_index = 0
