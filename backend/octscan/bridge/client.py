@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -67,6 +68,7 @@ class BridgeClient:
         heartbeat_period_s: float = 0.02,
         subscribe_images: bool = True,
         session: zenoh.Session | None = None,
+        on_joint_state: Callable[[JointState], None] | None = None,
     ) -> None:
         self.robot = keys.validate_robot_id(robot)
         self._own_session = session is None
@@ -75,7 +77,7 @@ class BridgeClient:
         self._cmd = TypedPublisher[JointCommand](s, robot, keys.CMD_JOINTS)
         self._estop = TypedPublisher[EStop](s, robot, keys.CMD_ESTOP)
         self._heartbeat = TypedPublisher[Heartbeat](s, robot, keys.HEARTBEAT_BACKEND)
-        self.joints = StreamCache(s, robot, keys.STATE_JOINTS, JointState)
+        self.joints = StreamCache(s, robot, keys.STATE_JOINTS, JointState, on_joint_state)
         self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus)
         self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth)
         self.bridge_heartbeat = StreamCache(s, robot, keys.HEARTBEAT_BRIDGE, Heartbeat)

@@ -21,17 +21,16 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from octscan.bridge import keys
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient, BridgeError
 from octscan.bridge.messages import GroundTruth
-from octscan.bridge.transport import StreamCache
 from octscan.control.contact_state import ContactState
 from octscan.perception.joint_history import JointHistory
 from octscan.sim.contact_model import oct_gap_mm
@@ -87,7 +86,12 @@ class BridgeProcess:
 class BridgePlant:
     """The true robot of a scan, reached over the wire protocol."""
 
-    def __init__(self, scenario: Scenario, subscribe_images: bool = False) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        subscribe_images: bool = False,
+        on_joint_state: Callable[[msg.JointState], None] | None = None,
+    ) -> None:
         self.scenario = scenario
         cfg = scenario.config
         self.rng = np.random.default_rng(cfg.sim.seed)
@@ -109,6 +113,7 @@ class BridgePlant:
                 robot=cfg.bridge.robot_id,
                 heartbeat_period_s=cfg.bridge.heartbeat_period_s,
                 subscribe_images=subscribe_images,
+                on_joint_state=on_joint_state,
             )
             self._wait_until_up(cfg.bridge.connect_timeout_s)
         except BaseException:
@@ -226,13 +231,10 @@ class BridgeSensorPlant(BridgePlant):
 
     def __init__(self, scenario: Scenario) -> None:
         self.joints = JointHistory()
-        super().__init__(scenario, subscribe_images=True)
-        self._joint_history = StreamCache(
-            self.client.session,
-            self.client.robot,
-            keys.STATE_JOINTS,
-            msg.JointState,
-            lambda state: self.joints.add(state.header.stamp_ns, state.position),
+        super().__init__(
+            scenario,
+            subscribe_images=True,
+            on_joint_state=lambda state: self.joints.add(state.header.stamp_ns, state.position),
         )
         self._frame_seq = -1
         self._bscan_seq = -1
@@ -247,9 +249,6 @@ class BridgeSensorPlant(BridgePlant):
                 self.client.sim_step(self.period_s)
             else:
                 time.sleep(0.01)
-        latest = self.client.joints.latest()
-        if latest is not None:
-            self.joints.add(latest.header.stamp_ns, latest.position)
 
     def new_frame(self) -> msg.EndoscopeFrame | None:
         frames = self.client.frames
@@ -269,9 +268,3 @@ class BridgeSensorPlant(BridgePlant):
 
     def ground_truth(self) -> msg.GroundTruth:
         return self._truth()
-
-    def command(self, q_cmd: FloatArray) -> None:
-        super().command(q_cmd)
-        latest = self.client.joints.latest()
-        if latest is not None:  # the state sim_step waited for, in case the history lags
-            self.joints.add(latest.header.stamp_ns, latest.position)
