@@ -94,11 +94,12 @@ class StepEstimate:
     path_px: FloatArray
     """(K, 2) the drawn path in the current image."""
     board: BoardObservation | None
-    """This step's board result (None: no new frame)."""
+    """The board result this step took (None: none new)."""
     control_path_s: float
     """Wall time of markers + filter + registration + B-scan this step."""
     board_s: float
-    """Wall time of the board and path update this step (0 without a new frame)."""
+    """Wall time of the board detection whose result this step took (0 with none: no new
+    frame inline, no new result from the worker)."""
     new_frame: bool
 
 
