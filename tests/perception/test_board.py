@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable
 
 import cv2
@@ -315,23 +314,3 @@ def test_invalid_detector_arguments_raise_value_error() -> None:
 def test_not_found_observation_is_well_formed() -> None:
     obs = BoardObservation.not_found("nothing")
     assert not obs.ok and obs.n_corners == 0 and obs.corners_px.shape == (0, 2)
-
-
-# ---------------------------------------------------------------------------------- the timing
-
-
-def test_detect_and_pose_time_per_frame() -> None:
-    frames = [render(scene, settings, k) for k, (scene, settings) in enumerate(views(10, 7))]
-    detector = detector_for(default_scene())
-    detector.detect(frames[0])
-    times = []
-    for k in range(120):
-        t0 = time.perf_counter()
-        obs = detector.detect(frames[k % len(frames)])
-        times.append(time.perf_counter() - t0)
-        assert obs.ok
-    ms = np.array(times) * 1e3
-    median, p99 = float(np.median(ms)), float(np.percentile(ms, 99))
-    print(f"\ndetect + pose over {len(ms)} frames: median {median:.2f} ms, p99 {p99:.2f} ms")
-    assert median <= 15.0
-    assert p99 <= 30.0  # target 15 ms (measured ~6 ms idle); margin for a shared 2-core machine

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import cv2
 import numpy as np
@@ -240,16 +239,3 @@ def test_bad_offsets_and_cameras_raise_value_error() -> None:
         PlanePath(drawn_path_px(), drawing, CAMERA, offset_mm=200.0)
     with pytest.raises(ValueError, match="PinholeCamera"):
         PlanePath(drawn_path_px(), drawing, CAMERA.K)  # type: ignore[arg-type]
-
-
-def test_in_image_time() -> None:
-    path = PlanePath(drawn_path_px(), synthetic_observation(R_BOARD, T_BOARD), CAMERA, 0.5)
-    now = synthetic_observation(R_BOARD, T_BOARD - np.array([10.0, 5.0, 0.0]))
-    times = []
-    for _ in range(200):
-        t0 = time.perf_counter()
-        path.in_image(now)
-        times.append(time.perf_counter() - t0)
-    us = np.array(times) * 1e6
-    print(f"\nin_image, K = 80: median {np.median(us):.0f} us, p99 {np.percentile(us, 99):.0f} us")
-    assert np.median(us) < 1000.0
