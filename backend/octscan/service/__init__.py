@@ -1,0 +1,1 @@
+"""The octscan service: FastAPI app, control loop, streams, recording and reports."""
