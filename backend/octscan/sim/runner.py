@@ -17,7 +17,7 @@ import numpy as np
 
 from octscan.control.algorithm1 import Mode, ScanProgress
 from octscan.control.contact_state import ContactState
-from octscan.control.controller import Controller, Observation
+from octscan.control.controller import Controller, ControlStep, Observation
 from octscan.control.verified_solver import SolveCounts, VerifiedQpSolver
 from octscan.errors import SolverError
 from octscan.kinematics.robot import ProbeKinematics
@@ -322,27 +322,57 @@ def run_scan(
             used.close()
 
 
-def _run(scenario: Scenario, sensing: Sensing, keep_problems: bool) -> ScanResult:
-    cfg = scenario.config
-    controller = Controller(
-        scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
-    )
-    path = scenario.path_axis_mm
-    progress = ScanProgress(len(path), scenario.thresholds, cfg.control.initial_positioning_steps)
-    m_true = scenario.plane.m
-    q_cmd = scenario.q_initial.copy()
-    result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
-    row = result.timeline
-    sensed = sensing.initial()
-    for step in range(cfg.control.max_steps):
-        if progress.done:
-            break
+class ScanStepper:
+    """Algorithm 1 one step at a time, on any :class:`Sensing`.
+
+    ``sim run`` loops it as fast as it goes; the service calls :meth:`step` from its control
+    thread at the sensor rate, between which it may pause or abort. Each step: the QP on the
+    current observations, the command, the observations after the motion, Algorithm 1's
+    thresholds on the estimates (line 14), and a timeline row on the ground truth.
+    """
+
+    def __init__(self, scenario: Scenario, sensing: Sensing, keep_problems: bool = False) -> None:
+        cfg = scenario.config
+        self.scenario = scenario
+        self.sensing = sensing
+        self.keep_problems = keep_problems
+        self.controller = Controller(
+            scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
+        )
+        self.progress = ScanProgress(
+            len(scenario.path_axis_mm), scenario.thresholds, cfg.control.initial_positioning_steps
+        )
+        self.q_cmd = scenario.q_initial.copy()
+        self.result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
+        self.sensed = sensing.initial()
+        self.steps = 0
+        self.last: ControlStep | None = None
+        """The last step's controller output (Delta q, the QP and its solution)."""
+
+    @property
+    def finished(self) -> bool:
+        """The path is done, the step budget spent, or a step could not be solved."""
+        r = self.result
+        return (
+            self.progress.done
+            or bool(r.stopped_by)
+            or self.steps >= self.scenario.config.control.max_steps
+        )
+
+    def step(self) -> dict[str, float | int | str] | None:
+        """One step; returns its timeline row (None if finished or the QP failed)."""
+        if self.finished:
+            return None
+        sensing, progress, result = self.sensing, self.progress, self.result
+        path = self.scenario.path_axis_mm
+        m_true = self.scenario.plane.m
         mode = progress.mode
         k = progress.k
         t_d = path[k]
         m_est = sensing.normal()
+        sensed = self.sensed
         obs = Observation(
-            model=sensing.model(q_cmd),
+            model=sensing.model(self.q_cmd),
             n=sensed.n,
             s_m_px=sensed.s_px,
             p_d_px=sensing.desired_px(k),
@@ -350,17 +380,18 @@ def _run(scenario: Scenario, sensing: Sensing, keep_problems: bool) -> ScanResul
             contact=sensed.contact,
         )
         try:
-            out = controller.step(obs)
+            out = self.controller.step(obs)
         except SolverError as exc:
             # Nothing moves on a QP that could not be built from finite data; the steps run so
             # far are kept and the reason is reported.
             result.stopped_by = str(exc)
-            break
-        if keep_problems:
+            return None
+        self.last = out
+        if self.keep_problems:
             result.problems.append(out.problem)
-        q_cmd = q_cmd + out.dq
-        sensing.command(q_cmd)
-        sensed = sensing.sense(q_cmd, out.dq)
+        self.q_cmd = self.q_cmd + out.dq
+        sensing.command(self.q_cmd)
+        sensed = self.sensed = sensing.sense(self.q_cmd, out.dq)
         # The controller's estimates of its errors, for Algorithm 1 (line 14).
         p_d_est = sensing.desired_px(k)
         held = progress.finish_step(
@@ -372,7 +403,7 @@ def _run(scenario: Scenario, sensing: Sensing, keep_problems: bool) -> ScanResul
         true = sensing.truth(k)
         err = true.t_c0_mm - t_d
         values: dict[str, float | int | str] = {
-            "step": step,
+            "step": self.steps,
             "mode": mode.value,
             "k": k,
             "contact_state": int(true.contact),
@@ -399,18 +430,27 @@ def _run(scenario: Scenario, sensing: Sensing, keep_problems: bool) -> ScanResul
         for name in PERCEPTION_COLUMNS:
             values[name] = true.perception.get(name, math.nan)
         for names, vector in (
-            (Q_COLUMNS, q_cmd),
+            (Q_COLUMNS, self.q_cmd),
             (DQ_COLUMNS, out.dq),
             (("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_mm),
             (("td_x_mm", "td_y_mm", "td_z_mm"), t_d),
             (("n_x", "n_y", "n_z"), true.n),
         ):
             values.update(zip(names, map(float, vector), strict=True))
+        row = result.timeline
         for name in TIMELINE_COLUMNS:
             row[name].append(values[name])
-    result.counts = controller.solver.counts
-    result.done = progress.done
-    return result
+        self.steps += 1
+        result.counts = self.controller.solver.counts
+        result.done = progress.done
+        return values
+
+
+def _run(scenario: Scenario, sensing: Sensing, keep_problems: bool) -> ScanResult:
+    stepper = ScanStepper(scenario, sensing, keep_problems)
+    while stepper.step() is not None:
+        pass
+    return stepper.result
 
 
 def tracking_mask(result: ScanResult) -> np.ndarray:
