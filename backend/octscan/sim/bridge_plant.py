@@ -32,6 +32,7 @@ from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient, BridgeError
 from octscan.bridge.messages import GroundTruth
 from octscan.control.contact_state import ContactState
+from octscan.kinematics.robot import ProbeKinematics
 from octscan.perception.joint_history import JointHistory
 from octscan.sim.contact_model import oct_gap_mm
 from octscan.sim.runner import Measurement, normal_estimate
@@ -44,6 +45,21 @@ def free_loopback_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def probe_from_truth(scenario: Scenario, t: GroundTruth) -> ProbeKinematics:
+    """The probe as the twin's ground truth has it (the Jacobians of the model at q_true)."""
+    R = np.asarray(t.probe_rotation_c0).reshape(3, 3)
+    t_c0 = np.asarray(t.probe_position_c0_mm)
+    t_ck = t_c0 - np.asarray(t.camera_position_c0_mm)
+    return replace(
+        scenario.model.probe(np.asarray(t.q_true)),
+        t_c0_oct=t_c0,
+        t_ck_oct=t_ck,
+        n=R[:, 2].copy(),
+        p_c0_px=scenario.camera.project(t_c0),
+        s_ck_px=scenario.camera.project(t_ck),
+    )
 
 
 class BridgeProcess:
@@ -154,19 +170,8 @@ class BridgePlant:
     def measure(self) -> Measurement:
         sc = self.scenario
         t = self._truth()
-        R = np.asarray(t.probe_rotation_c0).reshape(3, 3)
-        t_c0 = np.asarray(t.probe_position_c0_mm)
-        camera = np.asarray(t.camera_position_c0_mm)
-        t_ck = t_c0 - camera
+        probe = probe_from_truth(sc, t)
         model = sc.model.probe(np.asarray(t.q_true))
-        probe = replace(
-            model,
-            t_c0_oct=t_c0,
-            t_ck_oct=t_ck,
-            n=R[:, 2].copy(),
-            p_c0_px=sc.camera.project(t_c0),
-            s_ck_px=sc.camera.project(t_ck),
-        )
         noise = sc.config.sim.image_noise_px
         s = probe.s_ck_px + (self.rng.normal(0.0, noise, 2) if noise > 0 else 0.0)
         gap = t.gap_mm if t.gap_mm < 1e8 else math.inf

@@ -15,6 +15,7 @@ image" is its projection through the true camera from where the camera really is
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from octscan.errors import PerceptionError
 from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.perception.estimator import ImageEstimator, StepEstimate
+from octscan.perception.joint_history import JointHistory
 from octscan.sim.runner import Sensed, StepTruth
 from octscan.sim.scenario import Scenario
 from octscan.sim.scene import TissuePlane
@@ -52,16 +54,30 @@ def back_project_from(
     return out
 
 
+class SensorPlant(Protocol):
+    """What the images mode needs of a robot: the in-process twin, a bridge, a live robot."""
+
+    joints: JointHistory
+
+    def new_frame(self) -> msg.EndoscopeFrame | None: ...
+    def new_bscan(self) -> msg.BScan | None: ...
+    def ground_truth(self) -> msg.GroundTruth | None: ...
+    def command(self, q_cmd: FloatArray) -> None: ...
+    def close(self) -> None: ...
+
+
 class ImageSensing:
     """The images-mode loop on the twin, in process or over zenoh (``sim.transport``)."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, plant: SensorPlant | None = None) -> None:
         cfg = scenario.config
         self.scenario = scenario
-        if cfg.sim.transport == "bridge":
+        if plant is not None:
+            self.plant: SensorPlant = plant
+        elif cfg.sim.transport == "bridge":
             from octscan.sim.bridge_plant import BridgeSensorPlant
 
-            self.plant: TwinPlant | BridgeSensorPlant = BridgeSensorPlant(scenario)
+            self.plant = BridgeSensorPlant(scenario)
         else:
             self.plant = TwinPlant(cfg)
         try:
@@ -79,11 +95,15 @@ class ImageSensing:
             raise PerceptionError("the path is not in front of the camera at the start")
         truth0 = self.plant.ground_truth()
         self.true_camera = true_camera(sc.config)
-        self.true_path_mm = back_project_from(
-            self.true_camera,
-            np.asarray(truth0.camera_position_c0_mm),
-            sc.plane.offset(sc.config.robot.sheath_radius_mm),
-            self.drawn_px,
+        self.true_path_mm = (
+            sc.path_axis_mm
+            if truth0 is None
+            else back_project_from(
+                self.true_camera,
+                np.asarray(truth0.camera_position_c0_mm),
+                sc.plane.offset(sc.config.robot.sheath_radius_mm),
+                self.drawn_px,
+            )
         )
         lim = sc.controller.limits
         self.estimator = ImageEstimator(sc.config, sc.model, lim.q_min, lim.q_max, self.drawn_px)
@@ -136,8 +156,10 @@ class ImageSensing:
         self.plant.command(q_cmd)
 
     def truth(self, k: int) -> StepTruth:
-        gt: msg.GroundTruth = self.plant.ground_truth()
+        gt = self.plant.ground_truth()
         e = self.estimate
+        if gt is None:
+            return self._estimated_truth(k)
         R = np.asarray(gt.probe_rotation_c0).reshape(3, 3)
         t_c0 = np.asarray(gt.probe_position_c0_mm)
         cam = np.asarray(gt.camera_position_c0_mm)
@@ -170,6 +192,28 @@ class ImageSensing:
             pushed_mm=gt.penetration_mm,
             true_q=np.asarray(gt.q_true),
             perception=perception,
+        )
+
+    def _estimated_truth(self, k: int) -> StepTruth:
+        """Without a ground truth (a real robot) the metrics can only be the estimates'."""
+        e = self.estimate
+        q = e.probe.q
+        return StepTruth(
+            t_c0_mm=e.probe.t_c0_oct,
+            n=e.probe.n,
+            s_px=e.probe.s_ck_px,
+            p_d_px=np.asarray(e.path_px[k]),
+            contact=e.contact,
+            gap_mm=math.nan,
+            pushed_mm=math.nan,
+            true_q=np.asarray(q),
+            perception={
+                "markers_seen": float(np.sum(e.markers.updated)),
+                "marker0_frames_lost": float(e.markers.frames_lost[0]),
+                "marker1_frames_lost": float(e.markers.frames_lost[1]),
+                "perception_ms": e.control_path_s * 1e3,
+                "board_ms": e.board_s * 1e3 if e.board is not None else math.nan,
+            },
         )
 
     def close(self) -> None:

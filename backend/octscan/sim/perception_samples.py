@@ -47,7 +47,7 @@ class _Snapshot(ImageSensing):
             k,
             detections=self.estimator.last_detections,
             board=self.estimator.board_now(e.probe.q),
-            true_markers_px=np.asarray(truth.marker_uv_px),
+            true_markers_px=None if truth is None else np.asarray(truth.marker_uv_px),
         )
         scan, settings = self.last_bscan, self.estimator.contact_settings
         if scan is not None and settings is not None:

@@ -1,0 +1,153 @@
+"""The robot as the service sees it: one long-lived bridge client, in real time.
+
+:class:`LiveBridge` offers the scan the plant interface that the in-process twin and the
+lock-step bridge offer ``sim run`` (:class:`~octscan.sim.twin_plant.TwinPlant`,
+:class:`~octscan.sim.bridge_plant.BridgeSensorPlant`): the newest endoscope frame and B-scan,
+the joint states by stamp, a command. Its :meth:`command` also paces the loop at the sensor rate:
+after sending, it waits for the next B-scan (the OCT, 50 Hz, is the control clock, as in the
+paper's experiment); a B-scan that does not come within ``stale_after_s`` raises
+:class:`SensorStale`, and the loop holds.
+
+:class:`LiveModelPlant` is ``perception.mode: model`` on a live robot: the probe pose from the
+joint states through the kinematic model, the normal from the config, the contact state from
+the B-scans (Section VI-B) -- never the twin's ground truth, which a real robot does not have.
+The ground truth, when a twin sends it, is used for the metrics only.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+
+from octscan.bridge import messages as msg
+from octscan.bridge.client import BridgeClient
+from octscan.control.contact_state import ContactState
+from octscan.errors import OctscanError
+from octscan.perception.estimator import decode_bscan
+from octscan.perception.joint_history import JointHistory
+from octscan.perception.oct_contact import ContactDetectorSettings, detect_contact
+from octscan.sim.bridge_plant import probe_from_truth
+from octscan.sim.runner import Measurement
+from octscan.sim.scenario import Scenario
+from octscan.types import FloatArray
+
+
+class SensorStale(OctscanError):
+    """A sensor stopped sending: the loop holds the robot."""
+
+
+class LiveBridge:
+    """Frames, B-scans, joint states and commands of one bridge, for one scan at a time."""
+
+    def __init__(self, client: BridgeClient, joints: JointHistory, scenario: Scenario,
+                 stale_after_s: float) -> None:  # fmt: skip
+        self.client = client
+        self.joints = joints
+        self.scenario = scenario
+        self.stale_after_s = stale_after_s
+        frames, bscans = client.frames, client.bscans
+        if frames is None or bscans is None:
+            raise OctscanError("the service's bridge client must receive images")
+        latest_frame, latest_bscan = frames.latest(), bscans.latest()
+        self._frame_seq = -1 if latest_frame is None else latest_frame.header.seq - 1
+        self._bscan_seq = -1 if latest_bscan is None else latest_bscan.header.seq - 1
+        self.on_command: list = []
+        """Callbacks (seq, x, q) after each command is sent (the recorder)."""
+        self._lock = threading.Lock()
+
+    def new_frame(self) -> msg.EndoscopeFrame | None:
+        frames = self.client.frames
+        frame = None if frames is None else frames.latest()
+        if frame is None or frame.header.seq <= self._frame_seq:
+            return None
+        self._frame_seq = frame.header.seq
+        return frame
+
+    def new_bscan(self) -> msg.BScan | None:
+        bscans = self.client.bscans
+        scan = None if bscans is None else bscans.latest()
+        if scan is None or scan.header.seq <= self._bscan_seq:
+            return None
+        self._bscan_seq = scan.header.seq
+        return scan
+
+    def ground_truth(self) -> msg.GroundTruth | None:
+        """The twin's ground truth (None from a real robot): for the metrics only."""
+        return self.client.truth.latest()
+
+    def wait_for_bscan(self) -> None:
+        """Block until a B-scan newer than the last one taken arrives (the control clock)."""
+        bscans = self.client.bscans
+        if bscans is None or bscans.wait_for_seq(self._bscan_seq + 1, self.stale_after_s) is None:
+            raise SensorStale(f"no B-scan for {self.stale_after_s * 1e3:.0f} ms")
+
+    def command(self, q_cmd: FloatArray) -> None:
+        """Send q_cmd as joints x, then wait for the next B-scan."""
+        x = self.scenario.mapping.to_joints(np.asarray(q_cmd, dtype=float))
+        seq = self.client.send_joint_command(x)
+        for callback in self.on_command:
+            callback(seq, x, q_cmd)
+        self.wait_for_bscan()
+
+    def close(self) -> None:
+        """The client outlives the scan: the service closes it."""
+
+
+class LiveModelPlant(LiveBridge):
+    """``perception.mode: model`` on a live robot (the :class:`~octscan.sim.runner.Plant` API)."""
+
+    def __init__(self, client: BridgeClient, joints: JointHistory, scenario: Scenario,
+                 stale_after_s: float) -> None:  # fmt: skip
+        super().__init__(client, joints, scenario, stale_after_s)
+        self._contact = ContactState.NO_OBJECT
+        self._contact_settings: ContactDetectorSettings | None = None
+
+    def q_measured(self) -> FloatArray:
+        x = self.joints.latest()
+        if x is None:
+            raise SensorStale("no joint state from the bridge")
+        return self.scenario.mapping.to_configuration(x)
+
+    def _contact_state(self) -> ContactState:
+        scan = self.new_bscan()
+        if scan is None:
+            return self._contact
+        if self._contact_settings is None:
+            o = self.scenario.config.perception.oct
+            self._contact_settings = ContactDetectorSettings.from_layout(
+                scan.start_radius_mm, scan.depth_pixel_mm,
+                self.scenario.config.robot.sheath_radius_mm, o.marker_thickness_mm,
+                threshold=o.threshold, background_margin=o.background_margin,
+                min_neighbours=o.min_neighbours, min_group_px=o.min_group_px,
+                streak_fraction=o.streak_fraction, surface_rise_grey=o.surface_rise_grey,
+                contact_tolerance_px=o.contact_tolerance_px,
+            )  # fmt: skip
+        self._contact = detect_contact(decode_bscan(scan), self._contact_settings).state
+        return self._contact
+
+    def measure(self) -> Measurement:
+        sc = self.scenario
+        probe = sc.model.probe(self.q_measured())
+        contact = self._contact_state()
+        # The metrics: the twin's ground truth when it sends one, else the estimate itself.
+        gt = self.ground_truth()
+        return Measurement(
+            n=probe.n,
+            s_px=probe.s_ck_px,
+            contact=contact,
+            gap_mm=math.nan if gt is None else (gt.gap_mm if gt.gap_mm < 1e8 else math.inf),
+            truth=probe if gt is None else probe_from_truth(sc, gt),
+            pushed_mm=0.0 if gt is None else gt.penetration_mm,
+        )
+
+    def true_q(self) -> FloatArray:
+        return self.q_measured()
+
+    def desired_in_image(self, t_d: FloatArray) -> FloatArray:
+        q = self.q_measured()
+        return self.scenario.camera.project(t_d - np.array([q[3], q[4], 0.0]))
+
+    def normal_estimate(self) -> FloatArray:
+        return self.scenario.plane.m
