@@ -69,7 +69,9 @@ class BridgeClient:
         subscribe_images: bool = True,
         session: zenoh.Session | None = None,
         on_joint_state: Callable[[JointState], None] | None = None,
+        tap: Callable[[str, Any], None] | None = None,
     ) -> None:
+        """``tap(suffix, message)`` sees every message received (a recorder), on zenoh's threads."""
         self.robot = keys.validate_robot_id(robot)
         self._own_session = session is None
         self.session = open_session(settings) if session is None else session
@@ -77,17 +79,32 @@ class BridgeClient:
         self._cmd = TypedPublisher[JointCommand](s, robot, keys.CMD_JOINTS)
         self._estop = TypedPublisher[EStop](s, robot, keys.CMD_ESTOP)
         self._heartbeat = TypedPublisher[Heartbeat](s, robot, keys.HEARTBEAT_BACKEND)
-        self.joints = StreamCache(s, robot, keys.STATE_JOINTS, JointState, on_joint_state)
-        self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus)
-        self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth)
+        def tapped(suffix: str, also: Callable[[Any], None] | None = None) -> Callable[[Any], None]:
+            def on_message(message: Any) -> None:
+                if also is not None:
+                    also(message)
+                if tap is not None:
+                    tap(suffix, message)
+
+            return on_message
+
+        self.joints = StreamCache(
+            s, robot, keys.STATE_JOINTS, JointState, tapped(keys.STATE_JOINTS, on_joint_state)
+        )
+        self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus, tapped(keys.STATUS))
+        self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth, tapped(keys.SIM_TRUTH))
         self.bridge_heartbeat = StreamCache(s, robot, keys.HEARTBEAT_BRIDGE, Heartbeat)
         self.faults: list[Fault] = []
-        self.fault_stream = StreamCache(s, robot, keys.FAULT, Fault, self.faults.append)
+        self.fault_stream = StreamCache(
+            s, robot, keys.FAULT, Fault, tapped(keys.FAULT, self.faults.append)
+        )
         self.frames: StreamCache[EndoscopeFrame] | None = None
         self.bscans: StreamCache[BScan] | None = None
         if subscribe_images:
-            self.frames = StreamCache(s, robot, keys.CAMERA_FRAME, EndoscopeFrame)
-            self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan)
+            self.frames = StreamCache(
+                s, robot, keys.CAMERA_FRAME, EndoscopeFrame, tapped(keys.CAMERA_FRAME)
+            )
+            self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan, tapped(keys.OCT_BSCAN))
         self._step_seq = 0
         self._presence_lock = threading.Lock()
         self._alive = False
