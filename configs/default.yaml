@@ -126,3 +126,9 @@ perception:
     streak_fraction: 0.6           # A-lines white over more of the kept rows: streaks
     surface_rise_grey: 20.0        # profile rise that tells a surface seen from one touching
     contact_tolerance_px: 0.5      # CONTACT when h_i is this close to the first kept row
+service:                           # octscan serve
+  host: 127.0.0.1                  # loopback unless asked otherwise
+  port: 8000
+  viser_port: 8081                 # the 3D view (0: none)
+  recordings_dir: out/scans        # one folder per scan: scan.mcap, metrics, timeline, report
+  sensor_timeout_s: 0.2            # no B-scan this long during a scan: fault, hold

@@ -437,6 +437,20 @@ class PerceptionConfig(_Model):
     path, deterministic (``sim run``)."""
 
 
+class ServiceConfig(_Model):
+    """``octscan serve``: where it listens and what it keeps."""
+
+    host: str = "127.0.0.1"
+    """Loopback by default: other hosts only when asked for."""
+    port: int = Field(8000, ge=1, le=65535)
+    viser_port: int = Field(8081, ge=0, le=65535)
+    """The 3D view's port (0: no 3D view)."""
+    recordings_dir: str = "out/scans"
+    """Each scan's folder: its MCAP recording, metrics, timeline and report."""
+    sensor_timeout_s: float = Field(0.2, gt=0, le=10)
+    """No B-scan for this long during a scan: the scan stops in fault, the robot holds."""
+
+
 class Config(_Model):
     """The whole configuration."""
 
@@ -450,6 +464,7 @@ class Config(_Model):
     twin: TwinConfig = TwinConfig()
     bridge: BridgeConfig = BridgeConfig()
     perception: PerceptionConfig = PerceptionConfig()
+    service: ServiceConfig = ServiceConfig()
 
     @model_validator(mode="after")
     def _check_path(self) -> Config:

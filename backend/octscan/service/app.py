@@ -1,0 +1,291 @@
+"""The HTTP face of the service: REST under ``/api``, live streams under ``/ws`` (FastAPI).
+
+Handlers only call :class:`~octscan.service.runtime.ServiceRuntime`'s quick methods; nothing
+here moves the robot or waits on it. OpenAPI is at ``/docs``. Errors are 4xx with a JSON
+``{"detail": "..."}`` that names the problem: 404 an unknown scan, 409 a request that does not
+fit the state (start while running), 422 a malformed body or a path the service cannot scan,
+503 no bridge.
+
+Streams (a slow client skips frames; the loop never waits on it):
+
+- ``/ws/telemetry``: one JSON object per control step (mode, contact state, eta, errors, q and
+  Delta q, QP status, active constraints and solve time, loop rate).
+- ``/ws/frames``: binary messages ``[4-byte little-endian n][n bytes of JSON header][JPEG]``,
+  the header holding the frame's seq and capture stamp and the overlay: the desired path in this
+  frame, the desired point k, the probe's estimated image position and which path points are
+  covered.
+- ``/ws/bscans``: the same layout, the JPEG being the polar B-scan, the header its layout.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import struct
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from octscan.errors import ConfigError, OctscanError
+from octscan.perception.estimator import decode_bscan
+from octscan.service.runtime import RequestRefused, Scan, ServiceRuntime
+from octscan.service.scan_path import PRESETS, ScanPath
+
+API_VERSION = "1"
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PathRequest(_Body):
+    """A scan path: pixels of the current endoscope frame, or a named preset."""
+
+    image_points: list[list[float]] | None = Field(
+        None, description="[[u, v], ...] in pixels of the current endoscope frame", max_length=20000
+    )
+    preset: str | None = Field(None, description=f"one of {', '.join(PRESETS)}")
+    visibility_rect_px: list[float] | None = Field(
+        None, description="[u_min, v_min, u_max, v_max]; default: control.visibility_rect_px"
+    )
+
+
+class PathResponse(BaseModel):
+    points: int
+    """Desired points after resampling along the tissue."""
+    length_mm: float
+    drawn_px: list[list[float]]
+    visibility_rect_px: list[float]
+
+
+class ScanSummary(BaseModel):
+    id: str
+    state: str
+    reason: str
+    started_at_s: float
+    ended_at_s: float | None
+    path_points: int
+    steps: int
+    k: int
+
+
+class BridgeInfo(BaseModel):
+    robot: str
+    alive: bool
+    since_s: float
+    heartbeat_age_s: float | None
+    state: int | None
+    active_faults: list[str]
+    time_mode: str | None
+
+
+class ServiceStatus(BaseModel):
+    api_version: str
+    perception_mode: str
+    bridge: BridgeInfo
+    scan: ScanSummary | None
+    path_set: bool
+    loop_hz: float
+    telemetry: dict[str, Any] | None
+    events: list[dict[str, Any]]
+
+
+def _path_response(path: ScanPath) -> PathResponse:
+    axis = path.axis_c0_mm
+    length = float(np.sum(np.linalg.norm(np.diff(axis, axis=0), axis=1))) if len(axis) > 1 else 0.0
+    return PathResponse(
+        points=len(axis),
+        length_mm=length,
+        drawn_px=path.drawn_px.tolist(),
+        visibility_rect_px=list(path.visibility_rect_px),
+    )
+
+
+def _summary(scan: Scan) -> ScanSummary:
+    return ScanSummary(**scan.summary())
+
+
+def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI:
+    """The app for one runtime (the caller owns and closes the runtime)."""
+    app = FastAPI(title="octscan", version=API_VERSION)
+
+    @app.exception_handler(RequestRefused)
+    async def _refused(_request: Request, exc: RequestRefused) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=exc.status_code)
+
+    @app.exception_handler(ConfigError)
+    async def _bad_config(_request: Request, exc: ConfigError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(OctscanError)
+    async def _octscan(_request: Request, exc: OctscanError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=400)
+
+    @app.get("/api/status", response_model=ServiceStatus)
+    def status() -> ServiceStatus:
+        scan = runtime.active()
+        return ServiceStatus(
+            api_version=API_VERSION,
+            perception_mode=runtime.config.perception.mode,
+            bridge=BridgeInfo(**_finite(runtime.bridge_state())),
+            scan=None if scan is None else _summary(scan),
+            path_set=runtime.current_path() is not None,
+            loop_hz=runtime.loop_rate_hz(),
+            telemetry=runtime.telemetry.get()[1],
+            events=runtime.events[-20:],
+        )
+
+    @app.post("/api/path", response_model=PathResponse)
+    def set_path(body: PathRequest) -> PathResponse:
+        return _path_response(
+            runtime.set_path(body.image_points, body.preset, body.visibility_rect_px)
+        )
+
+    @app.get("/api/path", response_model=PathResponse)
+    def get_path() -> PathResponse:
+        path = runtime.current_path()
+        if path is None:
+            raise HTTPException(404, "no path set")
+        return _path_response(path)
+
+    @app.post("/api/scan/start", response_model=ScanSummary)
+    def start() -> ScanSummary:
+        return _summary(runtime.start())
+
+    @app.post("/api/scan/pause", response_model=ScanSummary)
+    def pause() -> ScanSummary:
+        return _summary(runtime.pause())
+
+    @app.post("/api/scan/resume", response_model=ScanSummary)
+    def resume() -> ScanSummary:
+        return _summary(runtime.resume())
+
+    @app.post("/api/scan/abort", response_model=ScanSummary)
+    def abort() -> ScanSummary:
+        return _summary(runtime.abort())
+
+    @app.get("/api/scans", response_model=list[ScanSummary])
+    def scans() -> list[ScanSummary]:
+        return [_summary(s) for s in runtime.scans()]
+
+    @app.get("/api/scans/{scan_id}", response_model=ScanSummary)
+    def scan(scan_id: str) -> ScanSummary:
+        return _summary(runtime.scan(scan_id))
+
+    @app.get("/api/scans/{scan_id}/metrics")
+    def metrics(scan_id: str) -> dict[str, Any]:
+        s = runtime.scan(scan_id)
+        if s.metrics is None:
+            raise HTTPException(409, f"scan {scan_id} has no metrics yet (state {s.state.value})")
+        return s.metrics
+
+    def _file(scan_id: str, *parts: str) -> Path:
+        path = runtime.scan(scan_id).directory.joinpath(*parts)
+        if not path.is_file():
+            raise HTTPException(404, f"scan {scan_id} has no {'/'.join(parts)} (yet)")
+        return path
+
+    @app.get("/api/scans/{scan_id}/recording")
+    def recording(scan_id: str) -> FileResponse:
+        return FileResponse(_file(scan_id, "scan.mcap"), media_type="application/octet-stream",
+                            filename=f"octscan-{scan_id}.mcap")  # fmt: skip
+
+    @app.get("/api/scans/{scan_id}/report")
+    def report(scan_id: str) -> dict[str, Any]:
+        return dict(json.loads(_file(scan_id, "report", "reporuntime.json").read_text()))
+
+    @app.get("/api/scans/{scan_id}/report/{name}")
+    def report_file(scan_id: str, name: str) -> FileResponse:
+        if "/" in name or name.startswith("."):
+            raise HTTPException(404, "no such report file")
+        return FileResponse(_file(scan_id, "report", name))
+
+    @app.get("/api/viewer")
+    def viewer() -> dict[str, str | None]:
+        """Where the 3D view (viser) is served."""
+        return {"url": viser_url}
+
+    @app.websocket("/ws/telemetry")
+    async def ws_telemetry(ws: WebSocket) -> None:
+        await ws.accept()
+        version = 0
+        try:
+            while True:
+                version, value = await runtime.telemetry.newer(version)
+                await ws.send_text(json.dumps(value))
+        except (WebSocketDisconnect, RuntimeError):
+            return
+
+    @app.websocket("/ws/frames")
+    async def ws_frames(ws: WebSocket) -> None:
+        await ws.accept()
+        frames = runtime.client.frames
+        seq = -1
+        try:
+            while frames is not None:
+                frame = frames.latest()
+                if frame is None or frame.header.seq <= seq:
+                    await asyncio.sleep(0.004)
+                    continue
+                seq = frame.header.seq
+                header = {
+                    "seq": seq,
+                    "stamp_ns": frame.header.stamp_ns,
+                    "width_px": frame.width_px,
+                    "height_px": frame.height_px,
+                    "overlay": runtime.overlay.get()[1],
+                }
+                data = frame.data if frame.encoding == "jpeg" else _jpeg_of_frame(frame)
+                await ws.send_bytes(_pack(header, data))
+        except (WebSocketDisconnect, RuntimeError):
+            return
+
+    @app.websocket("/ws/bscans")
+    async def ws_bscans(ws: WebSocket) -> None:
+        await ws.accept()
+        bscans = runtime.client.bscans
+        seq = -1
+        try:
+            while bscans is not None:
+                scan = bscans.latest()
+                if scan is None or scan.header.seq <= seq:
+                    await asyncio.sleep(0.004)
+                    continue
+                seq = scan.header.seq
+                ok, jpeg = cv2.imencode(".jpg", decode_bscan(scan), [cv2.IMWRITE_JPEG_QUALITY, 85])
+                header = {"seq": seq, "stamp_ns": scan.header.stamp_ns, "a_lines": scan.a_lines,
+                          "depth_samples": scan.depth_samples,
+                          "start_radius_mm": scan.start_radius_mm,
+                          "depth_pixel_mm": scan.depth_pixel_mm}  # fmt: skip
+                await ws.send_bytes(_pack(header, jpeg.tobytes() if ok else b""))
+        except (WebSocketDisconnect, RuntimeError):
+            return
+
+    return app
+
+
+def _pack(header: dict[str, Any], payload: bytes) -> bytes:
+    text = json.dumps(header).encode()
+    return struct.pack("<I", len(text)) + text + payload
+
+
+def unpack(message: bytes) -> tuple[dict[str, Any], bytes]:
+    """Split a ``/ws/frames`` or ``/ws/bscans`` message into its header and image bytes."""
+    (n,) = struct.unpack_from("<I", message)
+    return json.loads(message[4 : 4 + n]), message[4 + n :]
+
+
+def _jpeg_of_frame(frame: Any) -> bytes:
+    from octscan.perception.estimator import decode_frame
+
+    ok, buf = cv2.imencode(".jpg", decode_frame(frame), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return buf.tobytes() if ok else b""
+
+
+def _finite(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}

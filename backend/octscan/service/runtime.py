@@ -1,0 +1,609 @@
+"""The service's running core: one bridge, one control loop thread, the scans it records.
+
+:class:`ServiceRuntime` owns the bridge client (real time, images subscribed), the control loop
+thread and the scans. Request handlers only call its methods, which validate, set a request
+under a lock and return; every motion happens on the loop thread, at the sensor rate: each
+step of a running scan is one :class:`~octscan.sim.runner.ScanStepper` step on the live robot
+(:mod:`octscan.service.live`), whose command waits for the next B-scan. While no scan runs, or a
+scan is paused, the loop holds the robot where it is and keeps publishing the state.
+
+The bridge may come and go: the loop watches its liveliness and heartbeat, says so in the
+status, fails a running scan (the bridge's own watchdog holds the robot) and goes on.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from octscan.bridge import cdr, keys
+from octscan.bridge import messages as msg
+from octscan.bridge.client import BridgeClient
+from octscan.config import Config
+from octscan.control.algorithm1 import Mode
+from octscan.errors import OctscanError
+from octscan.perception.estimator import decode_bscan, decode_frame
+from octscan.perception.joint_history import JointHistory
+from octscan.service.live import LiveBridge, LiveModelPlant, SensorStale
+from octscan.service.scan_path import ScanPath, build_path, preset_points, scan_scenario
+from octscan.service.streams import Latest
+from octscan.sim.image_sensing import ImageSensing
+from octscan.sim.metrics import scan_metrics
+from octscan.sim.runner import TIMELINE_COLUMNS, ModelSensing, ScanStepper, Sensing
+from octscan.sim.scenario import Scenario, build_scenario
+from octscan.twin.bridge_sim import session_settings
+from octscan.types import FloatArray
+
+
+class ScanState(StrEnum):
+    """What a scan is doing; positioning and tracking are Algorithm 1's modes."""
+
+    STARTING = "starting"
+    POSITIONING = "positioning"
+    TRACKING = "tracking"
+    PAUSED = "paused"
+    DONE = "done"
+    ABORTED = "aborted"
+    FAULT = "fault"
+
+
+FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT})
+
+FIRST_FRAME_TIMEOUT_S = 5.0
+"""How long a scan's start waits for the bridge's first endoscope frame."""
+
+
+class RequestRefused(OctscanError):
+    """A request that does not fit the service's state (409) or names nothing known (404)."""
+
+    def __init__(self, message: str, status_code: int = 409) -> None:
+        super().__init__(message)
+        self.status_code = status_code
+
+
+@dataclass
+class Scan:
+    """One scan: its path, its state, its files."""
+
+    id: str
+    directory: Path
+    path: ScanPath | None
+    """None for a scan of an earlier run of the service, known by its files."""
+    scenario: Scenario
+    state: ScanState = ScanState.STARTING
+    reason: str = ""
+    started_at_s: float = field(default_factory=time.time)
+    ended_at_s: float | None = None
+    metrics: dict[str, Any] | None = None
+    stepper: ScanStepper | None = None
+    sensing: Sensing | None = None
+    recorder: Any = None
+    tracked: list[tuple[msg.BScan, dict[str, Any]]] = field(default_factory=list)
+    first_frame: msg.EndoscopeFrame | None = None
+    pause_requested: bool = False
+    abort_requested: bool = False
+
+    @property
+    def live_path(self) -> ScanPath:
+        """The path of a scan of this run (one of an earlier run has only its files)."""
+        if self.path is None:
+            raise RequestRefused(f"scan {self.id} is from an earlier run: only its files remain")
+        return self.path
+
+    def summary(self) -> dict[str, Any]:
+        stepper = self.stepper
+        metrics = self.metrics or {}
+        return {
+            "id": self.id,
+            "state": self.state.value,
+            "reason": self.reason,
+            "started_at_s": self.started_at_s,
+            "ended_at_s": self.ended_at_s,
+            "path_points": int(len(self.path.axis_c0_mm)) if self.path is not None
+            else int(metrics.get("path_points", 0)),
+            "steps": stepper.steps if stepper is not None else int(metrics.get("steps", 0)),
+            "k": 0 if stepper is None else int(stepper.progress.k),
+        }  # fmt: skip
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, np.floating):
+        return _jsonable(float(value))
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+CONSTRAINT_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
+"""The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, then the bounds of Delta q."""
+
+
+def active_constraints(y: FloatArray, tol: float = 1e-9) -> list[str]:
+    """The QP rows whose multiplier is non-zero, by name, with the side (min or max)."""
+    out = []
+    for name, value in zip(CONSTRAINT_NAMES, np.asarray(y, dtype=float), strict=False):
+        if abs(value) > tol:
+            out.append(f"{name}_{'max' if value > 0 else 'min'}")
+    return out
+
+
+class ServiceRuntime:
+    """The bridge, the control loop and the scans of one ``octscan serve``."""
+
+    def __init__(self, config: Config, recordings_dir: Path) -> None:
+        self.config = config
+        self.base = build_scenario(config)
+        self.recordings_dir = Path(recordings_dir)
+        self.recordings_dir.mkdir(parents=True, exist_ok=True)
+        self.joints = JointHistory()
+        self.telemetry: Latest[dict[str, Any]] = Latest()
+        """The control rate's state: mode, contact, eta, errors, q, Delta q, QP, loop rate."""
+        self.overlay: Latest[dict[str, Any]] = Latest()
+        """What the endoscope view draws over the frame: the desired path, the probe estimate."""
+        self.events: list[dict[str, Any]] = []
+        self._lock = threading.RLock()
+        self._scans: dict[str, Scan] = {}
+        self._active: Scan | None = None
+        self._path: ScanPath | None = None
+        self._recorder_lock = threading.Lock()
+        self._latest_bscan: msg.BScan | None = None
+        self._loop_times: list[float] = []
+        self._stop = threading.Event()
+        self._bridge_alive = False
+        self.client = BridgeClient(
+            session_settings(config, "backend"),
+            robot=config.bridge.robot_id,
+            heartbeat_period_s=config.bridge.heartbeat_period_s,
+            subscribe_images=True,
+            on_joint_state=lambda s: self.joints.add(s.header.stamp_ns, s.position),
+            tap=self._tap,
+        )
+        self._load_finished_scans()
+        self._thread = threading.Thread(target=self._loop, name="octscan-control", daemon=True)
+        self._thread.start()
+
+    # -- the bridge -----------------------------------------------------------------------------
+    def bridge_state(self) -> dict[str, Any]:
+        presence = self.client.presence()
+        hb = self.client.bridge_heartbeat.stats()
+        status = self.client.status.latest()
+        timeout = self.config.bridge.heartbeat_timeout_s
+        alive = presence.alive and hb.age_s is not None and hb.age_s < timeout
+        return {
+            "robot": self.config.bridge.robot_id,
+            "alive": bool(alive),
+            "since_s": presence.since_s,
+            "heartbeat_age_s": hb.age_s,
+            "state": None if status is None else int(status.state),
+            "active_faults": [] if status is None else list(status.active_faults),
+            "time_mode": None if status is None else status.time_mode,
+        }
+
+    def _tap(self, suffix: str, message: Any) -> None:
+        """Every message from the bridge: kept for the report, written to the recording."""
+        if suffix == keys.OCT_BSCAN:
+            self._latest_bscan = message
+        scan = self._active
+        if scan is not None and scan.first_frame is None and suffix == keys.CAMERA_FRAME:
+            scan.first_frame = message  # the report's background: the first frame of the scan
+        recorder = None if scan is None else scan.recorder
+        if recorder is None or scan is None or scan.state in FINAL_STATES:
+            return
+        header = message.header
+        recorder.put_bridge(
+            f"/{suffix}", message.MSG, cdr.encode(message),
+            log_time_ns=time.time_ns(), publish_time_ns=header.stamp_ns, sequence=header.seq,
+        )  # fmt: skip
+
+    def event(self, kind: str, text: str) -> None:
+        entry = {"time_s": time.time(), "kind": kind, "text": text}
+        with self._lock:
+            self.events.append(entry)
+            del self.events[:-200]
+            scan = self._active
+        if scan is not None and scan.recorder is not None:
+            scan.recorder.put_json("/events", entry, time.time_ns())
+
+    # -- requests (called by the API; quick, never move the robot) ------------------------------
+    def q_measured(self) -> FloatArray:
+        x = self.joints.latest()
+        if x is None:
+            raise RequestRefused("no joint state from the bridge yet", 503)
+        return self.base.mapping.to_configuration(x)
+
+    def set_path(
+        self,
+        image_points_px: list[list[float]] | None = None,
+        preset: str | None = None,
+        visibility_rect_px: list[float] | None = None,
+    ) -> ScanPath:
+        if (image_points_px is None) == (preset is None):
+            raise RequestRefused("give either image_points or preset", 422)
+        q = self.q_measured()
+        points = preset_points(self.base, preset, q) if preset is not None else image_points_px
+        path = build_path(self.base, points if points is not None else [], q, visibility_rect_px)
+        with self._lock:
+            if self._active is not None and self._active.state not in FINAL_STATES:
+                raise RequestRefused("a scan is running: abort it before setting a new path")
+            self._path = path
+        self.event("path", f"path of {len(path.axis_c0_mm)} points set")
+        return path
+
+    def current_path(self) -> ScanPath | None:
+        with self._lock:
+            return self._path
+
+    def start(self) -> Scan:
+        with self._lock:
+            if self._active is not None and self._active.state not in FINAL_STATES:
+                raise RequestRefused(f"scan {self._active.id} is running")
+            if self._path is None:
+                raise RequestRefused("no path: POST /api/path first")
+            if not self.bridge_state()["alive"]:
+                raise RequestRefused("the robot bridge is not connected", 503)
+            scan_id = time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
+            directory = self.recordings_dir / scan_id
+            directory.mkdir(parents=True)
+            scan = Scan(scan_id, directory, self._path, scan_scenario(self.base, self._path))
+            self._scans[scan_id] = scan
+            self._active = scan
+        self.event("scan", f"scan {scan_id} requested")
+        return scan
+
+    def pause(self) -> Scan:
+        with self._lock:
+            scan = self._running()
+            scan.pause_requested = True
+        return scan
+
+    def resume(self) -> Scan:
+        with self._lock:
+            scan = self._running()
+            if scan.state is not ScanState.PAUSED and not scan.pause_requested:
+                raise RequestRefused(f"scan {scan.id} is not paused")
+            scan.pause_requested = False
+        return scan
+
+    def abort(self) -> Scan:
+        with self._lock:
+            scan = self._running()
+            scan.abort_requested = True
+        return scan
+
+    def _running(self) -> Scan:
+        scan = self._active
+        if scan is None or scan.state in FINAL_STATES:
+            raise RequestRefused("no scan is running")
+        return scan
+
+    def scan(self, scan_id: str) -> Scan:
+        with self._lock:
+            scan = self._scans.get(scan_id)
+        if scan is None:
+            raise RequestRefused(f"no scan {scan_id!r}", 404)
+        return scan
+
+    def scans(self) -> list[Scan]:
+        with self._lock:
+            return sorted(self._scans.values(), key=lambda s: s.started_at_s)
+
+    def active(self) -> Scan | None:
+        with self._lock:
+            return self._active
+
+    def loop_rate_hz(self) -> float:
+        now = time.monotonic()
+        with self._lock:
+            return sum(1 for t in self._loop_times if t >= now - 1.0) / 1.0
+
+    # -- the loop thread ------------------------------------------------------------------------
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._tick()
+            except Exception as exc:  # the loop survives anything; a scan fails with the reason
+                self._fail_active(f"control loop error: {exc!r}")
+                time.sleep(0.05)
+
+    def _tick(self) -> None:
+        alive = self.bridge_state()["alive"]
+        if alive != self._bridge_alive:
+            self._bridge_alive = alive
+            self.event("bridge", "bridge connected" if alive else "bridge lost")
+        scan = self._active
+        if scan is None or scan.state in FINAL_STATES:
+            self._idle_tick(alive)
+            return
+        if not alive:
+            self._fail_active("the robot bridge was lost")
+            return
+        if scan.abort_requested:
+            self._finish(scan, ScanState.ABORTED, "aborted by the operator")
+            return
+        if scan.stepper is None:
+            self._begin(scan)
+            return
+        if scan.pause_requested:
+            self._hold_tick(scan)
+            return
+        self._step(scan)
+
+    def _wait_period(self) -> None:
+        bscans = self.client.bscans
+        latest = None if bscans is None else bscans.latest()
+        seq = -1 if latest is None else latest.header.seq
+        if (
+            bscans is None
+            or bscans.wait_for_seq(seq + 1, 2.0 / self.config.twin.oct_rate_hz) is None
+        ):
+            time.sleep(1.0 / self.config.twin.oct_rate_hz)
+
+    def _idle_tick(self, alive: bool) -> None:
+        self._wait_period()
+        x = self.joints.latest()
+        q = None if x is None else self.base.mapping.to_configuration(x)
+        self.telemetry.publish(_jsonable({
+            "time_s": time.time(), "scan_id": None, "mode": "idle", "bridge_alive": alive,
+            "q": None if q is None else q.tolist(), "loop_hz": self.loop_rate_hz(),
+        }))  # fmt: skip
+        path = self._path
+        if path is not None and q is not None:
+            camera = np.array([q[3], q[4], 0.0])
+            px = [self.base.camera.project(p - camera).tolist() for p in path.axis_c0_mm]
+            self.overlay.publish({"path_px": px, "k": None, "probe_px": None, "covered": None})
+
+    def _hold_tick(self, scan: Scan) -> None:
+        """Paused: keep commanding where the scan stopped (no watchdog hold, no drift)."""
+        stepper = scan.stepper
+        if stepper is not None:
+            self.client.send_joint_command(scan.scenario.mapping.to_joints(stepper.q_cmd))
+        if scan.state is not ScanState.PAUSED:
+            scan.state = ScanState.PAUSED
+            self.event("scan", f"scan {scan.id} paused")
+        self._wait_period()
+        self._publish(scan, None)
+
+    def _begin(self, scan: Scan) -> None:
+        from octscan.service.recording import ScanRecorder
+
+        sc = scan.scenario
+        scan.recorder = ScanRecorder(
+            scan.directory / "scan.mcap",
+            metadata={"scan_id": scan.id, "perception_mode": sc.config.perception.mode},
+        )
+        path = scan.live_path
+        scan.recorder.put_json("/path", _jsonable({
+            "image_points_px": path.image_points_px.tolist(), "drawn_px": path.drawn_px.tolist(),
+            "axis_c0_mm": path.axis_c0_mm.tolist(), "q_drawing": path.q_drawing.tolist(),
+            "visibility_rect_px": list(path.visibility_rect_px),
+            "config": sc.config.model_dump(mode="json"),
+        }), time.time_ns())  # fmt: skip
+        stale = sc.config.service.sensor_timeout_s
+        frames = self.client.frames
+        if frames is not None and frames.latest() is None:
+            # The path is drawn on a frame: wait for the camera (a bridge that just started).
+            frames.wait_for_next(FIRST_FRAME_TIMEOUT_S)
+        scan.first_frame = None if frames is None else frames.latest()
+        if scan.first_frame is None and sc.config.perception.mode == "images":
+            self._finish(scan, ScanState.FAULT, "no endoscope frame from the bridge")
+            return
+        sensing: Sensing
+        if sc.config.perception.mode == "images":
+            plant = LiveBridge(self.client, self.joints, sc, stale)
+            plant.on_command.append(lambda seq, x, q: self._record_command(scan, seq, x, q))
+            sensing = ImageSensing(sc, plant)
+        else:
+            model_plant = LiveModelPlant(self.client, self.joints, sc, stale)
+            model_plant.on_command.append(lambda seq, x, q: self._record_command(scan, seq, x, q))
+            sensing = ModelSensing(sc, model_plant)
+        scan.sensing = sensing
+        scan.stepper = ScanStepper(sc, sensing)
+        scan.state = ScanState.POSITIONING
+        self.event("scan", f"scan {scan.id} started ({len(scan.live_path.axis_c0_mm)} points)")
+
+    def _record_command(self, scan: Scan, seq: int, x: FloatArray, q: FloatArray) -> None:
+        if scan.recorder is not None:
+            data = {"seq": seq, "x": [float(v) for v in x], "q": [float(v) for v in q]}
+            scan.recorder.put_json("/cmd/joints", data, time.time_ns())
+
+    def _step(self, scan: Scan) -> None:
+        stepper = scan.stepper
+        if stepper is None:
+            return
+        try:
+            row = stepper.step()
+        except SensorStale as exc:
+            self._finish(scan, ScanState.FAULT, f"sensor stale: {exc}")
+            return
+        with self._lock:
+            self._loop_times.append(time.monotonic())
+            del self._loop_times[:-200]
+        if row is not None:
+            mode = str(row["mode"])
+            tracking = mode == Mode.TRACKING.value
+            scan.state = ScanState.TRACKING if tracking else ScanState.POSITIONING
+            if mode == Mode.TRACKING.value and self._latest_bscan is not None:
+                scan.tracked.append((self._latest_bscan, dict(row)))
+            if scan.recorder is not None:
+                scan.recorder.put_json("/telemetry", _jsonable(row), time.time_ns())
+        self._publish(scan, row)
+        if stepper.finished:
+            result = stepper.result
+            if result.done:
+                self._finish(scan, ScanState.DONE, "path done")
+            elif result.stopped_by:
+                self._finish(scan, ScanState.FAULT, result.stopped_by)
+            else:
+                self._finish(scan, ScanState.DONE, "step budget (control.max_steps) spent")
+
+    def _publish(self, scan: Scan, row: dict[str, Any] | None) -> None:
+        stepper = scan.stepper
+        if stepper is None:
+            return
+        out = stepper.last
+        sensing = scan.sensing
+        k = int(stepper.progress.k)
+        points = len(scan.live_path.axis_c0_mm)
+        telemetry: dict[str, Any] = {
+            "time_s": time.time(), "scan_id": scan.id, "mode": scan.state.value,
+            "bridge_alive": self._bridge_alive, "k": k, "path_points": points,
+            "loop_hz": self.loop_rate_hz(), "q": stepper.q_cmd.tolist(),
+        }  # fmt: skip
+        if row is not None:
+            telemetry.update({name: row[name] for name in TIMELINE_COLUMNS})
+        if out is not None:
+            telemetry.update({
+                "qp_status": out.solution.source, "solve_ms": out.solution.solve_time_s * 1e3,
+                "active_constraints": active_constraints(out.solution.y),
+            })  # fmt: skip
+        self.telemetry.publish(_jsonable(telemetry))
+        if sensing is not None:
+            path_px = [
+                sensing.desired_px(i).tolist() for i in range(len(scan.live_path.axis_c0_mm))
+            ]
+            sensed = stepper.sensed
+            reached = stepper.progress.reached
+            self.overlay.publish(_jsonable({
+                "path_px": path_px, "k": k, "probe_px": sensed.s_px.tolist(),
+                "probe_n": sensed.n.tolist(), "covered": [bool(r) for r in reached],
+            }))  # fmt: skip
+
+    def _fail_active(self, reason: str) -> None:
+        scan = self._active
+        if scan is not None and scan.state not in FINAL_STATES:
+            self._finish(scan, ScanState.FAULT, reason)
+
+    def _finish(self, scan: Scan, state: ScanState, reason: str) -> None:
+        """End a scan: close its recording, write its files, then say it ended.
+
+        A client that sees the final state finds every file.
+        """
+        scan.reason = reason
+        scan.ended_at_s = time.time()
+        try:
+            if scan.recorder is not None:
+                scan.recorder.put_json("/events", {"kind": "end", "state": state.value,
+                                                   "reason": reason}, time.time_ns())  # fmt: skip
+                scan.recorder.close()
+            if scan.sensing is not None:
+                scan.sensing.close()
+            self._write_outputs(scan, state)
+        except Exception as exc:  # the scan's own files are what matters: say it, go on
+            self.event("error", f"scan {scan.id}: writing its outputs failed: {exc!r}")
+        finally:
+            scan.state = state
+            self.event("scan", f"scan {scan.id} {state.value}: {reason}")
+
+    def _write_outputs(self, scan: Scan, state: ScanState) -> None:
+        """metrics.json, timeline.csv and scan.json, then the report.
+
+        The small files that scripts read come first; the report may fail on its own without
+        costing the rest.
+        """
+        stepper = scan.stepper
+        if stepper is not None and stepper.steps > 0:
+            result = stepper.result
+            metrics = scan_metrics(result)
+            metrics.update({"scan_id": scan.id, "state": state.value, "reason": scan.reason})
+            metrics["transport"] = "service"
+            scan.metrics = _jsonable(metrics)
+            with (scan.directory / "timeline.csv").open("w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(TIMELINE_COLUMNS)
+                for values in zip(*(result.timeline[c] for c in TIMELINE_COLUMNS), strict=True):
+                    writer.writerow(values)
+        (scan.directory / "metrics.json").write_text(json.dumps(scan.metrics or {}, indent=2))
+        summary = scan.summary() | {"state": state.value}
+        (scan.directory / "scan.json").write_text(json.dumps(_jsonable(summary), indent=2))
+        if stepper is not None and stepper.steps > 0:
+            self._write_report(scan, state)
+
+    def _write_report(self, scan: Scan, state: ScanState) -> None:
+        from octscan.service.report import TrackedBScan, write_report
+
+        stepper = scan.stepper
+        if stepper is None or scan.first_frame is None:
+            return
+        result = stepper.result
+        axis = scan.live_path.axis_c0_mm
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))])
+        bscans = []
+        for message, row in scan.tracked:
+            k = int(row["k"])
+            q = np.array([row["alpha_rad"], row["beta_rad"], row["d_mm"], row["qx_mm"],
+                          row["qy_mm"]], dtype=float)  # fmt: skip
+            bscans.append(TrackedBScan(
+                polar=decode_bscan(message), start_radius_mm=message.start_radius_mm,
+                depth_pixel_mm=message.depth_pixel_mm, k=k, s_mm=float(arc[k]), q=q,
+                lens_c0_mm=np.array([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]], dtype=float),
+                n=np.array([row["n_x"], row["n_y"], row["n_z"]], dtype=float),
+                time_s=float(row["step"]) * scan.scenario.config.twin.control_period_s,
+                contact_state=int(row["contact_state"]),
+            ))  # fmt: skip
+        covered = np.zeros(len(axis), dtype=bool)
+        metrics_k = np.asarray(result.timeline["k"], dtype=int)
+        ok = (
+            (np.asarray(result.timeline["contact_state"]) == 3)
+            & (np.asarray(result.timeline["orientation_err"], dtype=float)
+               < scan.scenario.thresholds.orientation)
+            & (np.asarray(result.timeline["image_err_px"], dtype=float)
+               < scan.scenario.thresholds.image_px)
+        )  # fmt: skip
+        covered[metrics_k[ok]] = True
+        write_report(
+            scan.directory / "report",
+            title=f"octscan scan {scan.id}",
+            frame_bgr=decode_frame(scan.first_frame),
+            drawn_px=scan.live_path.drawn_px,
+            covered=covered,
+            timeline=result.timeline,
+            bscans=bscans,
+            visibility_rect_px=scan.live_path.visibility_rect_px,
+            thresholds=(scan.scenario.thresholds.orientation, scan.scenario.thresholds.image_px),
+            metadata={"scan_id": scan.id, "state": state.value, "reason": scan.reason},
+        )
+
+    def _load_finished_scans(self) -> None:
+        """Scans of earlier runs of the service, from their folders (their files are the record)."""
+        for summary_file in sorted(self.recordings_dir.glob("*/scan.json")):
+            try:
+                data = json.loads(summary_file.read_text())
+            except (OSError, ValueError):
+                continue
+            metrics_file = summary_file.with_name("metrics.json")
+            scan = Scan(
+                id=str(data.get("id", summary_file.parent.name)),
+                directory=summary_file.parent,
+                path=None,
+                scenario=self.base,
+                state=ScanState(data.get("state", "done")),
+                reason=str(data.get("reason", "")),
+                started_at_s=float(data.get("started_at_s", 0.0)),
+                ended_at_s=data.get("ended_at_s"),
+                metrics=json.loads(metrics_file.read_text()) if metrics_file.is_file() else None,
+            )
+            self._scans[scan.id] = scan
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        scan = self._active
+        if scan is not None and scan.state not in FINAL_STATES:
+            self._finish(scan, ScanState.ABORTED, "the service stopped")
+        self.client.close()
