@@ -7,6 +7,9 @@
                        [--duration S]
     octscan twin samples --out DIR
     octscan perception samples --out DIR [--step N]
+    octscan serve [--config FILE] [--set KEY=VALUE ...] [--host H] [--port P]
+    octscan demo  [--config FILE] [--set KEY=VALUE ...] [--port P]
+    octscan scan --path FILE [--server URL] [--wait]
 
 A problem with the input prints one line ``octscan: error: ...`` on stderr and exits with 2;
 a scan that runs prints its metrics as one JSON object, the last line on stdout.
@@ -34,6 +37,13 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _port(text: str) -> int:
+    value = _positive_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"must be a TCP port <= 65535, got {value}")
     return value
 
 
@@ -95,6 +105,21 @@ def _parser() -> argparse.ArgumentParser:
     psamples.add_argument(
         "--step", type=_positive_int, default=120, help="the scan step to draw (default 120)"
     )
+
+    serve = sub.add_parser("serve", help="the service (REST, streams, recording) for one bridge")
+    _add_config_args(serve)
+    serve.add_argument("--host", default=None, help="listen here (default: service.host)")
+    serve.add_argument("--port", type=_port, default=None, help="default: service.port")
+    demo = sub.add_parser("demo", help="the digital twin and the service together")
+    _add_config_args(demo)
+    demo.add_argument("--port", type=_port, default=None, help="default: service.port")
+    scan = sub.add_parser("scan", help="a scripted scan through the service's API")
+    scan.add_argument("--path", type=Path, required=True,
+                      help='JSON file: {"image_points": [[u, v], ...], "visibility_rect_px": '
+                           "[u_min, v_min, u_max, v_max] (optional)}")  # fmt: skip
+    scan.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
+    scan.add_argument("--wait", action="store_true",
+                      help="wait for the end and print the metrics JSON last")  # fmt: skip
 
     cfg = sub.add_parser("config", help="configuration")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True)
@@ -220,6 +245,112 @@ def _cmd_perception_samples(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(config: Config) -> int:
+    """Run the service until interrupted."""
+    import uvicorn
+
+    from octscan.service.app import create_app
+    from octscan.service.runtime import ServiceRuntime
+
+    s = config.service
+    runtime = ServiceRuntime(config, Path(s.recordings_dir))
+    try:
+        app = create_app(runtime)
+        url = f"http://{s.host}:{s.port}"
+        where = config.bridge.zenoh_config or config.bridge.endpoint
+        robot = config.bridge.robot_id
+        line = f"{url}  (API: {url}/docs; robot '{robot}' on {where}; "
+        line += f"recordings in {s.recordings_dir})"
+        print(f"octscan serve: {line}", file=sys.stderr, flush=True)
+        server = uvicorn.Server(uvicorn.Config(app, host=s.host, port=s.port, log_level="warning"))
+        server.run()
+        if not server.started:
+            raise OctscanError(f"cannot listen on {s.host}:{s.port} (in use?)")
+    finally:
+        runtime.close()
+    return 0
+
+
+def _service_overrides(args: argparse.Namespace) -> list[str]:
+    overrides = list(args.overrides)
+    if getattr(args, "host", None) is not None:
+        overrides.append(f"service.host={json.dumps(args.host)}")
+    if args.port is not None:
+        overrides.append(f"service.port={args.port}")
+    return overrides
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    return _serve(load_config(args.config, _service_overrides(args)))
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
+
+    config = load_config(args.config, _service_overrides(args))
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    bridge_cfg = config.bridge.model_copy(update={"endpoint": endpoint, "zenoh_config": ""})
+    twin_cfg = config.twin.model_copy(update={"time_mode": "realtime"})
+    config = config.model_copy(update={"bridge": bridge_cfg, "twin": twin_cfg})
+    bridge = BridgeProcess(config.model_dump(mode="json"))
+    print(f"octscan demo: the digital twin on {endpoint}", file=sys.stderr, flush=True)
+    try:
+        return _serve(config)
+    finally:
+        bridge.close()
+
+
+def _read_path_file(path: Path) -> tuple[list[list[float]], list[float] | None]:
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise OctscanError(f"--path {path}: cannot read it ({exc.strerror})") from None
+    except ValueError as exc:
+        raise OctscanError(f"--path {path}: not JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise OctscanError(f'--path {path}: must be an object {{"image_points": [[u, v], ...]}}')
+    unknown = set(data) - {"image_points", "visibility_rect_px"}
+    if unknown:
+        raise OctscanError(f"--path {path}: unknown key(s) {', '.join(sorted(unknown))}")
+    points = data.get("image_points")
+    if not isinstance(points, list) or not points:
+        raise OctscanError(f"--path {path}: image_points must be a non-empty list of [u, v]")
+    for i, p in enumerate(points):
+        if not (
+            isinstance(p, list)
+            and len(p) == 2
+            and all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)
+        ):
+            raise OctscanError(f"--path {path}: image_points[{i}] must be [u, v] numbers")
+    rect = data.get("visibility_rect_px")
+    if rect is not None and not (
+        isinstance(rect, list) and len(rect) == 4 and all(isinstance(x, int | float) for x in rect)
+    ):
+        raise OctscanError(
+            f"--path {path}: visibility_rect_px must be [u_min, v_min, u_max, v_max]"
+        )
+    return points, rect
+
+
+def _cmd_scan(args: argparse.Namespace) -> int:
+    from octscan.client import OctscanClient
+
+    points, rect = _read_path_file(args.path)
+    with OctscanClient(args.server) as api:
+        api.wait_for_bridge(timeout_s=30.0)
+        api.set_path(image_points=points, visibility_rect_px=rect)
+        scan = api.start()
+        print(f"octscan scan: {scan['id']} started", file=sys.stderr, flush=True)
+        if not args.wait:
+            _print_json_last(scan)
+            return 0
+        final = api.wait(scan["id"])
+        print(f"octscan scan: {scan['id']} {final['state']}: {final['reason']}", file=sys.stderr)
+        metrics = api.metrics(scan["id"]) if final["steps"] > 0 else {}
+        _print_json_last(metrics | {"scan_id": scan["id"], "state": final["state"]})
+        return 0 if final["state"] == "done" else 1
+
+
 def _cmd_config_show(args: argparse.Namespace) -> int:
     config: Config = load_config(args.config, args.overrides)
     print(json.dumps(config.model_dump(mode="json"), indent=2))
@@ -236,6 +367,9 @@ def main(argv: list[str] | None = None) -> int:
         ("bridge-sim", "None"): _cmd_bridge_sim,
         ("twin", "samples"): _cmd_twin_samples,
         ("perception", "samples"): _cmd_perception_samples,
+        ("serve", "None"): _cmd_serve,
+        ("demo", "None"): _cmd_demo,
+        ("scan", "None"): _cmd_scan,
     }
     sub = (
         getattr(args, "sim_command", None)

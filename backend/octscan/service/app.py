@@ -197,7 +197,7 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
 
     @app.get("/api/scans/{scan_id}/report")
     def report(scan_id: str) -> dict[str, Any]:
-        return dict(json.loads(_file(scan_id, "report", "reporuntime.json").read_text()))
+        return dict(json.loads(_file(scan_id, "report", "report.json").read_text()))
 
     @app.get("/api/scans/{scan_id}/report/{name}")
     def report_file(scan_id: str, name: str) -> FileResponse:

@@ -35,6 +35,7 @@ from octscan.errors import OctscanError
 from octscan.perception.estimator import decode_bscan, decode_frame
 from octscan.perception.joint_history import JointHistory
 from octscan.service.live import LiveBridge, LiveModelPlant, SensorStale
+from octscan.service.recording import RecordingError, ScanRecorder
 from octscan.service.scan_path import ScanPath, build_path, preset_points, scan_scenario
 from octscan.service.streams import Latest
 from octscan.sim.image_sensing import ImageSensing
@@ -206,10 +207,13 @@ class ServiceRuntime:
         if recorder is None or scan is None or scan.state in FINAL_STATES:
             return
         header = message.header
-        recorder.put_bridge(
-            f"/{suffix}", message.MSG, cdr.encode(message),
-            log_time_ns=time.time_ns(), publish_time_ns=header.stamp_ns, sequence=header.seq,
-        )  # fmt: skip
+        try:
+            recorder.put_bridge(
+                f"/{suffix}", message.MSG, cdr.encode(message),
+                log_time_ns=time.time_ns(), publish_time_ns=header.stamp_ns, sequence=header.seq,
+            )  # fmt: skip
+        except RecordingError:
+            pass  # the scan ended between the check and the put: nothing is lost, it was over
 
     def event(self, kind: str, text: str) -> None:
         entry = {"time_s": time.time(), "kind": kind, "text": text}
@@ -217,8 +221,12 @@ class ServiceRuntime:
             self.events.append(entry)
             del self.events[:-200]
             scan = self._active
-        if scan is not None and scan.recorder is not None:
-            scan.recorder.put_json("/events", entry, time.time_ns())
+        recorder = None if scan is None else scan.recorder
+        if recorder is not None:
+            try:
+                recorder.put_json("/events", entry, time.time_ns())
+            except RecordingError:
+                pass  # the scan's recording has just been closed
 
     # -- requests (called by the API; quick, never move the robot) ------------------------------
     def q_measured(self) -> FloatArray:
@@ -380,8 +388,6 @@ class ServiceRuntime:
         self._publish(scan, None)
 
     def _begin(self, scan: Scan) -> None:
-        from octscan.service.recording import ScanRecorder
-
         sc = scan.scenario
         scan.recorder = ScanRecorder(
             scan.directory / "scan.mcap",
@@ -418,9 +424,10 @@ class ServiceRuntime:
         self.event("scan", f"scan {scan.id} started ({len(scan.live_path.axis_c0_mm)} points)")
 
     def _record_command(self, scan: Scan, seq: int, x: FloatArray, q: FloatArray) -> None:
-        if scan.recorder is not None:
+        recorder = scan.recorder
+        if recorder is not None:
             data = {"seq": seq, "x": [float(v) for v in x], "q": [float(v) for v in q]}
-            scan.recorder.put_json("/cmd/joints", data, time.time_ns())
+            recorder.put_json("/cmd/joints", data, time.time_ns())
 
     def _step(self, scan: Scan) -> None:
         stepper = scan.stepper
@@ -440,8 +447,9 @@ class ServiceRuntime:
             scan.state = ScanState.TRACKING if tracking else ScanState.POSITIONING
             if mode == Mode.TRACKING.value and self._latest_bscan is not None:
                 scan.tracked.append((self._latest_bscan, dict(row)))
-            if scan.recorder is not None:
-                scan.recorder.put_json("/telemetry", _jsonable(row), time.time_ns())
+            recorder = scan.recorder
+            if recorder is not None:
+                recorder.put_json("/telemetry", _jsonable(row), time.time_ns())
         self._publish(scan, row)
         if stepper.finished:
             result = stepper.result
@@ -497,10 +505,11 @@ class ServiceRuntime:
         scan.reason = reason
         scan.ended_at_s = time.time()
         try:
-            if scan.recorder is not None:
-                scan.recorder.put_json("/events", {"kind": "end", "state": state.value,
-                                                   "reason": reason}, time.time_ns())  # fmt: skip
-                scan.recorder.close()
+            recorder, scan.recorder = scan.recorder, None
+            if recorder is not None:
+                recorder.put_json("/events", {"kind": "end", "state": state.value,
+                                              "reason": reason}, time.time_ns())  # fmt: skip
+                recorder.close()
             if scan.sensing is not None:
                 scan.sensing.close()
             self._write_outputs(scan, state)
@@ -576,6 +585,8 @@ class ServiceRuntime:
             bscans=bscans,
             visibility_rect_px=scan.live_path.visibility_rect_px,
             thresholds=(scan.scenario.thresholds.orientation, scan.scenario.thresholds.image_px),
+            # One B-scan per control step and a point per path.spacing_mm: fill between them.
+            max_gap_mm=1.5 * scan.scenario.config.path.spacing_mm,
             metadata={"scan_id": scan.id, "state": state.value, "reason": scan.reason},
         )
 

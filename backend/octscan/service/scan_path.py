@@ -67,10 +67,10 @@ def build_path(
     """Check and turn drawn pixels into a scan path; PathRequestError names what is wrong."""
     cam = base.camera
     pts = np.asarray(image_points_px, dtype=float)
+    if pts.size == 0:
+        raise PathRequestError("image_points is empty: draw at least one point")
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise PathRequestError(f"image_points must be [[u, v], ...], got shape {pts.shape}")
-    if len(pts) < 1:
-        raise PathRequestError("image_points is empty")
     for i, (u, v) in enumerate(pts):
         if not (np.isfinite(u) and np.isfinite(v)):
             raise PathRequestError(f"image_points[{i}] is not finite")

@@ -1,0 +1,149 @@
+"""The Python client of the octscan service's REST API: scripted scans.
+
+    from octscan.client import OctscanClient
+    api = OctscanClient("http://127.0.0.1:8000")
+    api.set_path(image_points=[[200, 300], [320, 200], [450, 280]])
+    scan = api.start()
+    api.wait(scan["id"])
+    print(api.metrics(scan["id"]))          # the same keys as `octscan sim run`
+
+Every method returns the service's JSON; an answer of 4xx/5xx raises :class:`ApiError` with the
+service's message, a service that cannot be reached :class:`ApiError` with status 0.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from octscan.errors import OctscanError
+
+FINAL_STATES = ("done", "aborted", "fault")
+DEFAULT_URL = "http://127.0.0.1:8000"
+
+
+class ApiError(OctscanError):
+    """The service refused a request (``status_code`` its HTTP status) or was not reachable (0)."""
+
+    def __init__(self, status_code: int, detail: str) -> None:
+        super().__init__(detail)
+        self.status_code = status_code
+        self.detail = detail
+
+
+class OctscanClient:
+    """One service, over HTTP."""
+
+    def __init__(self, base_url: str = DEFAULT_URL, timeout_s: float = 10.0) -> None:
+        self.base_url = base_url.rstrip("/")
+        self._http = httpx.Client(base_url=self.base_url, timeout=timeout_s)
+
+    def _unreachable(self, exc: Exception) -> ApiError:
+        return ApiError(0, f"cannot reach the octscan service at {self.base_url}: {exc}")
+
+    def _call(self, method: str, path: str, **kwargs: Any) -> Any:
+        try:
+            response = self._http.request(method, path, **kwargs)
+        except httpx.HTTPError as exc:
+            raise self._unreachable(exc) from exc
+        if response.status_code >= 400:
+            try:
+                detail = response.json().get("detail", response.text)
+            except ValueError:
+                detail = response.text
+            if not isinstance(detail, str):  # FastAPI's validation errors: a list of problems
+                detail = "; ".join(
+                    f"{'.'.join(str(p) for p in d.get('loc', []))}: {d.get('msg')}" for d in detail
+                )
+            raise ApiError(response.status_code, f"{method} {path}: {detail}")
+        return response.json()
+
+    def status(self) -> dict[str, Any]:
+        return dict(self._call("GET", "/api/status"))
+
+    def set_path(
+        self,
+        image_points: list[list[float]] | None = None,
+        preset: str | None = None,
+        visibility_rect_px: list[float] | None = None,
+    ) -> dict[str, Any]:
+        body: dict[str, Any] = {}
+        if image_points is not None:
+            body["image_points"] = image_points
+        if preset is not None:
+            body["preset"] = preset
+        if visibility_rect_px is not None:
+            body["visibility_rect_px"] = visibility_rect_px
+        return dict(self._call("POST", "/api/path", json=body))
+
+    def start(self) -> dict[str, Any]:
+        return dict(self._call("POST", "/api/scan/start"))
+
+    def pause(self) -> dict[str, Any]:
+        return dict(self._call("POST", "/api/scan/pause"))
+
+    def resume(self) -> dict[str, Any]:
+        return dict(self._call("POST", "/api/scan/resume"))
+
+    def abort(self) -> dict[str, Any]:
+        return dict(self._call("POST", "/api/scan/abort"))
+
+    def scans(self) -> list[dict[str, Any]]:
+        return list(self._call("GET", "/api/scans"))
+
+    def scan(self, scan_id: str) -> dict[str, Any]:
+        return dict(self._call("GET", f"/api/scans/{scan_id}"))
+
+    def metrics(self, scan_id: str) -> dict[str, Any]:
+        return dict(self._call("GET", f"/api/scans/{scan_id}/metrics"))
+
+    def report(self, scan_id: str) -> dict[str, Any]:
+        return dict(self._call("GET", f"/api/scans/{scan_id}/report"))
+
+    def download_recording(self, scan_id: str, path: Path) -> Path:
+        """Save the scan's MCAP recording to ``path``."""
+        try:
+            with self._http.stream("GET", f"/api/scans/{scan_id}/recording") as r:
+                if r.status_code >= 400:
+                    r.read()
+                    raise ApiError(r.status_code, f"recording of {scan_id}: {r.text}")
+                with Path(path).open("wb") as f:
+                    for chunk in r.iter_bytes():
+                        f.write(chunk)
+        except httpx.HTTPError as exc:
+            raise self._unreachable(exc) from exc
+        return Path(path)
+
+    def wait_for_bridge(self, timeout_s: float = 30.0) -> dict[str, Any]:
+        """Block until the service sees its robot bridge; returns the status."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            status = self.status()
+            if status["bridge"]["alive"] and (status.get("telemetry") or {}).get("q") is not None:
+                return status
+            if time.monotonic() > deadline:
+                raise ApiError(503, f"the service sees no robot bridge after {timeout_s:g} s")
+            time.sleep(0.1)
+
+    def wait(self, scan_id: str, timeout_s: float | None = None, poll_s: float = 0.2) -> dict:
+        """Block until the scan is done, aborted or in fault; returns its summary."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            summary = self.scan(scan_id)
+            if summary["state"] in FINAL_STATES:
+                return summary
+            if deadline is not None and time.monotonic() > deadline:
+                raise ApiError(408, f"scan {scan_id} still {summary['state']} after {timeout_s} s")
+            time.sleep(poll_s)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> OctscanClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,198 @@
+"""The service on the twin: a scan scripted through the API, its files, its streams, bad input.
+
+One real-time ``bridge-sim`` process and one service runtime for the module, on loopback ports.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from octscan.bridge import cdr
+from octscan.bridge import messages as msg
+from octscan.config import load_config
+from octscan.service.app import create_app, unpack
+from octscan.service.recording import read_recording, recording_summary
+from octscan.service.runtime import ServiceRuntime
+from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
+
+POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}"])
+    bridge = BridgeProcess(config.model_dump(mode="json"))
+    runtime = ServiceRuntime(config, tmp_path_factory.mktemp("scans"))
+    try:
+        client = TestClient(create_app(runtime))
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            status = client.get("/api/status").json()
+            if status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the service never saw the twin")
+        yield {"client": client, "runtime": runtime, "config": config}
+    finally:
+        runtime.close()
+        bridge.close()
+
+
+def _wait(client: TestClient, scan_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        s = client.get(f"/api/scans/{scan_id}").json()
+        if s["state"] in ("done", "aborted", "fault"):
+            return dict(s)
+        time.sleep(0.1)
+    raise AssertionError(f"scan {scan_id} did not end")
+
+
+@pytest.fixture(scope="module")
+def finished_scan(service: dict[str, Any]) -> dict[str, Any]:
+    client = service["client"]
+    r = client.post("/api/path", json={"image_points": POLYLINE})
+    assert r.status_code == 200, r.text
+    start = client.post("/api/scan/start")
+    assert start.status_code == 200, start.text
+    scan_id = start.json()["id"]
+    final = _wait(client, scan_id)
+    return {"id": scan_id, "final": final}
+
+
+def test_the_service_sees_the_bridge_and_publishes_its_state(service):
+    status = service["client"].get("/api/status").json()
+    assert status["bridge"]["alive"] and status["bridge"]["time_mode"] == "realtime"
+    assert status["perception_mode"] == "model"
+    assert len(status["telemetry"]["q"]) == 5
+
+
+def test_a_scan_scripted_through_the_api_finishes_with_metrics_like_sim_runs(
+    finished_scan, service
+):
+    client = service["client"]
+    assert finished_scan["final"]["state"] == "done", finished_scan["final"]
+    m = client.get(f"/api/scans/{finished_scan['id']}/metrics").json()
+    # The same keys as `octscan sim run`; on the real-time twin the errors are those of a
+    # real-time scan: `sim run --set sim.transport=bridge` on this path gives 179 steps, image
+    # error 0.95 px mean, 8.8 px max, coverage 1.0 (docs/service.md).
+    for key in ("steps", "image_err_px_mean", "image_err_px_max", "contact_ratio", "path_coverage"):
+        assert key in m
+    assert m["done"] and m["path_coverage"] >= 0.95
+    assert 140 <= m["steps"] <= 260
+    assert m["image_err_px_mean"] < 4.64
+
+
+def test_the_scan_leaves_a_report_and_a_recording_that_replays(finished_scan, service):
+    client, runtime = service["client"], service["runtime"]
+    scan_id = finished_scan["id"]
+    report = client.get(f"/api/scans/{scan_id}/report")
+    assert report.status_code == 200, report.text
+    directory = runtime.scan(scan_id).directory
+    assert (directory / "report" / "report.html").is_file()
+    recording = directory / "scan.mcap"
+    summary = recording_summary(recording)
+    topics = {t for t in summary["topics"]}
+    for topic in ("/camera/frame", "/oct/bscan", "/state/joints", "/cmd/joints", "/telemetry",
+                  "/path"):  # fmt: skip
+        assert topic in topics, topics
+    first_frame = next(m for m in read_recording(recording) if m.topic == "/camera/frame")
+    frame = cdr.decode(msg.EndoscopeFrame, first_frame.data)
+    image = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (480, 640, 3)
+    telemetry = [m.json() for m in read_recording(recording) if m.topic == "/telemetry"]
+    assert len(telemetry) == client.get(f"/api/scans/{scan_id}/metrics").json()["steps"]
+    download = client.get(f"/api/scans/{scan_id}/recording")
+    assert download.status_code == 200 and download.content[:8] == recording.read_bytes()[:8]
+
+
+def test_bad_requests_answer_4xx_with_a_message(service):
+    client = service["client"]
+    cases = [
+        ("get", "/api/scans/nope", None, 404, "nope"),
+        ("post", "/api/path", {"image_points": [[1, 2, 3]]}, 422, "image_points"),
+        ("post", "/api/path", {"image_points": [[900, 100]]}, 422, "outside"),
+        ("post", "/api/path", {"image_points": []}, 422, "empty"),
+        ("post", "/api/path", {}, 422, "either"),
+        ("post", "/api/path", {"image_points": [[1, 2]], "speed": 3}, 422, "speed"),
+        ("post", "/api/path", {"preset": "spiral"}, 422, "spiral"),
+        ("post", "/api/path", {"image_points": [[100, 100]], "visibility_rect_px": [5, 5, 1, 1]},
+         422, "visibility_rect_px"),
+        ("post", "/api/scan/pause", None, 409, "no scan"),
+    ]  # fmt: skip
+    for method, url, body, code, word in cases:
+        r = (
+            getattr(client, method)(url, json=body)
+            if body is not None
+            else getattr(client, method)(url)
+        )
+        assert r.status_code == code, (url, body, r.text)
+        assert word in r.text, (url, r.text)
+    r = client.post("/api/path", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 422
+
+
+def test_bad_requests_do_not_change_a_running_scan_and_it_can_be_aborted(service):
+    client = service["client"]
+    assert client.post("/api/path", json={"preset": "circle"}).status_code == 200
+    scan_id = client.post("/api/scan/start").json()["id"]
+    time.sleep(1.0)
+    before = client.get(f"/api/scans/{scan_id}").json()
+    assert before["state"] in ("positioning", "tracking")
+    for r in (
+        client.post("/api/scan/start"),
+        client.post("/api/path", json={"image_points": POLYLINE}),
+        client.post("/api/scan/resume"),
+        client.post("/api/path", json={"image_points": [[-5, 0]]}),
+    ):
+        assert 400 <= r.status_code < 500, r.text
+    time.sleep(0.5)
+    during = client.get(f"/api/scans/{scan_id}").json()
+    assert during["state"] in ("positioning", "tracking") and during["steps"] > before["steps"]
+    assert client.post("/api/scan/pause").status_code == 200
+    time.sleep(0.5)
+    paused = client.get(f"/api/scans/{scan_id}").json()
+    assert paused["state"] == "paused"
+    time.sleep(0.3)
+    assert client.get(f"/api/scans/{scan_id}").json()["steps"] == paused["steps"]
+    assert client.post("/api/scan/resume").status_code == 200
+    time.sleep(0.5)
+    assert client.get(f"/api/scans/{scan_id}").json()["steps"] > paused["steps"]
+    assert client.post("/api/scan/abort").status_code == 200
+    final = _wait(client, scan_id)
+    assert final["state"] == "aborted"
+    assert (service["runtime"].scan(scan_id).directory / "scan.mcap").is_file()
+
+
+def test_the_streams_send_frames_bscans_and_telemetry(service):
+    client = service["client"]
+    with client.websocket_connect("/ws/telemetry") as ws:
+        t = json.loads(ws.receive_text())
+        assert "mode" in t and "loop_hz" in t
+    with client.websocket_connect("/ws/frames") as ws:
+        header, jpeg = unpack(ws.receive_bytes())
+        assert header["width_px"] == 640 and "overlay" in header and header["stamp_ns"] > 0
+        assert cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR).shape == (480, 640, 3)
+    with client.websocket_connect("/ws/bscans") as ws:
+        header, jpeg = unpack(ws.receive_bytes())
+        image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
+        assert image.shape == (header["depth_samples"], header["a_lines"])
+
+
+def test_scans_of_an_earlier_run_are_listed_from_their_files(service, finished_scan):
+    runtime = service["runtime"]
+    again = ServiceRuntime.__new__(ServiceRuntime)  # only the loading part, no second bridge client
+    again.base, again.recordings_dir, again._scans = runtime.base, runtime.recordings_dir, {}
+    again._load_finished_scans()
+    assert finished_scan["id"] in again._scans
+    assert again._scans[finished_scan["id"]].metrics["steps"] > 0
