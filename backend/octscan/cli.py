@@ -254,20 +254,45 @@ def _serve(config: Config) -> int:
 
     s = config.service
     runtime = ServiceRuntime(config, Path(s.recordings_dir))
+    scene = updater = None
     try:
-        app = create_app(runtime)
+        viser_url = None
+        if s.viser_port > 0:
+            import cv2
+
+            from octscan.twin.simulator import bscan_settings
+            from octscan.twin.tissue_texture import BoardSpec
+            from octscan.viz.scene3d import Scene3D, SceneUpdater
+
+            b = config.perception.board
+            board = BoardSpec(b.squares_x, b.squares_y, b.square_mm, b.marker_mm,
+                              getattr(cv2.aruco, b.dictionary))  # fmt: skip
+            scene = Scene3D(runtime.base.model, runtime.base.plane, host=s.host,
+                            port=s.viser_port, board=board,
+                            bscan_settings=bscan_settings(config))  # fmt: skip
+            updater = SceneUpdater(scene)
+            runtime.scene_listeners.append(updater.publish)
+            viser_url = scene.url
+        app = create_app(runtime, viser_url=viser_url)
         url = f"http://{s.host}:{s.port}"
         where = config.bridge.zenoh_config or config.bridge.endpoint
         robot = config.bridge.robot_id
         line = f"{url}  (API: {url}/docs; robot '{robot}' on {where}; "
-        line += f"recordings in {s.recordings_dir})"
+        line += f"recordings in {s.recordings_dir}"
+        line += f"; 3D view {viser_url})" if viser_url else ")"
         print(f"octscan serve: {line}", file=sys.stderr, flush=True)
         server = uvicorn.Server(uvicorn.Config(app, host=s.host, port=s.port, log_level="warning"))
         server.run()
         if not server.started:
             raise OctscanError(f"cannot listen on {s.host}:{s.port} (in use?)")
+    except OSError as exc:
+        raise OctscanError(f"cannot start the service: {exc}") from exc
     finally:
         runtime.close()
+        if updater is not None:
+            updater.close()
+        if scene is not None:
+            scene.close()
     return 0
 
 

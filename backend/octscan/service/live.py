@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from octscan.sim.bridge_plant import probe_from_truth
 from octscan.sim.runner import Measurement
 from octscan.sim.scenario import Scenario
 from octscan.types import FloatArray
+
+FAULT_AFTER_S = 2.0
+"""No B-scan for this long during a scan: it stops in fault (before that: hold and gap events)."""
 
 
 class SensorStale(OctscanError):
@@ -53,8 +57,11 @@ class LiveBridge:
         latest_frame, latest_bscan = frames.latest(), bscans.latest()
         self._frame_seq = -1 if latest_frame is None else latest_frame.header.seq - 1
         self._bscan_seq = -1 if latest_bscan is None else latest_bscan.header.seq - 1
-        self.on_command: list = []
+        self.on_command: list[Callable[[int, FloatArray, FloatArray], None]] = []
         """Callbacks (seq, x, q) after each command is sent (the recorder)."""
+        self.on_gap: list[Callable[[float], None]] = []
+        """Callbacks (seconds without a B-scan so far) at each ``stale_after_s`` of silence."""
+        self.fault_after_s = max(FAULT_AFTER_S, stale_after_s)
         self._lock = threading.Lock()
 
     def new_frame(self) -> msg.EndoscopeFrame | None:
@@ -77,11 +84,30 @@ class LiveBridge:
         """The twin's ground truth (None from a real robot): for the metrics only."""
         return self.client.truth.latest()
 
-    def wait_for_bscan(self) -> None:
-        """Block until a B-scan newer than the last one taken arrives (the control clock)."""
+    def wait_for_bscan(self, hold_x: FloatArray | None = None) -> None:
+        """Block until a B-scan newer than the last one taken arrives (the control clock).
+
+        While none comes the robot is held where it was sent (``hold_x`` re-sent each period, so
+        that its watchdog does not trip on a late sensor) and each ``stale_after_s`` without one
+        is reported as a gap (:attr:`on_gap`); after ``fault_after_s`` the scan stops
+        (:class:`SensorStale`).
+        """
         bscans = self.client.bscans
-        if bscans is None or bscans.wait_for_seq(self._bscan_seq + 1, self.stale_after_s) is None:
-            raise SensorStale(f"no B-scan for {self.stale_after_s * 1e3:.0f} ms")
+        if bscans is None:
+            raise SensorStale("the bridge client receives no B-scans")
+        period_s = 1.0 / self.scenario.config.twin.oct_rate_hz
+        waited_s, since_gap_s = 0.0, 0.0
+        while bscans.wait_for_seq(self._bscan_seq + 1, period_s) is None:
+            waited_s += period_s
+            since_gap_s += period_s
+            if waited_s >= self.fault_after_s:
+                raise SensorStale(f"no B-scan for {waited_s * 1e3:.0f} ms")
+            if hold_x is not None:
+                self.client.send_joint_command(hold_x)
+            if since_gap_s >= self.stale_after_s:
+                since_gap_s = 0.0
+                for callback in self.on_gap:
+                    callback(waited_s)
 
     def command(self, q_cmd: FloatArray) -> None:
         """Send q_cmd as joints x, then wait for the next B-scan."""
@@ -89,7 +115,7 @@ class LiveBridge:
         seq = self.client.send_joint_command(x)
         for callback in self.on_command:
             callback(seq, x, q_cmd)
-        self.wait_for_bscan()
+        self.wait_for_bscan(hold_x=x)
 
     def close(self) -> None:
         """The client outlives the scan: the service closes it."""

@@ -19,6 +19,7 @@ import math
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -44,6 +45,7 @@ from octscan.sim.runner import TIMELINE_COLUMNS, ModelSensing, ScanStepper, Sens
 from octscan.sim.scenario import Scenario, build_scenario
 from octscan.twin.bridge_sim import session_settings
 from octscan.types import FloatArray
+from octscan.viz.scene3d import SceneState
 
 
 class ScanState(StrEnum):
@@ -59,6 +61,9 @@ class ScanState(StrEnum):
 
 
 FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT})
+
+LOST_AFTER_HEARTBEAT_TIMEOUTS = 5
+"""The service calls the bridge lost after this many ``bridge.heartbeat_timeout_s`` of silence."""
 
 FIRST_FRAME_TIMEOUT_S = 5.0
 """How long a scan's start waits for the bridge's first endoscope frame."""
@@ -90,6 +95,8 @@ class Scan:
     sensing: Sensing | None = None
     recorder: Any = None
     tracked: list[tuple[msg.BScan, dict[str, Any]]] = field(default_factory=list)
+    travelled: list[list[float]] = field(default_factory=list)
+    """The lens after each step, F_c0 [mm] (the 3D view's travelled path)."""
     first_frame: msg.EndoscopeFrame | None = None
     pause_requested: bool = False
     abort_requested: bool = False
@@ -167,6 +174,8 @@ class ServiceRuntime:
         self._loop_times: list[float] = []
         self._stop = threading.Event()
         self._bridge_alive = False
+        self.scene_listeners: list[Callable[[SceneState], None]] = []
+        """Called with each step's 3D snapshot (the viser view's updater: it never blocks)."""
         self.client = BridgeClient(
             session_settings(config, "backend"),
             robot=config.bridge.robot_id,
@@ -184,7 +193,9 @@ class ServiceRuntime:
         presence = self.client.presence()
         hb = self.client.bridge_heartbeat.stats()
         status = self.client.status.latest()
-        timeout = self.config.bridge.heartbeat_timeout_s
+        # A heartbeat is 20 ms apart; a few late ones (a busy machine: the GIL, a GC pass) are
+        # not a lost bridge. The bridge's own watchdog holds the robot within 100 ms anyway.
+        timeout = LOST_AFTER_HEARTBEAT_TIMEOUTS * self.config.bridge.heartbeat_timeout_s
         alive = presence.alive and hb.age_s is not None and hb.age_s < timeout
         return {
             "robot": self.config.bridge.robot_id,
@@ -410,14 +421,15 @@ class ServiceRuntime:
             self._finish(scan, ScanState.FAULT, "no endoscope frame from the bridge")
             return
         sensing: Sensing
-        if sc.config.perception.mode == "images":
-            plant = LiveBridge(self.client, self.joints, sc, stale)
-            plant.on_command.append(lambda seq, x, q: self._record_command(scan, seq, x, q))
-            sensing = ImageSensing(sc, plant)
+        plant = (LiveBridge if sc.config.perception.mode == "images" else LiveModelPlant)(
+            self.client, self.joints, sc, stale
+        )
+        plant.on_command.append(lambda seq, x, q: self._record_command(scan, seq, x, q))
+        plant.on_gap.append(lambda s: self.event("gap", f"no B-scan for {s * 1e3:.0f} ms: holding"))
+        if isinstance(plant, LiveModelPlant):
+            sensing = ModelSensing(sc, plant)
         else:
-            model_plant = LiveModelPlant(self.client, self.joints, sc, stale)
-            model_plant.on_command.append(lambda seq, x, q: self._record_command(scan, seq, x, q))
-            sensing = ModelSensing(sc, model_plant)
+            sensing = ImageSensing(sc, plant)
         scan.sensing = sensing
         scan.stepper = ScanStepper(sc, sensing)
         scan.state = ScanState.POSITIONING
@@ -464,6 +476,19 @@ class ServiceRuntime:
         stepper = scan.stepper
         if stepper is None:
             return
+        if row is not None:
+            scan.travelled.append([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]])
+        if self.scene_listeners:
+            bscan = self._latest_bscan
+            state = SceneState.from_q(
+                stepper.sensing.model(stepper.q_cmd).q,
+                desired_path_c0_mm=scan.live_path.axis_c0_mm,
+                travelled_c0_mm=np.asarray(scan.travelled) if len(scan.travelled) > 1 else None,
+                bscan_polar=None if bscan is None else decode_bscan(bscan),
+                k=int(stepper.progress.k),
+            )
+            for listener in self.scene_listeners:
+                listener(state)
         out = stepper.last
         sensing = scan.sensing
         k = int(stepper.progress.k)

@@ -1,0 +1,94 @@
+"""Kill the service mid-scan: the twin holds by itself, the recording keeps all but the last second.
+
+A real-time ``bridge-sim`` and an ``octscan serve`` process; the scan is started over HTTP and the
+service is SIGKILLed while the robot moves. This test only listens on the bus (no backend of its
+own, which would keep the twin's backend-lost check quiet).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from octscan.bridge import keys
+from octscan.bridge import messages as msg
+from octscan.bridge.transport import SessionSettings, StreamCache, open_session
+from octscan.client import OctscanClient
+from octscan.config import load_config
+from octscan.service.recording import read_recording
+from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
+
+
+def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}"])
+    bridge = BridgeProcess(config.model_dump(mode="json"))
+    port = free_loopback_port()
+    scans = tmp_path / "scans"
+    service = subprocess.Popen(
+        [sys.executable, "-m", "octscan", "serve", "--port", str(port),
+         "--set", f"bridge.endpoint={json.dumps(endpoint)}",
+         "--set", f"service.recordings_dir={json.dumps(str(scans))}",
+         "--set", "service.viser_port=0"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    listener = open_session(SessionSettings(connect=(endpoint,)))
+    faults: list[tuple[float, msg.Fault]] = []
+    fault_stream = StreamCache(listener, "twin", keys.FAULT, msg.Fault,
+                               lambda f: faults.append((time.time(), f)))  # fmt: skip
+    joints = StreamCache(listener, "twin", keys.STATE_JOINTS, msg.JointState)
+    try:
+        api = OctscanClient(f"http://127.0.0.1:{port}")
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                api.wait_for_bridge(timeout_s=1.0)
+                break
+            except Exception:
+                if time.monotonic() > deadline or service.poll() is not None:
+                    pytest.fail(f"the service did not come up: {service.stderr}")
+        api.set_path(preset="circle")
+        scan_id = api.start()["id"]
+        deadline = time.monotonic() + 20
+        while api.scan(scan_id)["steps"] < 60:  # well into the scan: the robot is moving
+            assert time.monotonic() < deadline, api.scan(scan_id)
+            time.sleep(0.05)
+        moving = joints.latest()
+        assert moving is not None and moving.motion == msg.JointState.MOTION_FOLLOWING
+        killed_at_ns = time.time_ns()
+        os.kill(service.pid, signal.SIGKILL)
+        service.wait(timeout=10)
+        time.sleep(1.0)
+        # The twin's own reaction: it holds (backend lost or its watchdog) within 100 ms of the
+        # kill; the fault's receipt here bounds when it happened.
+        holds = [(t, f) for t, f in faults if f.active and t * 1e9 >= killed_at_ns
+                 and f.code in ("watchdog_hold", "backend_lost")]  # fmt: skip
+        assert holds, [(f.code, f.active, (t * 1e9 - killed_at_ns) / 1e6) for t, f in faults]
+        hold_after_s = (holds[0][0] * 1e9 - killed_at_ns) / 1e9
+        print(f"\nthe twin held {hold_after_s * 1e3:.0f} ms after the kill ({holds[0][1].code})")
+        assert hold_after_s <= 0.100
+        assert joints.latest().motion != msg.JointState.MOTION_FOLLOWING
+        # The recording: readable, and it reaches to within a second of the kill.
+        recording = scans / scan_id / "scan.mcap"
+        messages = list(read_recording(recording))
+        assert messages, "nothing could be read back"
+        last_ns = max(m.log_time_ns for m in messages)
+        lost_s = (killed_at_ns - last_ns) / 1e9
+        print(f"the recording reads back to {lost_s * 1e3:.0f} ms before the kill")
+        assert lost_s <= 1.0
+        topics = {m.topic for m in messages}
+        assert {"/camera/frame", "/oct/bscan", "/state/joints", "/telemetry"} <= topics
+    finally:
+        fault_stream.close()
+        joints.close()
+        listener.close()
+        if service.poll() is None:
+            service.kill()
+            service.wait()
+        bridge.close()
