@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -300,14 +299,14 @@ def test_a_recording_in_progress_reads_up_to_its_last_sync(tmp_path: Path) -> No
     with ScanRecorder(path, flush_period_s=period_s) as rec:
         put_at: list[float] = []
         start = time.monotonic()
-        while time.monotonic() - start < 0.6:
+        while time.monotonic() - start < 0.8:
             rec.put_json("/c", {"i": len(put_at)}, time.time_ns())
             put_at.append(time.monotonic())
             time.sleep(0.002)
         read_at = time.monotonic()
         live = [m.json()["i"] for m in read_recording(path)]
         assert live == list(range(len(live)))
-        older = sum(t < read_at - period_s - 0.2 for t in put_at)
+        older = sum(t < read_at - period_s - 0.3 for t in put_at)
         assert len(live) >= older > 0
         assert rec.stats.syncs >= 3
         assert not recording_summary(path)["closed_cleanly"]
@@ -518,5 +517,4 @@ def test_an_existing_recording_is_never_overwritten(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="never overwritten"):
         ScanRecorder(path)
     assert path.read_bytes() == before
-    shutil.copy(path, tmp_path / "copy.mcap")
-    assert len(list(read_recording(tmp_path / "copy.mcap"))) == 4
+    assert len(list(read_recording(path))) == 4

@@ -11,8 +11,9 @@ blocks the control loop; a full queue refuses and counts), and every ``flush_per
 *syncs*: everything put before the sync began is written to the file and ``os.fsync``-ed. The
 file only ever grows by appending, so after a kill (SIGKILL, power loss) it is a valid MCAP
 prefix up to the last sync, plus perhaps a torn record that :func:`read_recording` recognises
-and stops at. A SIGKILL alone keeps what reached the OS page cache; the fsync is for the host
-going down with the service.
+and stops at. The fsync is for the host going down with the service (power loss, kernel panic):
+a SIGKILL alone keeps whatever reached the OS, which includes every chunk that filled up before
+the kill, so with images flowing a killed service loses a fraction of a second.
 
 **Chunked, one chunk closed at each sync** (chunks of at most ``chunk_size_bytes``, zstd), rather
 than unchunked records:
@@ -73,8 +74,8 @@ JSON_SCHEMA = b'{"type": "object"}'
 """The minimal JSON Schema of the JSON channels: each message is one object."""
 DEFAULT_JSON_SCHEMA_NAME = "octscan/json"
 CHUNK_COMPRESSION = CompressionType.ZSTD
-"""zstd, as Foxglove advises: free on JPEG (incompressible, passes at >1 GB/s), and it shrinks
-raw mono8 B-scans; measured in the module's test and the report."""
+"""As Foxglove advises. JPEG frames do not shrink, raw mono8 B-scans do; on a scan's mix (30 Hz
+frames, 50 Hz B-scans) the file is 16 % smaller and the writer still keeps up at ~35x real time."""
 METADATA_NAME = "octscan.scan"
 """Name of the Metadata record that holds the recorder's ``metadata``."""
 
@@ -315,8 +316,10 @@ class ScanRecorder:
     ) -> bool:
         """Queue a protocol message as the bridge sent it (CDR, encapsulation header included).
 
-        ``type_name`` is the ``.msg`` name (``"JointState"``); ``sequence`` the sender's counter
-        (``header.seq`` truncated to MCAP's uint32). Returns False if the queue is full.
+        ``type_name`` is the ``.msg`` name (``"JointState"``); ``log_time_ns`` when the service
+        received it (``time.time_ns()``, so viewers show dates); ``publish_time_ns`` the sender's
+        ``header.stamp_ns`` if known (default: the log time); ``sequence`` its ``header.seq``
+        (kept modulo 2**32, MCAP's width). Returns False if the queue is full.
         """
         _check_topic(topic)
         if type_name not in messages.MESSAGE_TYPES:
