@@ -245,6 +245,18 @@ def _cmd_perception_samples(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_port_free(host: str, port: int, key: str) -> None:
+    """Fail with one line before anything starts if ``host:port`` cannot be listened on."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise OctscanError(f"{key}: cannot listen on {host}:{port} ({exc.strerror})") from None
+
+
 def _serve(config: Config) -> int:
     """Run the service until interrupted."""
     import uvicorn
@@ -253,6 +265,9 @@ def _serve(config: Config) -> int:
     from octscan.service.runtime import ServiceRuntime
 
     s = config.service
+    _check_port_free(s.host, s.port, "service.port")
+    if s.viser_port > 0:
+        _check_port_free(s.host, s.viser_port, "service.viser_port")
     runtime = ServiceRuntime(config, Path(s.recordings_dir))
     scene = updater = None
     try:

@@ -185,3 +185,45 @@ def test_perception_samples_bad_step_is_one_line():
     proc = run("perception", "samples", "--out", "unused", "--step", "0")
     assert proc.returncode == 2
     assert "must be >= 1" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        (None, "cannot read it"),
+        ("{nope", "not JSON"),
+        ("[1, 2]", "must be an object"),
+        ('{"image_points": []}', "non-empty list"),
+        ('{"image_points": [[1, 2, 3]]}', "image_points[0] must be [u, v]"),
+        ('{"image_points": [[1, 2]], "speed": 2}', "unknown key(s) speed"),
+        ('{"image_points": [[1, 2]], "visibility_rect_px": [1]}', "visibility_rect_px"),
+    ],
+)
+def test_scan_with_a_bad_path_file_is_one_line(tmp_path, content, problem):
+    path = tmp_path / "path.json"
+    if content is not None:
+        path.write_text(content)
+    proc = run("scan", "--path", str(path), "--server", "http://127.0.0.1:9")
+    assert proc.returncode == 2
+    assert problem in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_scan_without_a_service_says_it_cannot_reach_it(tmp_path):
+    path = tmp_path / "path.json"
+    path.write_text('{"image_points": [[200, 300], [320, 200]]}')
+    proc = run("scan", "--path", str(path), "--server", "http://127.0.0.1:9")
+    assert proc.returncode == 2
+    assert "cannot reach the octscan service" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_serve_on_a_port_in_use_is_one_line():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        proc = run("serve", "--port", str(port), "--set", "service.viser_port=0",
+                   "--set", f"bridge.endpoint={json.dumps(_free_endpoint())}")  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert "cannot listen" in proc.stderr and "Traceback" not in proc.stderr

@@ -95,6 +95,9 @@ class Scan:
     sensing: Sensing | None = None
     recorder: Any = None
     tracked: list[tuple[msg.BScan, dict[str, Any]]] = field(default_factory=list)
+    dropped: int = 0
+    """Messages the recorder could not take (its queue full)."""
+    behind_reported_s: float = -1e9
     travelled: list[list[float]] = field(default_factory=list)
     """The lens after each step, F_c0 [mm] (the 3D view's travelled path)."""
     first_frame: msg.EndoscopeFrame | None = None
@@ -219,12 +222,22 @@ class ServiceRuntime:
             return
         header = message.header
         try:
-            recorder.put_bridge(
+            ok = recorder.put_bridge(
                 f"/{suffix}", message.MSG, cdr.encode(message),
                 log_time_ns=time.time_ns(), publish_time_ns=header.stamp_ns, sequence=header.seq,
             )  # fmt: skip
+            if not ok:
+                self._recording_behind(scan)
         except RecordingError:
             pass  # the scan ended between the check and the put: nothing is lost, it was over
+
+    def _recording_behind(self, scan: Scan) -> None:
+        """The recorder's queue is full: say so (at most once a second), count the drop."""
+        scan.dropped += 1
+        now = time.monotonic()
+        if now - scan.behind_reported_s >= 1.0:
+            scan.behind_reported_s = now
+            self.event("error", f"recording fell behind: {scan.dropped} messages dropped so far")
 
     def event(self, kind: str, text: str) -> None:
         entry = {"time_s": time.time(), "kind": kind, "text": text}
@@ -439,7 +452,8 @@ class ServiceRuntime:
         recorder = scan.recorder
         if recorder is not None:
             data = {"seq": seq, "x": [float(v) for v in x], "q": [float(v) for v in q]}
-            recorder.put_json("/cmd/joints", data, time.time_ns())
+            if not recorder.put_json("/cmd/joints", data, time.time_ns()):
+                self._recording_behind(scan)
 
     def _step(self, scan: Scan) -> None:
         stepper = scan.stepper
