@@ -196,3 +196,17 @@ def test_scans_of_an_earlier_run_are_listed_from_their_files(service, finished_s
     again._load_finished_scans()
     assert finished_scan["id"] in again._scans
     assert again._scans[finished_scan["id"]].metrics["steps"] > 0
+
+
+def test_the_path_check_shades_what_the_model_cannot_reach(service):
+    client = service["client"]
+    reachable = client.post("/api/path/check", json={"image_points": POLYLINE})
+    assert reachable.status_code == 200, reachable.text
+    body = reachable.json()
+    assert body["reachable_fraction"] == 1.0 and body["stretches"][0]["reachable"]
+    assert body["wall_time_s"] < body["real_time_s"]
+    rectangle = [[180, 200], [460, 200], [460, 320], [180, 320]]
+    check = client.post("/api/path/check", json={"image_points": rectangle}).json()
+    blocked = [s for s in check["stretches"] if not s["reachable"]]
+    assert blocked and "joint limit" in blocked[0]["reason"]
+    assert client.post("/api/path/check", json={"image_points": [[999, 1]]}).status_code == 422

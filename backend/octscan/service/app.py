@@ -146,6 +146,22 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
             runtime.set_path(body.image_points, body.preset, body.visibility_rect_px)
         )
 
+    @app.post("/api/path/check")
+    def check(body: PathRequest | None = None) -> dict[str, Any]:
+        """Which stretches of a path the model reaches within the joint and visibility limits.
+
+        A dry run of the controller on the ideal model from the current configuration, faster
+        than real time; the body's path, or the one set (no body). Stretches carry the reason.
+        """
+        if body is not None and (body.image_points is not None or body.preset is not None):
+            path = runtime.preview_path(body.image_points, body.preset, body.visibility_rect_px)
+        else:
+            current = runtime.current_path()
+            if current is None:
+                raise HTTPException(404, "no path set and none in the body")
+            path = current
+        return runtime.check(path)
+
     @app.get("/api/path", response_model=PathResponse)
     def get_path() -> PathResponse:
         path = runtime.current_path()

@@ -265,17 +265,32 @@ class ServiceRuntime:
         preset: str | None = None,
         visibility_rect_px: list[float] | None = None,
     ) -> ScanPath:
-        if (image_points_px is None) == (preset is None):
-            raise RequestRefused("give either image_points or preset", 422)
-        q = self.q_measured()
-        points = preset_points(self.base, preset, q) if preset is not None else image_points_px
-        path = build_path(self.base, points if points is not None else [], q, visibility_rect_px)
+        path = self.preview_path(image_points_px, preset, visibility_rect_px)
         with self._lock:
             if self._active is not None and self._active.state not in FINAL_STATES:
                 raise RequestRefused("a scan is running: abort it before setting a new path")
             self._path = path
         self.event("path", f"path of {len(path.axis_c0_mm)} points set")
         return path
+
+    def preview_path(
+        self,
+        image_points_px: list[list[float]] | None = None,
+        preset: str | None = None,
+        visibility_rect_px: list[float] | None = None,
+    ) -> ScanPath:
+        """A path from the current configuration, without setting it."""
+        if (image_points_px is None) == (preset is None):
+            raise RequestRefused("give either image_points or preset", 422)
+        q = self.q_measured()
+        points = preset_points(self.base, preset, q) if preset is not None else image_points_px
+        return build_path(self.base, points if points is not None else [], q, visibility_rect_px)
+
+    def check(self, path: ScanPath) -> dict[str, Any]:
+        """The path check (:func:`octscan.service.path_check.check_path`) as JSON."""
+        from octscan.service.path_check import check_path
+
+        return _jsonable(check_path(scan_scenario(self.base, path)).to_json())
 
     def current_path(self) -> ScanPath | None:
         with self._lock:

@@ -1,0 +1,380 @@
+"""The path check before a scan: which stretches of a drawn path the robot can reach, and why not.
+
+A dry run of the scan's own controller (Algorithm 1, the QP of eq. (6) with its visibility rows,
+eq. (20), and actuator bounds, eq. (8)) on the ideal kinematic model: the true robot is the model
+(no backlash, no J_c or length errors, no measurement noise; ``perception.mode: model``), the
+tissue is ``sim.tissue`` as configured, the start is ``scenario.q_initial`` (the current
+configuration). It runs in process, step after step, as fast as it goes.
+
+Each desired point k is *reachable* when a step aimed at it ends with Algorithm 1's thresholds
+held (line 14: |n.m| < e_o,t, e_i < e_i,t, contact). A point still not reached after
+``max_steps_per_point`` steps aimed at it (not counting the initial positioning) is
+*unreachable*; its reason is what held the controller back over its last steps:
+
+1. a joint at the end of its range whose bound is active in the QP: ``joint limit: q_x min``;
+2. an active visibility row (eq. 20): ``visibility: the probe leaves the rectangle (left edge)``;
+3. otherwise the thresholds that failed at the last step: ``orientation not reached
+   (|n.m| > e_o,t)``, ``image position not reached (e_i > e_i,t)``, ``no contact``.
+
+The check then goes on with the next point from the configuration the robot is stuck at, as if
+the surgeon had skipped the point: a fresh :class:`~octscan.sim.runner.ScanStepper` on the rest of
+the path, started there, without a second initial positioning. Algorithm 1 itself never skips
+(a real scan stays at an unreachable point), so the verdicts after an unreachable stretch are
+those of a scan resumed past it. Consecutive points with the same verdict and reason merge into
+stretches (:class:`Stretch`) for the console to shade.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from octscan.config import Config
+from octscan.control.contact_state import ContactState
+from octscan.control.qp import N_VISIBILITY_ROWS
+from octscan.errors import ConfigError
+from octscan.sim.runner import KinematicSim, ModelSensing, ScanStepper
+from octscan.sim.scenario import Scenario
+from octscan.types import FloatArray
+
+QP_ROW_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
+"""The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, then the bounds of Delta q.
+The same names as ``octscan.service.runtime.CONSTRAINT_NAMES`` (a test keeps them so); written
+here so that the runtime may import this module."""
+
+JOINT_NAMES = QP_ROW_NAMES[N_VISIBILITY_ROWS:]
+"""q = [alpha, beta, d, q_x, q_y]."""
+
+VISIBILITY_EDGES = {
+    "visibility_u_min": "left edge",
+    "visibility_u_max": "right edge",
+    "visibility_v_min": "top edge",
+    "visibility_v_max": "bottom edge",
+}
+"""Which side of the image rectangle each visibility row's bound is."""
+
+DUAL_TOL = 1e-9
+"""A row whose multiplier exceeds this is active (as the service's telemetry counts it)."""
+AT_BOUND_TOL = 1e-6
+"""A joint within this fraction of its range from a bound is at that bound."""
+REASON_WINDOW_STEPS = 10
+"""The last steps at a point whose active constraints give its reason."""
+
+REASON_ORIENTATION = "orientation not reached (|n.m| > e_o,t)"
+REASON_IMAGE = "image position not reached (e_i > e_i,t)"
+REASON_NO_CONTACT = "no contact"
+REASON_VISIBILITY = "visibility: the probe leaves the rectangle"
+THRESHOLD_REASONS = {
+    "orientation": REASON_ORIENTATION,
+    "image": REASON_IMAGE,
+    "contact": REASON_NO_CONTACT,
+}
+"""The reason for each threshold of Algorithm 1's line 14 that failed."""
+
+
+@dataclass(frozen=True)
+class PointCheck:
+    """The verdict on one desired point, from the last step aimed at it."""
+
+    k: int
+    """Index of the point in the path."""
+    reachable: bool
+    reason: str
+    """'' when reachable; see the module docstring."""
+    steps_spent: int
+    """Steps aimed at this point (the initial positioning included for the first one)."""
+    limiting: tuple[str, ...]
+    """QP rows active in at least half of the point's last steps (``q_x_min``, ...)."""
+    failed: tuple[str, ...]
+    """Thresholds not held at the last step: ``orientation``, ``image``, ``contact``."""
+    orientation_err: float
+    """|n.m| after the last step (dimensionless)."""
+    image_err_px: float
+    """|s - p_d| after the last step [px]."""
+    contact: bool
+    """Contact (state III) after the last step."""
+    q_end: tuple[float, ...]
+    """The commanded q after the last step [rad, rad, mm, mm, mm]."""
+
+
+@dataclass(frozen=True)
+class Stretch:
+    """Consecutive path points with the same verdict, ``first``..``last`` inclusive."""
+
+    first: int
+    last: int
+    reachable: bool
+    reason: str
+    """'' when reachable."""
+
+
+@dataclass(frozen=True)
+class PathCheck:
+    """The path check of one drawn path."""
+
+    stretches: list[Stretch]
+    """Cover the path's points exactly once, in order."""
+    reachable_fraction: float
+    """Reachable points over all points."""
+    steps: int
+    """Controller steps of the dry run."""
+    wall_time_s: float
+    """How long the check took on the wall clock [s]."""
+    real_time_s: float
+    """How long the same steps take on the robot, one per ``twin.control_period_s`` [s]."""
+    per_point: list[PointCheck] = field(default_factory=list)
+    """One entry per path point, in order."""
+
+    def to_json(self) -> dict[str, Any]:
+        """The check as JSON-ready data (for the console)."""
+        return asdict(self)
+
+
+@dataclass
+class _PointSteps:
+    """What the dry run saw at one point so far."""
+
+    steps: int = 0
+    last_rows: list[tuple[str, ...]] = field(default_factory=list)
+    """Active QP rows of each of the last steps (at most REASON_WINDOW_STEPS)."""
+    q_end: FloatArray = field(default_factory=lambda: np.zeros(5))
+    orientation_err: float = float("nan")
+    image_err_px: float = float("nan")
+    contact: bool = False
+
+
+def check_path(
+    scenario: Scenario, max_steps_per_point: int = 40, max_total_steps: int | None = None
+) -> PathCheck:
+    """Predict which stretches of ``scenario``'s path are reachable (see the module docstring).
+
+    Args:
+        scenario: the scan's scenario (its path, start ``q_initial``, controller, thresholds).
+        max_steps_per_point: steps aimed at one point (after the initial positioning) before it
+            is declared unreachable and skipped.
+        max_total_steps: stop the dry run after this many steps; the points not decided by then
+            come back unreachable, "not checked". None: no limit besides the per-point one.
+
+    Raises:
+        ConfigError: for a step budget below 1.
+    """
+    if max_steps_per_point < 1:
+        raise ConfigError("max_steps_per_point", f"must be >= 1, got {max_steps_per_point}")
+    if max_total_steps is not None and max_total_steps < 1:
+        raise ConfigError("max_total_steps", f"must be >= 1, got {max_total_steps}")
+    start_time = time.perf_counter()
+    n_points = len(scenario.path_axis_mm)
+    initial_steps = scenario.config.control.initial_positioning_steps
+    budget = (
+        max_total_steps
+        if max_total_steps is not None
+        else initial_steps + n_points * max_steps_per_point
+    )
+    verdicts: list[PointCheck] = []
+    q_now = np.asarray(scenario.q_initial, dtype=float).copy()
+    steps = 0
+    stopped = ""
+    seen = _PointSteps()
+    while len(verdicts) < n_points and not stopped:
+        first = len(verdicts)
+        segment = _segment(scenario, first, q_now, budget, positioning=first == 0)
+        stepper = ScanStepper(segment, ModelSensing(segment, KinematicSim(segment)))
+        free_steps = initial_steps if first == 0 else 0
+        seen = _PointSteps()
+        while not stopped:
+            local_k = stepper.progress.k
+            row = stepper.step()
+            if row is None or stepper.last is None:
+                why = stepper.result.stopped_by or "no step left"
+                stopped = f"not checked (the dry run stopped: {why})"
+                break
+            steps += 1
+            _record(seen, stepper.last.solution.y, stepper.q_cmd, row)
+            k = first + local_k
+            progress = stepper.progress
+            if progress.k != local_k or progress.done:
+                verdicts.append(_verdict(scenario, k, seen, progress.reached[local_k]))
+                seen = _PointSteps()
+                free_steps = 0
+                if progress.done or len(verdicts) == n_points:
+                    break
+            elif seen.steps - free_steps >= max_steps_per_point:
+                verdicts.append(_verdict(scenario, k, seen, False))
+                q_now = stepper.q_cmd.copy()
+                break  # resume past it, from where the robot is stuck
+            if steps >= budget:
+                stopped = f"not checked (the step budget of {budget} steps ran out)"
+    open_k = len(verdicts)  # the point the dry run was at when it stopped, if it did
+    for k in range(open_k, n_points):
+        verdicts.append(_unchecked(k, stopped, seen.steps if k == open_k else 0))
+    wall = time.perf_counter() - start_time
+    reachable = sum(v.reachable for v in verdicts)
+    return PathCheck(
+        stretches=stretches_of(verdicts),
+        reachable_fraction=reachable / n_points,
+        steps=steps,
+        wall_time_s=wall,
+        real_time_s=steps * scenario.config.twin.control_period_s,
+        per_point=verdicts,
+    )
+
+
+def stretches_of(points: list[PointCheck]) -> list[Stretch]:
+    """Merge consecutive points with the same verdict and reason."""
+    out: list[Stretch] = []
+    for p in points:
+        if out and out[-1].reachable == p.reachable and out[-1].reason == p.reason:
+            out[-1] = replace(out[-1], last=p.k)
+        else:
+            out.append(Stretch(first=p.k, last=p.k, reachable=p.reachable, reason=p.reason))
+    return out
+
+
+def dry_run_config(config: Config, max_steps: int, positioning: bool) -> Config:
+    """The config of the ideal kinematic model: no model errors, no noise, in process.
+
+    The model errors are left at null, which ``perception.mode: model`` reads as none
+    (octscan.sim.model_errors); the tissue stays as configured. Without ``positioning`` the
+    initial positioning is left out (a scan resumed mid-path).
+    """
+    sim = config.sim.model_copy(
+        update={
+            "normal_noise_cone_deg": 0.0,
+            "image_noise_px": 0.0,
+            "backlash_bending_tendon_mm": None,
+            "backlash_endoscope_tendon_mm": None,
+            "jc_scale_error": None,
+            "jc_rotation_error_deg": None,
+            "bending_length_error_mm": None,
+            "probe_length_error_mm": None,
+            "focal_error_ratio": None,
+            "principal_point_error_px": None,
+            "transport": "inprocess",
+        }
+    )
+    control = config.control.model_copy(
+        update={"max_steps": max(1, max_steps)}
+        | ({} if positioning else {"initial_positioning_steps": 0})
+    )
+    perception = config.perception.model_copy(update={"mode": "model"})
+    return config.model_copy(update={"sim": sim, "control": control, "perception": perception})
+
+
+def _segment(
+    scenario: Scenario, first: int, q_start: FloatArray, max_steps: int, positioning: bool
+) -> Scenario:
+    """The scan of the path from point ``first`` on, started at ``q_start``, on the ideal model.
+
+    The controller's parameters (weights, eta, rectangle, limits) stay the scan's own.
+    """
+    return replace(
+        scenario,
+        config=dry_run_config(scenario.config, max_steps, positioning),
+        path_axis_mm=scenario.path_axis_mm[first:],
+        path_surface_mm=scenario.path_surface_mm[first:],
+        q_initial=q_start.copy(),
+    )
+
+
+def _record(
+    seen: _PointSteps, y: FloatArray, q_cmd: FloatArray, row: dict[str, float | int | str]
+) -> None:
+    """Add one step aimed at the point (its duals y, the q after it, its row) to ``seen``."""
+    seen.steps += 1
+    seen.last_rows.append(_active_rows(y))
+    del seen.last_rows[:-REASON_WINDOW_STEPS]
+    seen.q_end = q_cmd.copy()
+    # The row's errors are the ground truth's; on the noiseless ideal model they equal the
+    # estimates Algorithm 1 tested.
+    seen.orientation_err = float(row["orientation_err"])
+    seen.image_err_px = float(row["image_err_px"])
+    seen.contact = int(row["contact_detected"]) == ContactState.CONTACT
+
+
+def _active_rows(y: FloatArray) -> tuple[str, ...]:
+    """QP rows with a non-zero multiplier, with their side (osqp's sign: > 0 upper)."""
+    return tuple(
+        f"{name}_{'max' if value > 0 else 'min'}"
+        for name, value in zip(QP_ROW_NAMES, np.asarray(y, dtype=float), strict=False)
+        if abs(value) > DUAL_TOL
+    )
+
+
+def _verdict(scenario: Scenario, k: int, seen: _PointSteps, reached: bool) -> PointCheck:
+    counts = Counter(name for rows in seen.last_rows for name in rows)
+    window = len(seen.last_rows)
+    limiting = tuple(
+        name
+        for name in (f"{row}_{side}" for row in QP_ROW_NAMES for side in ("min", "max"))
+        if 2 * counts[name] >= window > 0
+    )
+    t = scenario.thresholds
+    failed = tuple(
+        name
+        for name, ok in (
+            ("orientation", seen.orientation_err < t.orientation),
+            ("image", seen.image_err_px < t.image_px),
+            ("contact", seen.contact),
+        )
+        if not ok
+    )
+    reason = "" if reached else _reason(scenario, seen, limiting, failed)
+    return PointCheck(
+        k=k,
+        reachable=reached,
+        reason=reason,
+        steps_spent=seen.steps,
+        limiting=limiting,
+        failed=failed,
+        orientation_err=seen.orientation_err,
+        image_err_px=seen.image_err_px,
+        contact=seen.contact,
+        q_end=tuple(float(v) for v in seen.q_end),
+    )
+
+
+def _reason(
+    scenario: Scenario, seen: _PointSteps, limiting: tuple[str, ...], failed: tuple[str, ...]
+) -> str:
+    """What held an unreachable point back: limits first, then the thresholds that failed."""
+    limits = scenario.controller.limits
+    span = limits.q_max - limits.q_min
+    joints = []
+    for i, name in enumerate(JOINT_NAMES):
+        # Active at a position bound, not merely at the per-step velocity bound.
+        at_min = seen.q_end[i] - limits.q_min[i] <= AT_BOUND_TOL * span[i]
+        at_max = limits.q_max[i] - seen.q_end[i] <= AT_BOUND_TOL * span[i]
+        if at_min and f"{name}_min" in limiting:
+            joints.append(f"{name} min")
+        if at_max and f"{name}_max" in limiting:
+            joints.append(f"{name} max")
+    parts = []
+    if joints:
+        parts.append("joint limit: " + ", ".join(joints))
+    edges = [VISIBILITY_EDGES[n] for n in limiting if n in VISIBILITY_EDGES]
+    if edges:
+        parts.append(f"{REASON_VISIBILITY} ({', '.join(edges)})")
+    if not parts:
+        parts = [THRESHOLD_REASONS[name] for name in failed]
+    return "; ".join(parts) if parts else f"not reached within {seen.steps} steps"
+
+
+def _unchecked(k: int, reason: str, steps_spent: int) -> PointCheck:
+    """A point the dry run did not decide (``steps_spent`` on it before it stopped)."""
+    nan = float("nan")
+    return PointCheck(
+        k=k,
+        reachable=False,
+        reason=reason,
+        steps_spent=steps_spent,
+        limiting=(),
+        failed=(),
+        orientation_err=nan,
+        image_err_px=nan,
+        contact=False,
+        q_end=(),
+    )

@@ -1,0 +1,192 @@
+"""The path check: a dry run of the controller on the model says which stretches are reachable."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+
+from octscan.config import load_config
+from octscan.errors import ConfigError
+from octscan.service.path_check import (
+    REASON_VISIBILITY,
+    PathCheck,
+    check_path,
+)
+from octscan.service.runtime import CONSTRAINT_NAMES
+from octscan.service.scan_path import build_path, preset_points, scan_scenario
+from octscan.sim.scenario import Scenario, build_scenario
+
+POLYLINE_PX = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+OPEN_RECTANGLE_PX = [[180.0, 200.0], [460.0, 200.0], [460.0, 320.0], [180.0, 320.0]]
+"""Its two ends, on the left side, need the camera beyond q_x = -30 mm."""
+CENTRE_BOX_PX = (250.0, 200.0, 350.0, 300.0)
+"""A visibility rectangle that holds the probe away from the polyline's second half."""
+WIDE_CAMERA = [
+    "robot.q_min=[-4.71, -2.1, 0.0, -60.0, -60.0]",
+    "robot.q_max=[6.28, 2.1, 100.0, 60.0, 60.0]",
+]
+
+
+def scan_of(
+    pixels: Sequence[Sequence[float]],
+    rect: tuple[float, float, float, float] | None = None,
+    overrides: Sequence[str] = (),
+) -> Scenario:
+    """The scan of a path drawn at the default start, as the service builds it."""
+    base = build_scenario(load_config(None, list(overrides)))
+    return scan_scenario(base, build_path(base, pixels, base.q_initial, rect))
+
+
+def circle_scan() -> Scenario:
+    base = build_scenario(load_config(None))
+    return scan_of(preset_points(base, "circle", base.q_initial))
+
+
+@pytest.fixture(scope="module")
+def circle() -> PathCheck:
+    return check_path(circle_scan())
+
+
+@pytest.fixture(scope="module")
+def polyline() -> PathCheck:
+    return check_path(scan_of(POLYLINE_PX))
+
+
+@pytest.fixture(scope="module")
+def rectangle() -> PathCheck:
+    return check_path(scan_of(OPEN_RECTANGLE_PX))
+
+
+@pytest.fixture(scope="module")
+def boxed() -> PathCheck:
+    return check_path(scan_of(POLYLINE_PX, CENTRE_BOX_PX))
+
+
+def unreachable(check: PathCheck) -> list[str]:
+    return [s.reason for s in check.stretches if not s.reachable]
+
+
+@pytest.mark.parametrize("name", ["circle", "polyline"])
+def test_the_default_paths_are_fully_reachable(name: str, request: pytest.FixtureRequest) -> None:
+    check: PathCheck = request.getfixturevalue(name)
+    assert check.reachable_fraction == 1.0
+    assert len(check.stretches) == 1
+    assert check.stretches[0].reachable and check.stretches[0].reason == ""
+    assert all(p.reachable and p.failed == () for p in check.per_point)
+
+
+def test_the_rectangle_ends_are_held_back_by_the_camera_range(rectangle: PathCheck) -> None:
+    """The camera stops at q_x = -30 mm and the orientation error stays above e_o,t there."""
+    last = len(rectangle.per_point) - 1
+    assert unreachable(rectangle) == ["joint limit: q_x min", "joint limit: q_x min"]
+    bad = [p for p in rectangle.per_point if not p.reachable]
+    assert [p.k for p in bad] == [0, last]
+    for p in bad:
+        assert p.q_end[3] == pytest.approx(-30.0)
+        assert "q_x_min" in p.limiting
+        assert p.failed == ("orientation",)
+        assert p.orientation_err > 0.1
+        assert p.steps_spent >= 40
+    # The check skipped past the first point and found the rest of the path reachable.
+    assert all(p.reachable for p in rectangle.per_point[1:last])
+
+
+def test_the_camera_range_is_what_holds_the_rectangle_back() -> None:
+    """With the camera free to go to +-60 mm the same path is reachable all along."""
+    wide = check_path(scan_of(OPEN_RECTANGLE_PX, overrides=WIDE_CAMERA))
+    assert wide.reachable_fraction == 1.0
+    assert min(p.q_end[3] for p in wide.per_point) < -30.0
+
+
+def test_a_tight_visibility_rectangle_cuts_off_part_of_the_path(
+    boxed: PathCheck, polyline: PathCheck
+) -> None:
+    visibility = [r for r in unreachable(boxed) if r.startswith(REASON_VISIBILITY)]
+    assert visibility, unreachable(boxed)
+    assert 0.0 < boxed.reachable_fraction < 1.0
+    # The rectangle alone holds the probe at its corner in the first cut-off stretch (no joint
+    # at its range) and the orientation cannot be reached from there...
+    first_bad = next(s for s in boxed.stretches if not s.reachable)
+    assert first_bad.reason == f"{REASON_VISIBILITY} (left edge, bottom edge)"
+    for p in boxed.per_point[first_bad.first : first_bad.last + 1]:
+        assert {"visibility_u_min", "visibility_v_max"} <= set(p.limiting)
+        assert "orientation" in p.failed
+    # ...and the same path with the default rectangle is reachable all along.
+    assert polyline.reachable_fraction == 1.0
+
+
+@pytest.mark.parametrize("name", ["circle", "rectangle", "boxed"])
+def test_the_check_runs_faster_than_the_scan_would(
+    name: str, request: pytest.FixtureRequest
+) -> None:
+    check: PathCheck = request.getfixturevalue(name)
+    assert check.real_time_s == pytest.approx(check.steps * 0.02)
+    assert check.wall_time_s < check.real_time_s
+
+
+@pytest.mark.parametrize("name", ["circle", "polyline", "rectangle", "boxed"])
+def test_one_verdict_per_point_and_stretches_cover_each_point_once(
+    name: str, request: pytest.FixtureRequest
+) -> None:
+    check: PathCheck = request.getfixturevalue(name)
+    n_points = len(check.per_point)
+    assert [p.k for p in check.per_point] == list(range(n_points))
+    covered = [k for s in check.stretches for k in range(s.first, s.last + 1)]
+    assert covered == list(range(n_points))
+    for s in check.stretches:
+        points = check.per_point[s.first : s.last + 1]
+        assert all(p.reachable == s.reachable and p.reason == s.reason for p in points)
+        assert (s.reason == "") == s.reachable
+    for a, b in zip(check.stretches, check.stretches[1:], strict=False):
+        assert (a.reachable, a.reason) != (b.reachable, b.reason)
+    reachable = sum(p.reachable for p in check.per_point)
+    assert check.reachable_fraction == pytest.approx(reachable / n_points)
+    assert check.steps == sum(p.steps_spent for p in check.per_point)
+    json.dumps(check.to_json())
+
+
+def test_the_dry_run_is_on_the_ideal_model_whatever_the_configured_errors() -> None:
+    """Model errors, noise and the images mode do not enter the prediction."""
+    eta = "control.eta.contact_mm=-0.005"  # the same controller in both modes
+    ideal = check_path(scan_of(POLYLINE_PX, overrides=[eta]))
+    erred = check_path(
+        scan_of(
+            POLYLINE_PX,
+            overrides=[
+                eta,
+                "perception.mode=images",
+                "sim.jc_scale_error=1.3",
+                "sim.backlash_bending_tendon_mm=0.2",
+                "sim.image_noise_px=3.0",
+                "sim.normal_noise_cone_deg=10.0",
+            ],
+        )
+    )
+    assert erred.steps == ideal.steps
+    assert erred.stretches == ideal.stretches
+    q_erred = np.array([p.q_end for p in erred.per_point])
+    np.testing.assert_allclose(q_erred, [p.q_end for p in ideal.per_point], atol=1e-9)
+
+
+def test_a_spent_step_budget_leaves_the_rest_unchecked() -> None:
+    check = check_path(scan_of(POLYLINE_PX), max_total_steps=50)
+    assert check.steps == 50
+    assert check.steps == sum(p.steps_spent for p in check.per_point)
+    last = check.stretches[-1]
+    assert not last.reachable and last.reason.startswith("not checked")
+    assert last.last == len(check.per_point) - 1
+    assert check.per_point[0].reachable
+
+
+def test_the_row_names_are_the_runtimes() -> None:
+    from octscan.service.path_check import QP_ROW_NAMES
+
+    assert QP_ROW_NAMES == CONSTRAINT_NAMES
+
+
+def test_a_step_budget_below_one_is_refused() -> None:
+    with pytest.raises(ConfigError, match="max_steps_per_point"):
+        check_path(scan_of(POLYLINE_PX), max_steps_per_point=0)
