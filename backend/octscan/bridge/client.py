@@ -79,6 +79,7 @@ class BridgeClient:
         self._cmd = TypedPublisher[JointCommand](s, robot, keys.CMD_JOINTS)
         self._estop = TypedPublisher[EStop](s, robot, keys.CMD_ESTOP)
         self._heartbeat = TypedPublisher[Heartbeat](s, robot, keys.HEARTBEAT_BACKEND)
+
         def tapped(suffix: str, also: Callable[[Any], None] | None = None) -> Callable[[Any], None]:
             def on_message(message: Any) -> None:
                 if also is not None:
