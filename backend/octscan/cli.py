@@ -287,7 +287,8 @@ def _serve(config: Config) -> int:
                             bscan_settings=bscan_settings(config))  # fmt: skip
             updater = SceneUpdater(scene)
             runtime.scene_listeners.append(updater.publish)
-            viser_url = scene.url
+            # Listening on all interfaces (a container) is not an address a browser can open.
+            viser_url = scene.url.replace("//0.0.0.0:", "//127.0.0.1:")
         app = create_app(runtime, viser_url=viser_url)
         url = f"http://{s.host}:{s.port}"
         where = config.bridge.zenoh_config or config.bridge.endpoint
