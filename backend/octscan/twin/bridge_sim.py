@@ -110,10 +110,15 @@ class BridgeSim:
     # -- inputs (zenoh threads) ---------------------------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:
         with self.lock:
+            c = self.sim.counters
+            before = (c.commands_accepted, c.rejected_estop)
             cmd = self.sim.receive_command(
                 keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
             )
-            if cmd is not None:
+            # A lock-step sim/step waits for the command it is about: only a command the twin
+            # took (or refused for the E-stop) counts, so that a rejected one with a high seq
+            # (garbage, another version, NaN) cannot release a step before the real one is in.
+            if cmd is not None and (c.commands_accepted, c.rejected_estop) != before:
                 self._last_seen_command_seq = max(self._last_seen_command_seq, cmd.header.seq)
                 self._command_arrived.notify_all()
         self._flush_faults()
