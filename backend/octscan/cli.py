@@ -10,6 +10,7 @@
     octscan serve [--config FILE] [--set KEY=VALUE ...] [--host H] [--port P]
     octscan demo  [--config FILE] [--set KEY=VALUE ...] [--port P]
     octscan scan --path FILE [--server URL] [--wait]
+    octscan replay FILE [--set KEY=VALUE ...] [--tol X] [--json OUT]
 
 A problem with the input prints one line ``octscan: error: ...`` on stderr and exits with 2;
 a scan that runs prints its metrics as one JSON object, the last line on stdout.
@@ -120,6 +121,18 @@ def _parser() -> argparse.ArgumentParser:
     scan.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
     scan.add_argument("--wait", action="store_true",
                       help="wait for the end and print the metrics JSON last")  # fmt: skip
+
+    replay = sub.add_parser(
+        "replay", help="re-run a recorded scan through the controller; report where it differs"
+    )
+    replay.add_argument("file", type=Path, help="a scan's scan.mcap")
+    replay.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="change the recorded config, e.g. a gain",
+    )  # fmt: skip
+    replay.add_argument("--tol", type=float, default=1e-9,
+                        help="a joint differs beyond this [rad, mm] (default 1e-9)")  # fmt: skip
+    replay.add_argument("--json", type=Path, default=None, help="write the full report here")
 
     cfg = sub.add_parser("config", help="configuration")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True)
@@ -392,6 +405,18 @@ def _cmd_scan(args: argparse.Namespace) -> int:
         return 0 if final["state"] == "done" else 1
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from octscan.service.replay import replay_recording
+
+    report = replay_recording(args.file, args.overrides, args.tol)
+    print(report.summary(), file=sys.stderr)
+    if args.json is not None:
+        report.write_json(args.json)
+        print(f"wrote {args.json}", file=sys.stderr)
+    _print_json_last({k: v for k, v in report.to_dict().items() if k != "per_step"})
+    return 0
+
+
 def _cmd_config_show(args: argparse.Namespace) -> int:
     config: Config = load_config(args.config, args.overrides)
     print(json.dumps(config.model_dump(mode="json"), indent=2))
@@ -411,6 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         ("serve", "None"): _cmd_serve,
         ("demo", "None"): _cmd_demo,
         ("scan", "None"): _cmd_scan,
+        ("replay", "None"): _cmd_replay,
     }
     sub = (
         getattr(args, "sim_command", None)
