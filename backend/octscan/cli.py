@@ -310,7 +310,13 @@ def _serve(config: Config) -> int:
         line += f"recordings in {s.recordings_dir}"
         line += f"; 3D view {viser_url})" if viser_url else ")"
         print(f"octscan serve: {line}", file=sys.stderr, flush=True)
-        server = uvicorn.Server(uvicorn.Config(app, host=s.host, port=s.port, log_level="warning"))
+        # No per-message deflate: the frames are JPEGs already, and compressing them again for
+        # every viewer took most of the event loop's time with five viewers (bench_service).
+        server = uvicorn.Server(
+            uvicorn.Config(
+                app, host=s.host, port=s.port, log_level="warning", ws_per_message_deflate=False
+            )
+        )
         server.run()
         if not server.started:
             raise OctscanError(f"cannot listen on {s.host}:{s.port} (in use?)")

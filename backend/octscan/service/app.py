@@ -261,6 +261,15 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
         except (WebSocketDisconnect, RuntimeError):
             return
 
+    encoded: dict[str, Any] = {"seq": -1, "jpeg": b""}
+    """The newest B-scan's JPEG, encoded once for every viewer."""
+
+    def bscan_jpeg(scan: Any) -> bytes:
+        if encoded["seq"] != scan.header.seq:
+            ok, jpeg = cv2.imencode(".jpg", decode_bscan(scan), [cv2.IMWRITE_JPEG_QUALITY, 85])
+            encoded["seq"], encoded["jpeg"] = scan.header.seq, jpeg.tobytes() if ok else b""
+        return bytes(encoded["jpeg"])
+
     @app.websocket("/ws/bscans")
     async def ws_bscans(ws: WebSocket) -> None:
         await ws.accept()
@@ -273,12 +282,12 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
                     await asyncio.sleep(0.004)
                     continue
                 seq = scan.header.seq
-                ok, jpeg = cv2.imencode(".jpg", decode_bscan(scan), [cv2.IMWRITE_JPEG_QUALITY, 85])
+                jpeg = bscan_jpeg(scan)
                 header = {"seq": seq, "stamp_ns": scan.header.stamp_ns, "a_lines": scan.a_lines,
                           "depth_samples": scan.depth_samples,
                           "start_radius_mm": scan.start_radius_mm,
                           "depth_pixel_mm": scan.depth_pixel_mm}  # fmt: skip
-                await ws.send_bytes(_pack(header, jpeg.tobytes() if ok else b""))
+                await ws.send_bytes(_pack(header, jpeg))
         except (WebSocketDisconnect, RuntimeError):
             return
 

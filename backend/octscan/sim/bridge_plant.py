@@ -62,6 +62,19 @@ def probe_from_truth(scenario: Scenario, t: GroundTruth) -> ProbeKinematics:
     )
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the parent dies, however it dies.
+
+    A killed ``octscan demo`` must not leave its twin running.
+    """
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1  # noqa: N806 - the constant's name in <sys/prctl.h>
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 class BridgeProcess:
     """An ``octscan bridge-sim`` child process with a given configuration."""
 
@@ -77,6 +90,7 @@ class BridgeProcess:
              *(extra_args or [])],
             stdout=self._log,
             stderr=subprocess.STDOUT,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None,
         )  # fmt: skip
 
     def check_running(self) -> None:
