@@ -552,6 +552,11 @@ def _from_validation_error(exc: ValidationError) -> ConfigError:
     return ConfigError(key, msg)
 
 
+def config_error(exc: ValidationError) -> ConfigError:
+    """A pydantic validation error as one ConfigError naming the key (dotted) and the problem."""
+    return _from_validation_error(exc)
+
+
 def load_config(path: Path | str | None = None, overrides: list[str] | None = None) -> Config:
     """Load a YAML config (default: ``configs/default.yaml``) and apply ``--set`` overrides.
 

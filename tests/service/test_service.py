@@ -213,3 +213,19 @@ def test_the_path_check_shades_what_the_model_cannot_reach(service):
     blocked = [s for s in check["stretches"] if not s["reachable"]]
     assert blocked and "joint limit" in blocked[0]["reason"]
     assert client.post("/api/path/check", json={"image_points": [[999, 1]]}).status_code == 422
+
+
+def test_controller_options_come_with_the_path(service):
+    client = service["client"]
+    for options, word in (({"contact_mm": 0.5}, "contact_mm"),
+                          ({"weights": {"nope": 1.0}}, "control.weights.nope"),
+                          ({"speed": 2}, "speed")):  # fmt: skip
+        r = client.post("/api/path", json={"image_points": POLYLINE, "options": options})
+        assert r.status_code == 422 and word in r.text, r.text
+    options = {"max_steps": 25, "weights": {"image": 0.5}}
+    r = client.post("/api/path", json={"image_points": POLYLINE, "options": options})
+    assert r.status_code == 200, r.text
+    scan_id = client.post("/api/scan/start").json()["id"]
+    final = _wait(client, scan_id)
+    assert final["steps"] == 25 and "step budget" in final["reason"]
+    assert service["runtime"].scan(scan_id).scenario.controller.weights.image == 0.5

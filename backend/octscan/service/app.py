@@ -43,6 +43,36 @@ class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class ScanOptions(_Body):
+    """Controller options for the scan of this path (the config's values where absent)."""
+
+    use_thresholds: bool | None = Field(None, description="control.use_thresholds (Algorithm 1)")
+    orientation_threshold: float | None = Field(None, gt=0, description="e_o,t")
+    image_threshold_px: float | None = Field(None, gt=0, description="e_i,t [px]")
+    max_steps: int | None = Field(None, ge=1, le=100000, description="control.max_steps")
+    near_mm: float | None = Field(None, gt=0, description="eta_2 [mm per step]")
+    contact_mm: float | None = Field(None, lt=0, description="eta_3 [mm per step]")
+    weights: dict[str, float] | None = Field(
+        None, description="control.weights: orientation, image, depth, camera, regularization"
+    )
+
+    def overrides(self) -> list[str]:
+        """The options as config overrides (``--set`` syntax)."""
+        keys = {
+            "use_thresholds": "control.use_thresholds",
+            "orientation_threshold": "control.orientation_threshold",
+            "image_threshold_px": "control.image_threshold_px",
+            "max_steps": "control.max_steps",
+            "near_mm": "control.eta.near_mm",
+            "contact_mm": "control.eta.contact_mm",
+        }
+        out = [f"{key}={json.dumps(getattr(self, name))}" for name, key in keys.items()
+               if getattr(self, name) is not None]  # fmt: skip
+        for name, value in (self.weights or {}).items():
+            out.append(f"control.weights.{name}={json.dumps(value)}")
+        return out
+
+
 class PathRequest(_Body):
     """A scan path: pixels of the current endoscope frame, or a named preset."""
 
@@ -53,6 +83,7 @@ class PathRequest(_Body):
     visibility_rect_px: list[float] | None = Field(
         None, description="[u_min, v_min, u_max, v_max]; default: control.visibility_rect_px"
     )
+    options: ScanOptions | None = None
 
 
 class PathResponse(BaseModel):
@@ -142,8 +173,9 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
 
     @app.post("/api/path", response_model=PathResponse)
     def set_path(body: PathRequest) -> PathResponse:
+        options = [] if body.options is None else body.options.overrides()
         return _path_response(
-            runtime.set_path(body.image_points, body.preset, body.visibility_rect_px)
+            runtime.set_path(body.image_points, body.preset, body.visibility_rect_px, options)
         )
 
     @app.post("/api/path/check")

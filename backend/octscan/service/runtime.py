@@ -26,11 +26,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient
-from octscan.config import Config
+from octscan.config import Config, apply_override, config_error
 from octscan.control.algorithm1 import Mode
 from octscan.errors import OctscanError
 from octscan.perception.estimator import decode_bscan, decode_frame
@@ -172,6 +173,8 @@ class ServiceRuntime:
         self._scans: dict[str, Scan] = {}
         self._active: Scan | None = None
         self._path: ScanPath | None = None
+        self._path_base: Scenario = self.base
+        """The scenario the next scan runs with: the service's, with the path's options."""
         self._recorder_lock = threading.Lock()
         self._latest_bscan: msg.BScan | None = None
         self._loop_times: list[float] = []
@@ -264,14 +267,30 @@ class ServiceRuntime:
         image_points_px: list[list[float]] | None = None,
         preset: str | None = None,
         visibility_rect_px: list[float] | None = None,
+        options: list[str] | None = None,
     ) -> ScanPath:
+        """Set the next scan's path, and its controller options as config overrides."""
         path = self.preview_path(image_points_px, preset, visibility_rect_px)
+        base = self._options_scenario(options or [])
         with self._lock:
             if self._active is not None and self._active.state not in FINAL_STATES:
                 raise RequestRefused("a scan is running: abort it before setting a new path")
             self._path = path
+            self._path_base = base
         self.event("path", f"path of {len(path.axis_c0_mm)} points set")
         return path
+
+    def _options_scenario(self, options: list[str]) -> Scenario:
+        """The service's scenario with a scan's controller options (ConfigError if invalid)."""
+        if not options:
+            return self.base
+        data = self.config.model_dump(mode="json")
+        for assignment in options:
+            apply_override(data, assignment)
+        try:
+            return build_scenario(Config.model_validate(data))
+        except ValidationError as exc:
+            raise config_error(exc) from exc
 
     def preview_path(
         self,
@@ -307,7 +326,7 @@ class ServiceRuntime:
             scan_id = time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
             directory = self.recordings_dir / scan_id
             directory.mkdir(parents=True)
-            scan = Scan(scan_id, directory, self._path, scan_scenario(self.base, self._path))
+            scan = Scan(scan_id, directory, self._path, scan_scenario(self._path_base, self._path))
             self._scans[scan_id] = scan
             self._active = scan
         self.event("scan", f"scan {scan_id} requested")
