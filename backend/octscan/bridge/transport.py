@@ -263,3 +263,24 @@ def decode_reply(reply: Any, message_type: type[M]) -> M:
     if reply.ok is None:
         raise cdr.ProtocolError(f"error reply: {reply.err.payload.to_string()}")
     return cdr.decode(message_type, reply.ok.payload.to_bytes())
+
+
+class NewestTaker(Generic[M]):
+    """Takes a stream's newest message at most once.
+
+    A reader slower than the stream (a control loop at 50 Hz, frames at 30 Hz) gets the newest
+    each time and skips what it missed.
+    """
+
+    def __init__(self, cache: StreamCache[M] | None, last_seq: int = -1) -> None:
+        self.cache = cache
+        self.last_seq = last_seq
+        """header.seq of the message taken last (-1 before the first)."""
+
+    def take(self) -> M | None:
+        """The newest message if it was not taken yet, else None."""
+        message = None if self.cache is None else self.cache.latest()
+        if message is None or message.header.seq <= self.last_seq:  # type: ignore[attr-defined]
+            return None
+        self.last_seq = int(message.header.seq)  # type: ignore[attr-defined]
+        return message

@@ -127,6 +127,24 @@ def _camera_mm(q: FloatArray) -> FloatArray:
     return np.array([q[3], q[4], 0.0])
 
 
+def contact_settings(config: Config, scan: msg.BScan) -> ContactDetectorSettings:
+    """The contact detector of ``perception.oct`` for the layout of this bridge's B-scans."""
+    o = config.perception.oct
+    return ContactDetectorSettings.from_layout(
+        scan.start_radius_mm,
+        scan.depth_pixel_mm,
+        config.robot.sheath_radius_mm,
+        o.marker_thickness_mm,
+        threshold=o.threshold,
+        background_margin=o.background_margin,
+        min_neighbours=o.min_neighbours,
+        min_group_px=o.min_group_px,
+        streak_fraction=o.streak_fraction,
+        surface_rise_grey=o.surface_rise_grey,
+        contact_tolerance_px=o.contact_tolerance_px,
+    )
+
+
 def charuco_board(config: Config) -> cv2.aruco.CharucoBoard:
     """The board of ``perception.board`` as OpenCV describes it, lengths in mm."""
     b = config.perception.board
@@ -182,20 +200,7 @@ class ImageEstimator:
         if scan is None:
             return None
         if self.contact_settings is None:
-            o = self.config.perception.oct
-            self.contact_settings = ContactDetectorSettings.from_layout(
-                scan.start_radius_mm,
-                scan.depth_pixel_mm,
-                self.config.robot.sheath_radius_mm,
-                o.marker_thickness_mm,
-                threshold=o.threshold,
-                background_margin=o.background_margin,
-                min_neighbours=o.min_neighbours,
-                min_group_px=o.min_group_px,
-                streak_fraction=o.streak_fraction,
-                surface_rise_grey=o.surface_rise_grey,
-                contact_tolerance_px=o.contact_tolerance_px,
-            )
+            self.contact_settings = contact_settings(self.config, scan)
         return detect_contact(decode_bscan(scan), self.contact_settings)
 
     def _board(

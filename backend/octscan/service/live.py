@@ -24,9 +24,10 @@ import numpy as np
 
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient
+from octscan.bridge.transport import NewestTaker
 from octscan.control.contact_state import ContactState
 from octscan.errors import OctscanError
-from octscan.perception.estimator import decode_bscan
+from octscan.perception.estimator import contact_settings, decode_bscan
 from octscan.perception.joint_history import JointHistory
 from octscan.perception.oct_contact import ContactDetectorSettings, detect_contact
 from octscan.sim.bridge_plant import probe_from_truth
@@ -55,8 +56,13 @@ class LiveBridge:
         if frames is None or bscans is None:
             raise OctscanError("the service's bridge client must receive images")
         latest_frame, latest_bscan = frames.latest(), bscans.latest()
-        self._frame_seq = -1 if latest_frame is None else latest_frame.header.seq - 1
-        self._bscan_seq = -1 if latest_bscan is None else latest_bscan.header.seq - 1
+        # The newest of each, already there when the scan begins, counts as new.
+        self._frames = NewestTaker(
+            frames, -1 if latest_frame is None else latest_frame.header.seq - 1
+        )
+        self._bscans = NewestTaker(
+            bscans, -1 if latest_bscan is None else latest_bscan.header.seq - 1
+        )
         self.on_command: list[Callable[[int, FloatArray, FloatArray], None]] = []
         """Callbacks (seq, x, q) after each command is sent (the recorder)."""
         self.on_gap: list[Callable[[float], None]] = []
@@ -65,20 +71,10 @@ class LiveBridge:
         self._lock = threading.Lock()
 
     def new_frame(self) -> msg.EndoscopeFrame | None:
-        frames = self.client.frames
-        frame = None if frames is None else frames.latest()
-        if frame is None or frame.header.seq <= self._frame_seq:
-            return None
-        self._frame_seq = frame.header.seq
-        return frame
+        return self._frames.take()
 
     def new_bscan(self) -> msg.BScan | None:
-        bscans = self.client.bscans
-        scan = None if bscans is None else bscans.latest()
-        if scan is None or scan.header.seq <= self._bscan_seq:
-            return None
-        self._bscan_seq = scan.header.seq
-        return scan
+        return self._bscans.take()
 
     def ground_truth(self) -> msg.GroundTruth | None:
         """The twin's ground truth (None from a real robot): for the metrics only."""
@@ -97,7 +93,7 @@ class LiveBridge:
             raise SensorStale("the bridge client receives no B-scans")
         period_s = 1.0 / self.scenario.config.twin.oct_rate_hz
         waited_s, since_gap_s = 0.0, 0.0
-        while bscans.wait_for_seq(self._bscan_seq + 1, period_s) is None:
+        while bscans.wait_for_seq(self._bscans.last_seq + 1, period_s) is None:
             waited_s += period_s
             since_gap_s += period_s
             if waited_s >= self.fault_after_s:
@@ -141,15 +137,7 @@ class LiveModelPlant(LiveBridge):
         if scan is None:
             return self._contact
         if self._contact_settings is None:
-            o = self.scenario.config.perception.oct
-            self._contact_settings = ContactDetectorSettings.from_layout(
-                scan.start_radius_mm, scan.depth_pixel_mm,
-                self.scenario.config.robot.sheath_radius_mm, o.marker_thickness_mm,
-                threshold=o.threshold, background_margin=o.background_margin,
-                min_neighbours=o.min_neighbours, min_group_px=o.min_group_px,
-                streak_fraction=o.streak_fraction, surface_rise_grey=o.surface_rise_grey,
-                contact_tolerance_px=o.contact_tolerance_px,
-            )  # fmt: skip
+            self._contact_settings = contact_settings(self.scenario.config, scan)
         self._contact = detect_contact(decode_bscan(scan), self._contact_settings).state
         return self._contact
 

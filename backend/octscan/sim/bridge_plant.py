@@ -31,6 +31,7 @@ import yaml
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient, BridgeError
 from octscan.bridge.messages import GroundTruth
+from octscan.bridge.transport import NewestTaker
 from octscan.control.contact_state import ContactState
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.perception.joint_history import JointHistory
@@ -255,8 +256,8 @@ class BridgeSensorPlant(BridgePlant):
             subscribe_images=True,
             on_joint_state=lambda state: self.joints.add(state.header.stamp_ns, state.position),
         )
-        self._frame_seq = -1
-        self._bscan_seq = -1
+        self._frames = NewestTaker(self.client.frames)
+        self._bscans = NewestTaker(self.client.bscans)
         if self.client.frames is None or self.client.bscans is None:
             raise BridgeError("the bridge client does not receive images")
         deadline = time.monotonic() + scenario.config.bridge.connect_timeout_s
@@ -270,20 +271,10 @@ class BridgeSensorPlant(BridgePlant):
                 time.sleep(0.01)
 
     def new_frame(self) -> msg.EndoscopeFrame | None:
-        frames = self.client.frames
-        frame = None if frames is None else frames.latest()
-        if frame is None or frame.header.seq <= self._frame_seq:
-            return None
-        self._frame_seq = frame.header.seq
-        return frame
+        return self._frames.take()
 
     def new_bscan(self) -> msg.BScan | None:
-        bscans = self.client.bscans
-        scan = None if bscans is None else bscans.latest()
-        if scan is None or scan.header.seq <= self._bscan_seq:
-            return None
-        self._bscan_seq = scan.header.seq
-        return scan
+        return self._bscans.take()
 
     def ground_truth(self) -> msg.GroundTruth:
         return self._truth()
