@@ -34,8 +34,16 @@ class JointHistory:
                 self._items.popleft()
 
     def latest(self) -> FloatArray | None:
+        stamped = self.latest_stamped()
+        return None if stamped is None else stamped[1]
+
+    def latest_stamped(self) -> tuple[int, FloatArray] | None:
+        """The newest state and its stamp [ns] (what a step read: a recording keeps it)."""
         with self._lock:
-            return self._items[-1][1].copy() if self._items else None
+            if not self._items:
+                return None
+            stamp, x = self._items[-1]
+            return stamp, x.copy()
 
     def at(self, stamp_ns: int) -> FloatArray | None:
         """X at ``stamp_ns``, linearly interpolated (clamped to the oldest/newest state)."""

@@ -125,12 +125,25 @@ class LiveModelPlant(LiveBridge):
         super().__init__(client, joints, scenario, stale_after_s)
         self._contact = ContactState.NO_OBJECT
         self._contact_settings: ContactDetectorSettings | None = None
+        self._snapshot: tuple[int, FloatArray] | None = None
+        self.reads: dict[str, int | None] = {}
+        """What the last measurement read: the joint state's stamp and the B-scan taken."""
 
     def q_measured(self) -> FloatArray:
-        x = self.joints.latest()
-        if x is None:
+        """The configuration of the joint state the last measurement read.
+
+        One reading per step, so that every use in a step agrees and a replay can give back
+        exactly that state.
+        """
+        snapshot = self._snapshot if self._snapshot is not None else self._read_joints()
+        return self.scenario.mapping.to_configuration(snapshot[1])
+
+    def _read_joints(self) -> tuple[int, FloatArray]:
+        stamped = self.joints.latest_stamped()
+        if stamped is None:
             raise SensorStale("no joint state from the bridge")
-        return self.scenario.mapping.to_configuration(x)
+        self._snapshot = stamped
+        return stamped
 
     def _contact_state(self) -> ContactState:
         scan = self.new_bscan()
@@ -143,8 +156,10 @@ class LiveModelPlant(LiveBridge):
 
     def measure(self) -> Measurement:
         sc = self.scenario
+        stamp_ns, _ = self._read_joints()
         probe = sc.model.probe(self.q_measured())
         contact = self._contact_state()
+        self.reads = {"joint_stamp_ns": stamp_ns, "bscan_seq": self._bscans.last_seq}
         # The metrics: the twin's ground truth when it sends one, else the estimate itself.
         gt = self.ground_truth()
         return Measurement(

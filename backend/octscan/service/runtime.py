@@ -155,6 +155,12 @@ def active_constraints(y: FloatArray, tol: float = 1e-9) -> list[str]:
     return out
 
 
+def _reads(sensing: Sensing | None) -> dict[str, Any]:
+    """What a step's sensing read (joint state stamp, frame and B-scan seq), for the recording."""
+    owner = sensing if hasattr(sensing, "reads") else getattr(sensing, "plant", None)
+    return dict(getattr(owner, "reads", {}) or {})
+
+
 class ServiceRuntime:
     """The bridge, the control loop and the scans of one ``octscan serve``."""
 
@@ -479,6 +485,8 @@ class ServiceRuntime:
             sensing = ImageSensing(sc, plant)
         scan.sensing = sensing
         scan.stepper = ScanStepper(sc, sensing)
+        if scan.recorder is not None:  # what the start's measurement read, for a replay
+            scan.recorder.put_json("/reads_start", _jsonable(_reads(sensing)), time.time_ns())
         scan.state = ScanState.POSITIONING
         self.event("scan", f"scan {scan.id} started ({len(scan.live_path.axis_c0_mm)} points)")
 
@@ -509,7 +517,8 @@ class ServiceRuntime:
                 scan.tracked.append((self._latest_bscan, dict(row)))
             recorder = scan.recorder
             if recorder is not None:
-                recorder.put_json("/telemetry", _jsonable(row), time.time_ns())
+                reads = _reads(scan.sensing)
+                recorder.put_json("/telemetry", _jsonable({**row, "reads": reads}), time.time_ns())
         self._publish(scan, row)
         if stepper.finished:
             result = stepper.result

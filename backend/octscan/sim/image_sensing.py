@@ -111,6 +111,13 @@ class ImageSensing:
         if frame is None:
             raise PerceptionError("the twin sent no endoscope frame to draw the path on")
         scan = self.plant.new_bscan()
+        stamped = self.plant.joints.latest_stamped()
+        self.reads: dict[str, int | None] = {
+            "joint_stamp_ns": None if stamped is None else stamped[0],
+            "frame_seq": frame.header.seq,
+            "bscan_seq": None if scan is None else scan.header.seq,
+        }
+        """What the last sensing read: the joint state's stamp, the frame and B-scan taken."""
         self.last_frame: msg.EndoscopeFrame = frame
         """The newest endoscope frame received (for pictures of the scan)."""
         self.last_bscan: msg.BScan | None = scan
@@ -131,8 +138,14 @@ class ImageSensing:
         self.last_bscan = scan if scan is not None else self.last_bscan
         mapping = self.scenario.mapping
         joints = self.plant.joints
-        x_now = joints.latest()
+        stamped = joints.latest_stamped()
+        x_now = None if stamped is None else stamped[1]
         x_frame = joints.at(frame.header.stamp_ns) if frame is not None else None
+        self.reads = {
+            "joint_stamp_ns": None if stamped is None else stamped[0],
+            "frame_seq": None if frame is None else frame.header.seq,
+            "bscan_seq": None if scan is None else scan.header.seq,
+        }
         self.estimate = self.estimator.step(
             q_cmd,
             dq,
