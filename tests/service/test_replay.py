@@ -108,12 +108,13 @@ def test_an_unchanged_replay_sends_the_recorded_commands_as_far_as_the_file_tell
     # The first step starts from the robot at rest: its inputs do not depend on when they were
     # read, and the replay sends bit for bit the recorded command.
     assert report.per_step[0]["dq"] == [0.0] * 5
-    first = report.first_difference
-    identical = first if first is not None else steps
-    assert report.identical_steps >= identical >= 1
-    for step in report.per_step[:identical]:
+    # The recording holds what every step read (joint state, frame and B-scan): the replay
+    # gives each step exactly that, and sends bit for bit every recorded command.
+    assert report.first_difference is None, report.summary()
+    assert report.identical_steps == steps
+    for step in report.per_step:
         assert step["q_replayed"] == step["q_recorded"]  # exact, not within a tolerance
-    assert report.same_k or report.first_k_difference >= identical
+    assert report.same_k
 
 
 def test_a_replay_is_a_function_of_the_file(recorded, unchanged):

@@ -61,7 +61,7 @@ from __future__ import annotations
 import copy
 import json
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Generic, TypeVar, cast
@@ -94,6 +94,7 @@ BSCAN_TOPIC = f"/{keys.OCT_BSCAN}"
 JOINTS_TOPIC = f"/{keys.STATE_JOINTS}"
 TRUTH_TOPIC = f"/{keys.SIM_TRUTH}"
 SENSOR_TOPICS = (JOINTS_TOPIC, FRAME_TOPIC, BSCAN_TOPIC, TRUTH_TOPIC)
+READS_START_TOPIC = "/reads_start"
 """The bridge streams a scan's plant reads (status and faults never reach the controller)."""
 
 SENSED_COLUMNS = ("contact_detected", "markers_seen")
@@ -146,6 +147,11 @@ class RecordedScan:
     """How the file ends: "closed", "truncated" or "damaged" (recording_summary)."""
     recorder_behind: str | None = None
     """The last "recording fell behind" event: the recorder dropped messages."""
+    reads: dict[int, dict[str, Any]] = field(default_factory=dict)
+    """What each step's sensing read (``/telemetry``'s "reads": joint state stamp, frame and
+    B-scan seq), by step; empty in a recording made before the service recorded them."""
+    start_reads: dict[str, Any] | None = None
+    """What the scan's first measurement read (``/reads_start``)."""
 
 
 def read_recorded_scan(file: Path) -> RecordedScan:
@@ -161,6 +167,8 @@ def read_recorded_scan(file: Path) -> RecordedScan:
     first: dict[str, RecordedMessage] = {}
     end_event: dict[str, Any] | None = None
     behind: str | None = None
+    reads: dict[int, dict[str, Any]] = {}
+    start_reads: dict[str, Any] | None = None
     try:
         for m in read_recording(file):
             if m.topic in SENSOR_TOPICS:
@@ -175,6 +183,10 @@ def read_recorded_scan(file: Path) -> RecordedScan:
                 row = m.json()
                 telemetry[int(row["step"])] = row
                 row_times[int(row["step"])] = m.log_time_ns
+                if isinstance(row.get("reads"), dict) and row["reads"]:
+                    reads[int(row["step"])] = row["reads"]
+            elif m.topic == READS_START_TOPIC:
+                start_reads = m.json() or None
             elif m.topic == EVENTS_TOPIC:
                 entry = m.json()
                 if entry.get("kind") == "end":
@@ -192,7 +204,7 @@ def read_recorded_scan(file: Path) -> RecordedScan:
         raise ReplayError(f"{file}: no {PATH_TOPIC} message with the scan's config: "
                           "not a recording of an octscan scan")  # fmt: skip
     return RecordedScan(file, path_data, path_time, commands, telemetry, row_times, first,
-                        end_event, file_end, behind)  # fmt: skip
+                        end_event, file_end, behind, reads, start_reads)  # fmt: skip
 
 
 # -- the recorded bridge ------------------------------------------------------------------------
@@ -217,6 +229,8 @@ class _RecordedStream(Generic[M]):
 
     def wait_for_seq(self, seq: int, timeout_s: float) -> M | None:
         """StreamCache.wait_for_seq in recorded time: the clock runs on until it has arrived."""
+        if self._bridge.by_reads:  # the step's reads are in already: it is there or never comes
+            return self._latest if self.last_seq >= seq else None
         arrived = self._bridge.run_until(lambda: self.last_seq >= seq, timeout_s)
         return self._latest if arrived else None
 
@@ -248,6 +262,10 @@ class RecordedBridge:
         )
         self._next: RecordedMessage | None = next(self._pending, None)
         self._delivered: set[str] = set()
+        self.by_reads = scan.start_reads is not None and len(scan.reads) > 0
+        """The recording says what each step read: deliver exactly that (else: arrival times)."""
+        if self.by_reads:
+            self._load_by_reads()
 
     # -- the clock -------------------------------------------------------------------------
     def advance_to(self, time_ns: int) -> None:
@@ -294,8 +312,74 @@ class RecordedBridge:
         elif m.topic == TRUTH_TOPIC:
             self.truth.put(message, seq)
 
+    # -- read-exact playback ----------------------------------------------------------------
+    def _load_by_reads(self) -> None:
+        """Each sensor stream in the order a reader meets it.
+
+        Joint states by stamp, frames and B-scans by seq, the ground truth by arrival.
+        """
+        self._joint_list: list[tuple[int, Any]] = []
+        self._seq_lists: dict[str, list[tuple[int, Any]]] = {FRAME_TOPIC: [], BSCAN_TOPIC: []}
+        self._truth_list: list[tuple[int, Any]] = []
+        seen: set[tuple[str, int]] = set()
+        for m in read_recording(self.scan.file):
+            if m.topic not in SENSOR_TOPICS:
+                continue
+            message = cast(Any, m.bridge_message())
+            key = (m.topic, int(message.header.seq))
+            if key in seen:
+                continue  # the caches written at the start may repeat a message
+            seen.add(key)
+            if m.topic == JOINTS_TOPIC:
+                self._joint_list.append((int(message.header.stamp_ns), message))
+            elif m.topic == TRUTH_TOPIC:
+                self._truth_list.append((m.log_time_ns, message))
+            else:
+                self._seq_lists[m.topic].append((int(message.header.seq), message))
+        self._joint_list.sort(key=lambda item: item[0])
+        for items in self._seq_lists.values():
+            items.sort(key=lambda item: item[0])
+        self._cursor = {JOINTS_TOPIC: 0, FRAME_TOPIC: 0, BSCAN_TOPIC: 0, TRUTH_TOPIC: 0}
+
+    def deliver_reads(self, reads: Mapping[str, Any], time_ns: int) -> None:
+        """Make available exactly what a step read.
+
+        The joint states up to the one it read, the frame and B-scan it took, and the ground
+        truth by time (for the metrics).
+        """
+        bound = reads.get("joint_stamp_ns")
+        joints = self._joint_list
+        while bound is not None and self._cursor[JOINTS_TOPIC] < len(joints):
+            stamp, message = joints[self._cursor[JOINTS_TOPIC]]
+            if stamp > bound:
+                break
+            self.joints.add(stamp, message.position)
+            self._cursor[JOINTS_TOPIC] += 1
+        for topic, key, stream in ((FRAME_TOPIC, "frame_seq", self.frames),
+                                   (BSCAN_TOPIC, "bscan_seq", self.bscans)):  # fmt: skip
+            seq_bound = reads.get(key)
+            items = self._seq_lists[topic]
+            while seq_bound is not None and self._cursor[topic] < len(items):
+                seq, message = items[self._cursor[topic]]
+                if seq > seq_bound:
+                    break
+                stream.put(message, seq)
+                self._cursor[topic] += 1
+        truths = self._truth_list
+        while (
+            self._cursor[TRUTH_TOPIC] < len(truths)
+            and truths[self._cursor[TRUTH_TOPIC]][0] <= time_ns
+        ):
+            message = truths[self._cursor[TRUTH_TOPIC]][1]
+            self.truth.put(message, int(message.header.seq))
+            self._cursor[TRUTH_TOPIC] += 1
+
     def start(self, time_ns: int) -> None:
         """The clock at the scan's start; a stream with nothing arrived yet gets its stand-in."""
+        if self.by_reads and self.scan.start_reads is not None:
+            self.now_ns = int(time_ns)
+            self.deliver_reads(self.scan.start_reads, time_ns)
+            return
         self.advance_to(time_ns)
         for topic in SENSOR_TOPICS:
             first = self.scan.first_sensor.get(topic)
@@ -307,6 +391,8 @@ class RecordedBridge:
 
     def before_step(self, step: int) -> None:
         """Step ``step`` reads the sensors for its QP (timing model, 1)."""
+        if self.by_reads:
+            return  # the step's plant uses the reading of the previous sensing
         previous_row_ns = self.scan.telemetry_log_time_ns.get(step - 1)
         if previous_row_ns is not None:
             self.advance_to(previous_row_ns)
@@ -326,8 +412,13 @@ class RecordedBridge:
         if i >= len(self.scan.commands):
             raise RecordingExhausted(f"the recording holds {i} commands: no step {i} to replay")
         command = self.scan.commands[i]
-        self.advance_to(command.log_time_ns)
         self.commands_sent += 1
+        reads = self.scan.reads.get(i) if self.by_reads else None
+        if reads is not None:
+            self.now_ns = max(self.now_ns, command.log_time_ns)
+            self.deliver_reads(reads, command.log_time_ns)
+            return command.seq
+        self.advance_to(command.log_time_ns)
         self._awaiting_bscan = True
         return command.seq
 

@@ -457,6 +457,18 @@ class ServiceRuntime:
             scan.directory / "scan.mcap",
             metadata={"scan_id": scan.id, "perception_mode": sc.config.perception.mode},
         )
+        # What the client already holds when the scan begins (its first reading may be one of
+        # these): the recording starts with them, so that a replay has what the scan read.
+        for suffix, cache in ((keys.STATE_JOINTS, self.client.joints),
+                              (keys.CAMERA_FRAME, self.client.frames),
+                              (keys.OCT_BSCAN, self.client.bscans),
+                              (keys.SIM_TRUTH, self.client.truth)):  # fmt: skip
+            held = None if cache is None else cache.latest()
+            if held is not None:
+                scan.recorder.put_bridge(f"/{suffix}", held.MSG, cdr.encode(held),
+                                         log_time_ns=time.time_ns(),
+                                         publish_time_ns=held.header.stamp_ns,
+                                         sequence=held.header.seq)  # fmt: skip
         path = scan.live_path
         scan.recorder.put_json("/path", _jsonable({
             "image_points_px": path.image_points_px.tolist(), "drawn_px": path.drawn_px.tolist(),
