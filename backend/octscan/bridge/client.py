@@ -69,9 +69,13 @@ class BridgeClient:
         subscribe_images: bool = True,
         session: zenoh.Session | None = None,
         on_joint_state: Callable[[JointState], None] | None = None,
-        tap: Callable[[str, Any], None] | None = None,
+        tap: Callable[[str, Any, bytes], None] | None = None,
     ) -> None:
-        """``tap(suffix, message)`` sees every message received (a recorder), on zenoh's threads."""
+        """Open the session and subscribe.
+
+        ``tap(suffix, message, payload)`` sees every message received, with its bytes as they
+        came (a recorder), on zenoh's threads.
+        """
         self.robot = keys.validate_robot_id(robot)
         self._own_session = session is None
         self.session = open_session(settings) if session is None else session
@@ -80,32 +84,26 @@ class BridgeClient:
         self._estop = TypedPublisher[EStop](s, robot, keys.CMD_ESTOP)
         self._heartbeat = TypedPublisher[Heartbeat](s, robot, keys.HEARTBEAT_BACKEND)
 
-        def tapped(suffix: str, also: Callable[[Any], None] | None = None) -> Callable[[Any], None]:
-            def on_message(message: Any) -> None:
-                if also is not None:
-                    also(message)
-                if tap is not None:
-                    tap(suffix, message)
+        def raw(suffix: str) -> Callable[[Any, bytes], None] | None:
+            if tap is None:
+                return None
+            return lambda message, payload: tap(suffix, message, payload)
 
-            return on_message
-
-        self.joints = StreamCache(
-            s, robot, keys.STATE_JOINTS, JointState, tapped(keys.STATE_JOINTS, on_joint_state)
-        )
-        self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus, tapped(keys.STATUS))
-        self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth, tapped(keys.SIM_TRUTH))
+        self.joints = StreamCache(s, robot, keys.STATE_JOINTS, JointState, on_joint_state,
+                                  on_raw=raw(keys.STATE_JOINTS))  # fmt: skip
+        self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus, on_raw=raw(keys.STATUS))
+        self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth,
+                                 on_raw=raw(keys.SIM_TRUTH))  # fmt: skip
         self.bridge_heartbeat = StreamCache(s, robot, keys.HEARTBEAT_BRIDGE, Heartbeat)
         self.faults: list[Fault] = []
-        self.fault_stream = StreamCache(
-            s, robot, keys.FAULT, Fault, tapped(keys.FAULT, self.faults.append)
-        )
+        self.fault_stream = StreamCache(s, robot, keys.FAULT, Fault, self.faults.append,
+                                        on_raw=raw(keys.FAULT))  # fmt: skip
         self.frames: StreamCache[EndoscopeFrame] | None = None
         self.bscans: StreamCache[BScan] | None = None
         if subscribe_images:
-            self.frames = StreamCache(
-                s, robot, keys.CAMERA_FRAME, EndoscopeFrame, tapped(keys.CAMERA_FRAME)
-            )
-            self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan, tapped(keys.OCT_BSCAN))
+            self.frames = StreamCache(s, robot, keys.CAMERA_FRAME, EndoscopeFrame,
+                                      on_raw=raw(keys.CAMERA_FRAME))  # fmt: skip
+            self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan, on_raw=raw(keys.OCT_BSCAN))
         self._step_seq = 0
         self._presence_lock = threading.Lock()
         self._alive = False

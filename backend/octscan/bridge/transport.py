@@ -162,11 +162,14 @@ class StreamCache(Generic[M]):
         message_type: type[M],
         on_message: Callable[[M], None] | None = None,
         any_version: bool = False,
+        on_raw: Callable[[M, bytes], None] | None = None,
     ) -> None:
+        """``on_raw(message, payload)`` also gets the bytes as they came (a recorder's)."""
         self.key = keys.key(robot, suffix)
         self.suffix = suffix
         self.message_type = message_type
         self._on_message = on_message
+        self._on_raw = on_raw
         self._cond = threading.Condition()
         self._latest: M | None = None
         self._times: deque[float] = deque()
@@ -186,8 +189,9 @@ class StreamCache(Generic[M]):
                 self.rejected_version += 1
                 self.last_error = f"key version v{version} on {sample.key_expr}"
             return
+        payload = sample.payload.to_bytes()
         try:
-            msg = cdr.decode(self.message_type, sample.payload.to_bytes())
+            msg = cdr.decode(self.message_type, payload)
         except cdr.ProtocolError as exc:
             with self._cond:
                 self.rejected_malformed += 1
@@ -211,6 +215,8 @@ class StreamCache(Generic[M]):
             self._cond.notify_all()
         if self._on_message is not None:
             self._on_message(msg)
+        if self._on_raw is not None:
+            self._on_raw(msg, payload)
 
     def latest(self) -> M | None:
         with self._cond:

@@ -219,8 +219,11 @@ class ServiceRuntime:
             "time_mode": None if status is None else status.time_mode,
         }
 
-    def _tap(self, suffix: str, message: Any) -> None:
-        """Every message from the bridge: kept for the report, written to the recording."""
+    def _tap(self, suffix: str, message: Any, payload: bytes) -> None:
+        """Every message from the bridge: kept for the report, written to the recording.
+
+        The recording gets the bytes as they came (a newer protocol minor's fields included).
+        """
         if suffix == keys.OCT_BSCAN:
             self._latest_bscan = message
         scan = self._active
@@ -232,7 +235,7 @@ class ServiceRuntime:
         header = message.header
         try:
             ok = recorder.put_bridge(
-                f"/{suffix}", message.MSG, cdr.encode(message),
+                f"/{suffix}", message.MSG, payload,
                 log_time_ns=time.time_ns(), publish_time_ns=header.stamp_ns, sequence=header.seq,
             )  # fmt: skip
             if not ok:
