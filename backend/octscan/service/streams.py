@@ -26,28 +26,16 @@ class Latest(Generic[T]):
         self._lock = threading.Lock()
         self._value: T | None = None
         self._version = 0
-        self._times: list[float] = []
 
     def publish(self, value: T) -> int:
         with self._lock:
             self._value = value
             self._version += 1
-            now = time.monotonic()
-            self._times.append(now)
-            if len(self._times) > 256:
-                del self._times[:128]
             return self._version
 
     def get(self) -> tuple[int, T | None]:
         with self._lock:
             return self._version, self._value
-
-    def rate_hz(self, window_s: float = 1.0) -> float:
-        """Publications per second over the last ``window_s``."""
-        now = time.monotonic()
-        with self._lock:
-            recent = [t for t in self._times if t >= now - window_s]
-        return len(recent) / window_s
 
     async def newer(self, than: int, timeout_s: float | None = None) -> tuple[int, T | None]:
         """The newest value once its version exceeds ``than`` (or the current one on timeout)."""
