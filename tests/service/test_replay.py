@@ -14,18 +14,14 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
-from octscan.config import load_config
 from octscan.errors import ConfigError, OctscanError
-from octscan.service.app import create_app
 from octscan.service.recording import ScanRecorder
 from octscan.service.replay import (
     ReplayError,
@@ -34,48 +30,27 @@ from octscan.service.replay import (
     replay_config,
     replay_recording,
 )
-from octscan.service.runtime import ServiceRuntime
-from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 from octscan.sim.runner import Q_COLUMNS
 
-POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 STEPS = 60
 
 
+POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+
+
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    config = load_config(
-        None, [f"bridge.endpoint={json.dumps(endpoint)}", f"control.max_steps={STEPS}"]
-    )
-    bridge = BridgeProcess(config.model_dump(mode="json"))
-    runtime = ServiceRuntime(config, tmp_path_factory.mktemp("scans"))
-    try:
-        client = TestClient(create_app(runtime))
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            status = client.get("/api/status").json()
-            if status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None:
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail("the service never saw the twin")
+def recorded(
+    tmp_path_factory: pytest.TempPathFactory, twin_service: Any, scan_end: Any
+) -> Iterator[dict[str, Any]]:
+    with twin_service(tmp_path_factory.mktemp("scans"), f"control.max_steps={STEPS}") as (
+        client, runtime, config,
+    ):  # fmt: skip
         assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
         start = client.post("/api/scan/start")
         assert start.status_code == 200, start.text
         scan_id = start.json()["id"]
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            final = client.get(f"/api/scans/{scan_id}").json()
-            if final["state"] in ("done", "aborted", "fault"):
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail(f"scan {scan_id} did not end")
+        final = scan_end(client, scan_id)
         recording = runtime.scan(scan_id).directory / "scan.mcap"
-    finally:
-        runtime.close()
-        bridge.close()
     # "done" after the step budget; "fault" if the machine stalled the twin for seconds, which the
     # replay must then reproduce too.
     assert final["state"] in ("done", "fault"), final

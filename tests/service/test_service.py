@@ -13,49 +13,22 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
 from octscan.bridge import cdr
 from octscan.bridge import messages as msg
-from octscan.config import load_config
-from octscan.service.app import create_app, unpack
+from octscan.service.app import unpack
 from octscan.service.recording import read_recording, recording_summary
 from octscan.service.runtime import ServiceRuntime
-from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
 
 @pytest.fixture(scope="module")
-def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}"])
-    bridge = BridgeProcess(config.model_dump(mode="json"))
-    runtime = ServiceRuntime(config, tmp_path_factory.mktemp("scans"))
-    try:
-        client = TestClient(create_app(runtime))
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            status = client.get("/api/status").json()
-            if status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None:
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail("the service never saw the twin")
-        yield {"client": client, "runtime": runtime, "config": config}
-    finally:
-        runtime.close()
-        bridge.close()
-
-
-def _wait(client: TestClient, scan_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        s = client.get(f"/api/scans/{scan_id}").json()
-        if s["state"] in ("done", "aborted", "fault"):
-            return dict(s)
-        time.sleep(0.1)
-    raise AssertionError(f"scan {scan_id} did not end")
+def service(
+    tmp_path_factory: pytest.TempPathFactory, twin_service: Any, scan_end: Any
+) -> Iterator[dict[str, Any]]:
+    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
+        yield {"client": client, "runtime": runtime, "config": config, "wait": scan_end}
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +39,7 @@ def finished_scan(service: dict[str, Any]) -> dict[str, Any]:
     start = client.post("/api/scan/start")
     assert start.status_code == 200, start.text
     scan_id = start.json()["id"]
-    final = _wait(client, scan_id)
+    final = service["wait"](client, scan_id)
     return {"id": scan_id, "final": final}
 
 
@@ -169,7 +142,7 @@ def test_bad_requests_do_not_change_a_running_scan_and_it_can_be_aborted(service
     time.sleep(0.5)
     assert client.get(f"/api/scans/{scan_id}").json()["steps"] > paused["steps"]
     assert client.post("/api/scan/abort").status_code == 200
-    final = _wait(client, scan_id)
+    final = service["wait"](client, scan_id)
     assert final["state"] == "aborted"
     assert (service["runtime"].scan(scan_id).directory / "scan.mcap").is_file()
 
@@ -226,6 +199,6 @@ def test_controller_options_come_with_the_path(service):
     r = client.post("/api/path", json={"image_points": POLYLINE, "options": options})
     assert r.status_code == 200, r.text
     scan_id = client.post("/api/scan/start").json()["id"]
-    final = _wait(client, scan_id)
+    final = service["wait"](client, scan_id)
     assert final["steps"] == 25 and "step budget" in final["reason"]
     assert service["runtime"].scan(scan_id).scenario.controller.weights.image == 0.5

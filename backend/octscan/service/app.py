@@ -31,10 +31,12 @@ from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconn
 from fastapi.responses import FileResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from octscan.bridge.transport import NewestTaker
 from octscan.errors import ConfigError, OctscanError
 from octscan.perception.estimator import decode_bscan
 from octscan.service.runtime import RequestRefused, Scan, ServiceRuntime
 from octscan.service.scan_path import PRESETS, ScanPath
+from octscan.service.streams import POLL_S
 
 API_VERSION = "1"
 
@@ -269,59 +271,50 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
         except (WebSocketDisconnect, RuntimeError):
             return
 
-    @app.websocket("/ws/frames")
-    async def ws_frames(ws: WebSocket) -> None:
+    async def stream_newest(ws: WebSocket, cache: Any, pack: Any) -> None:
+        """Send each newest message of a bridge stream once, as ``pack(message)`` bytes."""
         await ws.accept()
-        frames = runtime.client.frames
-        seq = -1
+        taker = NewestTaker(cache)
         try:
-            while frames is not None:
-                frame = frames.latest()
-                if frame is None or frame.header.seq <= seq:
-                    await asyncio.sleep(0.004)
+            while cache is not None:
+                message = taker.take()
+                if message is None:
+                    await asyncio.sleep(POLL_S)
                     continue
-                seq = frame.header.seq
-                header = {
-                    "seq": seq,
-                    "stamp_ns": frame.header.stamp_ns,
-                    "width_px": frame.width_px,
-                    "height_px": frame.height_px,
-                    "overlay": runtime.overlay.get()[1],
-                }
-                data = frame.data if frame.encoding == "jpeg" else _jpeg_of_frame(frame)
-                await ws.send_bytes(_pack(header, data))
+                await ws.send_bytes(pack(message))
         except (WebSocketDisconnect, RuntimeError):
             return
+
+    def pack_frame(frame: Any) -> bytes:
+        header = {
+            "seq": frame.header.seq,
+            "stamp_ns": frame.header.stamp_ns,
+            "width_px": frame.width_px,
+            "height_px": frame.height_px,
+            "overlay": runtime.overlay.get()[1],
+        }
+        return _pack(header, frame.data if frame.encoding == "jpeg" else _jpeg_of_frame(frame))
 
     encoded: dict[str, Any] = {"seq": -1, "jpeg": b""}
     """The newest B-scan's JPEG, encoded once for every viewer."""
 
-    def bscan_jpeg(scan: Any) -> bytes:
+    def pack_bscan(scan: Any) -> bytes:
         if encoded["seq"] != scan.header.seq:
             ok, jpeg = cv2.imencode(".jpg", decode_bscan(scan), [cv2.IMWRITE_JPEG_QUALITY, 85])
             encoded["seq"], encoded["jpeg"] = scan.header.seq, jpeg.tobytes() if ok else b""
-        return bytes(encoded["jpeg"])
+        header = {"seq": scan.header.seq, "stamp_ns": scan.header.stamp_ns,
+                  "a_lines": scan.a_lines, "depth_samples": scan.depth_samples,
+                  "start_radius_mm": scan.start_radius_mm,
+                  "depth_pixel_mm": scan.depth_pixel_mm}  # fmt: skip
+        return _pack(header, bytes(encoded["jpeg"]))
+
+    @app.websocket("/ws/frames")
+    async def ws_frames(ws: WebSocket) -> None:
+        await stream_newest(ws, runtime.client.frames, pack_frame)
 
     @app.websocket("/ws/bscans")
     async def ws_bscans(ws: WebSocket) -> None:
-        await ws.accept()
-        bscans = runtime.client.bscans
-        seq = -1
-        try:
-            while bscans is not None:
-                scan = bscans.latest()
-                if scan is None or scan.header.seq <= seq:
-                    await asyncio.sleep(0.004)
-                    continue
-                seq = scan.header.seq
-                jpeg = bscan_jpeg(scan)
-                header = {"seq": seq, "stamp_ns": scan.header.stamp_ns, "a_lines": scan.a_lines,
-                          "depth_samples": scan.depth_samples,
-                          "start_radius_mm": scan.start_radius_mm,
-                          "depth_pixel_mm": scan.depth_pixel_mm}  # fmt: skip
-                await ws.send_bytes(_pack(header, jpeg))
-        except (WebSocketDisconnect, RuntimeError):
-            return
+        await stream_newest(ws, runtime.client.bscans, pack_bscan)
 
     return app
 

@@ -1,0 +1,68 @@
+"""The service on a real-time twin, for the service's tests: one bridge-sim, one runtime."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+
+from octscan.config import Config, load_config
+from octscan.service.app import create_app
+from octscan.service.runtime import ServiceRuntime
+from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
+
+POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+
+
+@contextmanager
+def service_on_twin(
+    recordings: Path, *overrides: str
+) -> Iterator[tuple[TestClient, ServiceRuntime, Config]]:
+    """A bridge-sim on a free loopback port and a service runtime seeing it (its client up)."""
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}", *overrides])
+    bridge = BridgeProcess(config.model_dump(mode="json"))
+    runtime = ServiceRuntime(config, recordings)
+    try:
+        client = TestClient(create_app(runtime))
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            status = client.get("/api/status").json()
+            if status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the service never saw the twin")
+        yield client, runtime, config
+    finally:
+        runtime.close()
+        bridge.close()
+
+
+def wait_final(client: TestClient, scan_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
+    """The scan's summary once it is done, aborted or in fault."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        s = client.get(f"/api/scans/{scan_id}").json()
+        if s["state"] in ("done", "aborted", "fault"):
+            return dict(s)
+        time.sleep(0.1)
+    raise AssertionError(f"scan {scan_id} did not end")
+
+
+@pytest.fixture(scope="session")
+def twin_service() -> Any:
+    """:func:`service_on_twin`, for module fixtures (``with twin_service(dir) as (...)``)."""
+    return service_on_twin
+
+
+@pytest.fixture(scope="session")
+def scan_end() -> Any:
+    """:func:`wait_final`."""
+    return wait_final
