@@ -70,6 +70,7 @@ from typing import Any
 import numpy as np
 
 from octscan.client import ApiError, OctscanClient
+from octscan.sim.bridge_plant import stop_process
 
 LOOP_MIN_HZ = 47.5
 LOOP_MIN_OVER_OCT = 0.95
@@ -197,13 +198,7 @@ class Viewers:
         return dict(json.loads(line))
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc)
 
 
 # -- the loop meter (this process) ----------------------------------------------------------------

@@ -130,18 +130,13 @@ def _camera_mm(q: FloatArray) -> FloatArray:
 def contact_settings(config: Config, scan: msg.BScan) -> ContactDetectorSettings:
     """The contact detector of ``perception.oct`` for the layout of this bridge's B-scans."""
     o = config.perception.oct
+    # The config's keys are the detector's own field names (a test keeps them so).
     return ContactDetectorSettings.from_layout(
         scan.start_radius_mm,
         scan.depth_pixel_mm,
         config.robot.sheath_radius_mm,
         o.marker_thickness_mm,
-        threshold=o.threshold,
-        background_margin=o.background_margin,
-        min_neighbours=o.min_neighbours,
-        min_group_px=o.min_group_px,
-        streak_fraction=o.streak_fraction,
-        surface_rise_grey=o.surface_rise_grey,
-        contact_tolerance_px=o.contact_tolerance_px,
+        **o.model_dump(exclude={"marker_thickness_mm"}),
     )
 
 

@@ -155,6 +155,13 @@ def active_constraints(y: FloatArray, tol: float = 1e-9) -> list[str]:
     return out
 
 
+def path_in_image(camera: Any, axis_c0_mm: FloatArray, q: FloatArray) -> FloatArray:
+    """(K, 2) pixels of path points (K, 3) in F_c0 seen by the camera at configuration q."""
+    p = np.asarray(axis_c0_mm, dtype=float) - np.array([q[3], q[4], 0.0])
+    uv = p @ np.asarray(camera.K).T
+    return np.asarray(uv[:, :2] / uv[:, 2:3])
+
+
 def _reads(sensing: Sensing | None) -> dict[str, Any]:
     """What a step's sensing read (joint state stamp, frame and B-scan seq), for the recording."""
     owner = sensing if hasattr(sensing, "reads") else getattr(sensing, "plant", None)
@@ -439,8 +446,7 @@ class ServiceRuntime:
         }))  # fmt: skip
         path = self._path
         if path is not None and q is not None:
-            camera = np.array([q[3], q[4], 0.0])
-            px = [self.base.camera.project(p - camera).tolist() for p in path.axis_c0_mm]
+            px = path_in_image(self.base.camera, path.axis_c0_mm, q).tolist()
             self.overlay.publish({"path_px": px, "k": None, "probe_px": None, "covered": None})
 
     def _hold_tick(self, scan: Scan) -> None:
@@ -579,9 +585,16 @@ class ServiceRuntime:
             })  # fmt: skip
         self.telemetry.publish(_jsonable(telemetry))
         if sensing is not None:
-            path_px = [
-                sensing.desired_px(i).tolist() for i in range(len(scan.live_path.axis_c0_mm))
-            ]
+            # The whole path in the current image, as the controller sees it, in one pass: the
+            # board's (images) or the model camera's (model) projection.
+            if isinstance(sensing, ModelSensing):
+                q_now = sensing.plant.true_q()  # the joint state this step read
+                path_px = path_in_image(scan.scenario.camera, scan.live_path.axis_c0_mm, q_now)
+            elif isinstance(sensing, ImageSensing):
+                path_px = sensing.desired_path_px()
+            else:
+                return
+            path_px = path_px.tolist()
             sensed = stepper.sensed
             reached = stepper.progress.reached
             self.overlay.publish(_jsonable({

@@ -165,6 +165,10 @@ class ImageSensing:
     def desired_px(self, k: int) -> FloatArray:
         return np.asarray(self.estimate.path_px[k])
 
+    def desired_path_px(self) -> FloatArray:
+        """(K, 2) the whole drawn path in the current image, as the board carried it."""
+        return np.asarray(self.estimate.path_px)
+
     def command(self, q_cmd: FloatArray) -> None:
         self.plant.command(q_cmd)
 
