@@ -132,3 +132,4 @@ service:                           # octscan serve
   viser_port: 8081                 # the 3D view (0: none)
   recordings_dir: out/scans        # one folder per scan: scan.mcap, metrics, timeline, report
   sensor_timeout_s: 0.2            # no B-scan this long during a scan: fault, hold
+  console_dir: null                # the built console served at / (null: frontend/dist)

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# The main job: the octscan service on the digital twin (`octscan demo`), on 127.0.0.1.
-# Prints the URLs: the API (with its interactive docs at /docs) and the 3D view. Scan from
-# another terminal with `.venv/bin/octscan scan --path examples/paths/polyline.json --wait`,
-# or through the API. Arguments go to `octscan demo` (e.g. --port 8001, --set perception.mode=images).
+# The main job: the operator console on the digital twin (`octscan demo`), on 127.0.0.1.
+# Open the console URL it prints (http://127.0.0.1:8000/), draw a path on the endoscope view and
+# press Start. Also prints the API (interactive docs at /docs) and the 3D view. Arguments go to
+# `octscan demo` (e.g. --port 8001, --set perception.mode=images).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "$root/scripts/bootstrap.sh"
+source "$root/scripts/console.sh"
 cd "$root"
 exec octscan demo "$@"

@@ -306,6 +306,11 @@ def _serve(config: Config) -> int:
         url = f"http://{s.host}:{s.port}"
         where = config.bridge.zenoh_config or config.bridge.endpoint
         robot = config.bridge.robot_id
+        from octscan.service.app import console_dir
+
+        built = (console_dir(s.console_dir) / "index.html").is_file()
+        console = f"console {url}/" if built else "console not built (scripts/demo.sh builds it)"
+        print(f"octscan serve: {console}", file=sys.stderr, flush=True)
         line = f"{url}  (API: {url}/docs; robot '{robot}' on {where}; "
         line += f"recordings in {s.recordings_dir}"
         line += f"; 3D view {viser_url})" if viser_url else ")"

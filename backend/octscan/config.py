@@ -449,6 +449,9 @@ class ServiceConfig(_Model):
     """Each scan's folder: its MCAP recording, metrics, timeline and report."""
     sensor_timeout_s: float = Field(0.2, gt=0, le=10)
     """No B-scan for this long during a scan: the scan stops in fault, the robot holds."""
+    console_dir: str | None = None
+    """The built browser console served at ``/`` (``npm run build``'s output); None: the
+    checkout's ``frontend/dist``."""
 
 
 class Config(_Model):

@@ -27,8 +27,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi import FastAPI, HTTPException, Query, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 
 from octscan.bridge.transport import NewestTaker
@@ -126,6 +127,17 @@ class ServiceStatus(BaseModel):
     loop_hz: float
     telemetry: dict[str, Any] | None
     events: list[dict[str, Any]]
+    estop_engaged: bool
+    camera_rate_hz: float
+    oct_rate_hz: float
+    frame_size_px: list[int]
+    """[width, height] of the endoscope frames."""
+    default_visibility_rect_px: list[float]
+    """control.visibility_rect_px: the rectangle a path gets when it names none."""
+
+
+class EStopRequest(_Body):
+    reason: str = Field("E-stop pressed by the operator", max_length=200)
 
 
 def _path_response(path: ScanPath) -> PathResponse:
@@ -146,6 +158,7 @@ def _summary(scan: Scan) -> ScanSummary:
 def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI:
     """The app for one runtime (the caller owns and closes the runtime)."""
     app = FastAPI(title="octscan", version=API_VERSION)
+    config = runtime.config
 
     @app.exception_handler(RequestRefused)
     async def _refused(_request: Request, exc: RequestRefused) -> JSONResponse:
@@ -171,7 +184,36 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
             loop_hz=runtime.loop_rate_hz(),
             telemetry=runtime.telemetry.get()[1],
             events=runtime.events[-20:],
+            estop_engaged=runtime.estop_engaged(),
+            camera_rate_hz=config.twin.camera_rate_hz,
+            oct_rate_hz=config.twin.oct_rate_hz,
+            frame_size_px=[config.camera.width_px, config.camera.height_px],
+            default_visibility_rect_px=list(config.control.visibility_rect_px),
         )
+
+    @app.post("/api/estop")
+    def estop(body: EStopRequest | None = None) -> dict[str, Any]:
+        """Stop the robot at once (the bridge latches its E-stop); a running scan ends in fault."""
+        runtime.estop((body or EStopRequest()).reason)
+        return {"estop_engaged": True}
+
+    @app.post("/api/estop/reset")
+    def estop_reset() -> dict[str, Any]:
+        """Release the E-stop; nothing moves until a new scan starts."""
+        runtime.estop_reset()
+        return {"estop_engaged": runtime.estop_engaged()}
+
+    @app.get("/api/streams")
+    def streams() -> dict[str, Any]:
+        """Each bridge stream as the service sees it: received, rate [Hz], age [s], rejected."""
+        return runtime.stream_stats()
+
+    @app.get("/api/events")
+    def events(
+        since: int = Query(0, ge=0, description="only events numbered above this"),
+    ) -> list[dict[str, Any]]:
+        """The service's events (scan, bridge, gap, fault, E-stop), oldest first, numbered."""
+        return runtime.events_since(since)
 
     @app.post("/api/path", response_model=PathResponse)
     def set_path(body: PathRequest) -> PathResponse:
@@ -245,6 +287,17 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
         return FileResponse(_file(scan_id, "scan.mcap"), media_type="application/octet-stream",
                             filename=f"octscan-{scan_id}.mcap")  # fmt: skip
 
+    @app.get("/api/scans/{scan_id}/along_path.png")
+    def along_path(scan_id: str) -> Response:
+        """The along-path OCT image of the scan so far (flattened: depth below the surface).
+
+        204 while the scan has no tracking B-scan yet (the console polls it as the scan goes).
+        """
+        png = runtime.along_path_png(scan_id)
+        if png is None:
+            return Response(status_code=204, headers={"cache-control": "no-store"})
+        return Response(png, media_type="image/png", headers={"cache-control": "no-store"})
+
     @app.get("/api/scans/{scan_id}/report")
     def report(scan_id: str) -> dict[str, Any]:
         return dict(json.loads(_file(scan_id, "report", "report.json").read_text()))
@@ -316,7 +369,32 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
     async def ws_bscans(ws: WebSocket) -> None:
         await stream_newest(ws, runtime.client.bscans, pack_bscan)
 
+    _mount_console(app, console_dir(config.service.console_dir))
     return app
+
+
+def console_dir(configured: str | None) -> Path:
+    """Where the built console is: ``service.console_dir``, or the checkout's frontend/dist."""
+    if configured is not None:
+        return Path(configured)
+    return Path(__file__).resolve().parents[3] / "frontend" / "dist"
+
+
+def _mount_console(app: FastAPI, directory: Path) -> None:
+    """The console at ``/`` when it is built; otherwise ``/`` says how to build it."""
+    if (directory / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=directory, html=True), name="console")
+        return
+
+    @app.get("/", include_in_schema=False)
+    def not_built() -> HTMLResponse:
+        return HTMLResponse(
+            "<h1>octscan</h1><p>The console is not built here "
+            f"(no {directory}/index.html): <code>bash scripts/demo.sh</code> builds it, or "
+            "<code>npm ci &amp;&amp; npm run build</code> in <code>frontend/</code>. "
+            'The API is at <a href="docs">/docs</a>.</p>',
+            status_code=503,
+        )
 
 
 def _pack(header: dict[str, Any], payload: bytes) -> bytes:

@@ -20,11 +20,12 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from pydantic import ValidationError
 
@@ -39,6 +40,7 @@ from octscan.perception.joint_history import JointHistory
 from octscan.service.live import LiveBridge, LiveModelPlant, SensorStale
 from octscan.service.recording import RecordingError, ScanRecorder
 from octscan.service.scan_path import ScanPath, build_path, preset_points, scan_scenario
+from octscan.service.stillness import why_still
 from octscan.service.streams import Latest
 from octscan.sim.image_sensing import ImageSensing
 from octscan.sim.metrics import scan_metrics
@@ -99,6 +101,8 @@ class Scan:
     dropped: int = 0
     """Messages the recorder could not take (its queue full)."""
     behind_reported_s: float = -1e9
+    along_path_cache: list[Any] = field(default_factory=list)
+    """TrackedBScan of ``tracked``, converted once (the console's live along-path image)."""
     travelled: list[list[float]] = field(default_factory=list)
     """The lens after each step, F_c0 [mm] (the 3D view's travelled path)."""
     first_frame: msg.EndoscopeFrame | None = None
@@ -162,6 +166,23 @@ def path_in_image(camera: Any, axis_c0_mm: FloatArray, q: FloatArray) -> FloatAr
     return np.asarray(uv[:, :2] / uv[:, 2:3])
 
 
+PROBE_ARROW_MM = 2.0
+"""Length of the probe-direction arrow the endoscope view draws [mm]."""
+
+
+def _direction_tip_px(
+    camera: Any, lens_ck_mm: FloatArray, n: FloatArray, s_px: FloatArray
+) -> FloatArray:
+    """Where the probe's direction points in the image [px].
+
+    The lens plus PROBE_ARROW_MM along n, projected, drawn from the estimated lens s_px (n is
+    the same in F_c0 and F_ck).
+    """
+    K = np.asarray(camera.K)
+    a, b = (K @ p for p in (lens_ck_mm, lens_ck_mm + PROBE_ARROW_MM * np.asarray(n)))
+    return np.asarray(s_px) + (b[:2] / b[2] - a[:2] / a[2])
+
+
 def _reads(sensing: Sensing | None) -> dict[str, Any]:
     """What a step's sensing read (joint state stamp, frame and B-scan seq), for the recording."""
     owner = sensing if hasattr(sensing, "reads") else getattr(sensing, "plant", None)
@@ -182,6 +203,9 @@ class ServiceRuntime:
         self.overlay: Latest[dict[str, Any]] = Latest()
         """What the endoscope view draws over the frame: the desired path, the probe estimate."""
         self.events: list[dict[str, Any]] = []
+        self._event_n = 0
+        self._along_lock = threading.Lock()
+        self._estop_engaged = False
         self._lock = threading.RLock()
         self._scans: dict[str, Scan] = {}
         self._active: Scan | None = None
@@ -259,8 +283,9 @@ class ServiceRuntime:
             self.event("error", f"recording fell behind: {scan.dropped} messages dropped so far")
 
     def event(self, kind: str, text: str) -> None:
-        entry = {"time_s": time.time(), "kind": kind, "text": text}
         with self._lock:
+            self._event_n += 1
+            entry = {"n": self._event_n, "time_s": time.time(), "kind": kind, "text": text}
             self.events.append(entry)
             del self.events[:-200]
             scan = self._active
@@ -293,6 +318,7 @@ class ServiceRuntime:
                 raise RequestRefused("a scan is running: abort it before setting a new path")
             self._path = path
             self._path_base = base
+            self._active = None  # the last scan has ended: the console is idle again
         self.event("path", f"path of {len(path.axis_c0_mm)} points set")
         return path
 
@@ -325,7 +351,11 @@ class ServiceRuntime:
         """The path check (:func:`octscan.service.path_check.check_path`) as JSON."""
         from octscan.service.path_check import check_path
 
-        return _jsonable(check_path(scan_scenario(self.base, path)).to_json())
+        result = _jsonable(check_path(scan_scenario(self.base, path)).to_json())
+        result["points_px"] = path_in_image(
+            self.base.camera, path.axis_c0_mm, self.q_measured()
+        ).tolist()
+        return dict(result)
 
     def current_path(self) -> ScanPath | None:
         with self._lock:
@@ -335,6 +365,8 @@ class ServiceRuntime:
         with self._lock:
             if self._active is not None and self._active.state not in FINAL_STATES:
                 raise RequestRefused(f"scan {self._active.id} is running")
+            if self.estop_engaged():
+                raise RequestRefused("the E-stop is engaged: reset it first (/api/estop/reset)")
             if self._path is None:
                 raise RequestRefused("no path: POST /api/path first")
             if not self.bridge_state()["alive"]:
@@ -367,6 +399,64 @@ class ServiceRuntime:
             scan = self._running()
             scan.abort_requested = True
         return scan
+
+    def estop(self, reason: str = "E-stop pressed by the operator") -> None:
+        """Stop the robot now: the bridge latches its E-stop; a running scan ends in fault.
+
+        The E-stop goes to the bridge from the caller's thread, before anything else; the
+        control thread then ends the scan (it sends nothing while the E-stop is engaged).
+        """
+        self.client.estop(True, reason)
+        with self._lock:
+            self._estop_engaged = True
+        self.event("estop", f"E-stop engaged: {reason}")
+
+    def estop_reset(self) -> None:
+        """Release the bridge's E-stop; nothing moves until a new scan starts."""
+        with self._lock:
+            scan = self._active
+            if scan is not None and scan.state not in FINAL_STATES:
+                raise RequestRefused(f"scan {scan.id} is still ending; reset when it has")
+            self._estop_engaged = False
+        self.client.estop(False, "reset by the operator")
+        self.event("estop", "E-stop reset")
+
+    def estop_engaged(self) -> bool:
+        """Engaged here, or the bridge says its E-stop is (engaged by anyone)."""
+        status = self.client.status.latest()
+        return self._estop_engaged or (status is not None and int(status.state) == 2)
+
+    def stream_stats(self) -> dict[str, dict[str, Any]]:
+        """Each bridge stream's counts, rate [Hz] and age [s] (None before the first)."""
+        return {
+            name: _jsonable(asdict(stats)) for name, stats in self.client.stream_stats().items()
+        }
+
+    def events_since(self, n: int) -> list[dict[str, Any]]:
+        with self._lock:
+            return [e for e in self.events if e["n"] > n]
+
+    def along_path_png(self, scan_id: str) -> bytes | None:
+        """The along-path OCT image of a scan so far (flattened), as PNG bytes.
+
+        Built from the scan's tracking B-scans up to now; None while it has none yet.
+        """
+        from octscan.service.report import along_path_image
+
+        scan = self.scan(scan_id)
+        if scan.path is None:
+            image_file = scan.directory / "report" / "along_path.png"
+            if image_file.is_file():
+                return image_file.read_bytes()
+            raise RequestRefused(f"scan {scan_id} has no along-path image", 404)
+        cache = self._converted(scan)
+        if not cache:
+            return None
+        image = along_path_image(cache, max_gap_mm=1.5 * scan.scenario.config.path.spacing_mm)
+        ok, png = cv2.imencode(".png", image.flattened)
+        if not ok:
+            raise RequestRefused("the along-path image could not be encoded", 500)
+        return bytes(png.tobytes())
 
     def _running(self) -> Scan:
         scan = self._active
@@ -415,6 +505,9 @@ class ServiceRuntime:
         if not alive:
             self._fail_active("the robot bridge was lost")
             return
+        if self.estop_engaged():
+            self._finish(scan, ScanState.FAULT, "E-stop engaged")
+            return
         if scan.abort_requested:
             self._finish(scan, ScanState.ABORTED, "aborted by the operator")
             return
@@ -440,9 +533,23 @@ class ServiceRuntime:
         self._wait_period()
         x = self.joints.latest()
         q = None if x is None else self.base.mapping.to_configuration(x)
+        last = self._active
+        estop = self.estop_engaged()
+        if estop:
+            still = "E-stop engaged: reset it to scan again"
+        elif not alive:
+            still = "the robot bridge is not connected"
+        elif last is not None and last.state is ScanState.FAULT:
+            still = f"fault: {last.reason}"
+        else:
+            still = "no scan running"
         self.telemetry.publish(_jsonable({
             "time_s": time.time(), "scan_id": None, "mode": "idle", "bridge_alive": alive,
             "q": None if q is None else q.tolist(), "loop_hz": self.loop_rate_hz(),
+            "scan_state": None if last is None else last.state.value,
+            "scan_reason": None if last is None else last.reason,
+            "last_scan_id": None if last is None else last.id,
+            "estop_engaged": estop, "why_still": still,
         }))  # fmt: skip
         path = self._path
         if path is not None and q is not None:
@@ -571,18 +678,33 @@ class ServiceRuntime:
         sensing = scan.sensing
         k = int(stepper.progress.k)
         points = len(scan.live_path.axis_c0_mm)
+        thresholds = scan.scenario.thresholds
         telemetry: dict[str, Any] = {
             "time_s": time.time(), "scan_id": scan.id, "mode": scan.state.value,
             "bridge_alive": self._bridge_alive, "k": k, "path_points": points,
             "loop_hz": self.loop_rate_hz(), "q": stepper.q_cmd.tolist(),
+            "thresholds": {"orientation": thresholds.orientation,
+                           "image_px": thresholds.image_px},
+            "why_still": "paused by the operator" if row is None else None,
         }  # fmt: skip
         if row is not None:
             telemetry.update({name: row[name] for name in TIMELINE_COLUMNS})
+            telemetry["mode"] = scan.state.value
         if out is not None:
+            active = active_constraints(out.solution.y)
             telemetry.update({
                 "qp_status": out.solution.source, "solve_ms": out.solution.solve_time_s * 1e3,
-                "active_constraints": active_constraints(out.solution.y),
+                "active_constraints": active,
             })  # fmt: skip
+            if row is not None:
+                limits = scan.scenario.controller.limits
+                telemetry["why_still"] = why_still(
+                    [row[c] for c in ("dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm")],
+                    active, stepper.q_cmd, limits.q_min, limits.q_max,
+                    qp_source=out.solution.source, tracking=row["mode"] == Mode.TRACKING.value,
+                    contact_state=int(row["contact_state"]),
+                    thresholds_held=bool(row["thresholds_held"]),
+                )  # fmt: skip
         self.telemetry.publish(_jsonable(telemetry))
         if sensing is not None:
             # The whole path in the current image, as the controller sees it, in one pass: the
@@ -600,6 +722,10 @@ class ServiceRuntime:
             self.overlay.publish(_jsonable({
                 "path_px": path_px, "k": k, "probe_px": sensed.s_px.tolist(),
                 "probe_n": sensed.n.tolist(), "covered": [bool(r) for r in reached],
+                "probe_tip_px": _direction_tip_px(
+                    scan.scenario.camera, stepper.sensing.model(stepper.q_cmd).t_ck_oct,
+                    sensed.n, sensed.s_px,
+                ).tolist(),
             }))  # fmt: skip
 
     def _fail_active(self, reason: str) -> None:
@@ -654,27 +780,14 @@ class ServiceRuntime:
             self._write_report(scan, state)
 
     def _write_report(self, scan: Scan, state: ScanState) -> None:
-        from octscan.service.report import TrackedBScan, write_report
+        from octscan.service.report import write_report
 
         stepper = scan.stepper
         if stepper is None or scan.first_frame is None:
             return
         result = stepper.result
         axis = scan.live_path.axis_c0_mm
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))])
-        bscans = []
-        for message, row in scan.tracked:
-            k = int(row["k"])
-            q = np.array([row["alpha_rad"], row["beta_rad"], row["d_mm"], row["qx_mm"],
-                          row["qy_mm"]], dtype=float)  # fmt: skip
-            bscans.append(TrackedBScan(
-                polar=decode_bscan(message), start_radius_mm=message.start_radius_mm,
-                depth_pixel_mm=message.depth_pixel_mm, k=k, s_mm=float(arc[k]), q=q,
-                lens_c0_mm=np.array([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]], dtype=float),
-                n=np.array([row["n_x"], row["n_y"], row["n_z"]], dtype=float),
-                time_s=float(row["step"]) * scan.scenario.config.twin.control_period_s,
-                contact_state=int(row["contact_state"]),
-            ))  # fmt: skip
+        bscans = self._converted(scan)
         covered = np.zeros(len(axis), dtype=bool)
         metrics_k = np.asarray(result.timeline["k"], dtype=int)
         ok = (
@@ -698,6 +811,37 @@ class ServiceRuntime:
             # One B-scan per control step and a point per path.spacing_mm: fill between them.
             max_gap_mm=1.5 * scan.scenario.config.path.spacing_mm,
             metadata={"scan_id": scan.id, "state": state.value, "reason": scan.reason},
+        )
+
+    def _converted(self, scan: Scan) -> list[Any]:
+        """The scan's tracking B-scans so far as TrackedBScan (each converted once)."""
+        with self._along_lock:
+            tracked = list(scan.tracked)
+            cache = scan.along_path_cache
+            for message, row in tracked[len(cache) :]:
+                cache.append(self._tracked_bscan(scan, message, row))
+            return list(cache)
+
+    @staticmethod
+    def _tracked_bscan(scan: Scan, message: msg.BScan, row: dict[str, Any]) -> Any:
+        from octscan.service.report import TrackedBScan
+
+        axis = scan.live_path.axis_c0_mm
+        k = int(row["k"])
+        s_mm = float(np.sum(np.linalg.norm(np.diff(axis[: k + 1], axis=0), axis=1)))
+        q = np.array([row["alpha_rad"], row["beta_rad"], row["d_mm"], row["qx_mm"],
+                      row["qy_mm"]], dtype=float)  # fmt: skip
+        return TrackedBScan(
+            polar=decode_bscan(message),
+            start_radius_mm=message.start_radius_mm,
+            depth_pixel_mm=message.depth_pixel_mm,
+            k=k,
+            s_mm=s_mm,
+            q=q,
+            lens_c0_mm=np.array([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]], dtype=float),
+            n=np.array([row["n_x"], row["n_y"], row["n_z"]], dtype=float),
+            time_s=float(row["step"]) * scan.scenario.config.twin.control_period_s,
+            contact_state=int(row["contact_state"]),
         )
 
     def _load_finished_scans(self) -> None:

@@ -1,0 +1,272 @@
+// The service's REST API and streams, typed (see docs/service.md). All I/O of the console goes
+// through this file.
+
+export type Mode = "idle" | "starting" | "positioning" | "tracking" | "paused" | "done" | "aborted" | "fault";
+
+/** Contact state of Section IV-D: 1 no object, 2 near, 3 contact. */
+export type ContactState = 1 | 2 | 3;
+
+export const CONTACT_NAMES: Record<number, string> = { 1: "no object", 2: "near", 3: "contact" };
+
+/** One message of /ws/telemetry: one control step (or one idle/paused period). */
+export interface Telemetry {
+  time_s: number;
+  scan_id: string | null;
+  mode: Mode;
+  bridge_alive: boolean;
+  loop_hz: number;
+  q: number[] | null;
+  /** Present while a scan runs. */
+  k?: number;
+  path_points?: number;
+  step?: number;
+  contact_state?: ContactState;
+  eta_mm?: number;
+  orientation_err?: number | null;
+  image_err_px?: number | null;
+  depth_err_mm?: number | null;
+  err3d_mm?: number | null;
+  solve_ms?: number | null;
+  step_ms?: number | null;
+  qp_status?: string;
+  active_constraints?: string[];
+  /** e_o,t and e_i,t of Algorithm 1. */
+  thresholds?: { orientation: number; image_px: number };
+  /** Plain words: why the probe does not move now; null while it moves. */
+  why_still?: string | null;
+  /** The last scan's state and reason (idle: how the last scan ended). */
+  scan_state?: string | null;
+  scan_reason?: string | null;
+  [key: string]: unknown;
+}
+
+/** The overlay carried by each /ws/frames header. */
+export interface Overlay {
+  path_px: number[][];
+  k: number | null;
+  probe_px: number[] | null;
+  probe_n?: number[] | null;
+  /** Where the probe's direction points, 2 mm from the lens, in the image [px]. */
+  probe_tip_px?: number[] | null;
+  covered: boolean[] | null;
+}
+
+export interface FrameHeader {
+  seq: number;
+  stamp_ns: number;
+  width_px: number;
+  height_px: number;
+  overlay: Overlay | null;
+}
+
+export interface BScanHeader {
+  seq: number;
+  stamp_ns: number;
+  a_lines: number;
+  depth_samples: number;
+  start_radius_mm: number;
+  depth_pixel_mm: number;
+}
+
+export interface ScanSummary {
+  id: string;
+  state: string;
+  reason: string;
+  started_at_s: number;
+  ended_at_s: number | null;
+  path_points: number;
+  steps: number;
+  k: number;
+}
+
+export interface BridgeInfo {
+  robot: string;
+  alive: boolean;
+  since_s: number;
+  heartbeat_age_s: number | null;
+  state: number | null;
+  active_faults: string[];
+  time_mode: string | null;
+}
+
+export interface ServiceEvent {
+  /** Increasing number of the event in this run of the service. */
+  n: number;
+  time_s: number;
+  kind: string;
+  text: string;
+}
+
+export interface ServiceStatus {
+  api_version: string;
+  perception_mode: string;
+  bridge: BridgeInfo;
+  scan: ScanSummary | null;
+  path_set: boolean;
+  loop_hz: number;
+  telemetry: Telemetry | null;
+  events: ServiceEvent[];
+  estop_engaged: boolean;
+  camera_rate_hz: number;
+  oct_rate_hz: number;
+  frame_size_px: [number, number];
+  default_visibility_rect_px: number[];
+}
+
+export interface StreamInfo {
+  key: string;
+  received: number;
+  rejected_malformed: number;
+  rejected_version: number;
+  rate_hz: number;
+  age_s: number | null;
+  last_seq: number;
+}
+
+/** Desired points first..last (inclusive) with one verdict (octscan.service.path_check). */
+export interface PathCheckStretch {
+  first: number;
+  last: number;
+  reachable: boolean;
+  /** '' when reachable. */
+  reason: string;
+}
+
+export interface PathCheck {
+  stretches: PathCheckStretch[];
+  reachable_fraction: number;
+  steps: number;
+  wall_time_s: number;
+  real_time_s: number;
+  /** The desired points in the current endoscope image [px]. */
+  points_px: number[][];
+}
+
+export interface PathBody {
+  image_points: number[][];
+  visibility_rect_px?: number[];
+}
+
+export class ApiError extends Error {
+  constructor(public status: number, message: string) {
+    super(message);
+  }
+}
+
+async function request<T>(method: string, url: string, body?: unknown): Promise<T> {
+  const init: RequestInit = { method, headers: {} };
+  if (body !== undefined) {
+    init.body = JSON.stringify(body);
+    (init.headers as Record<string, string>)["content-type"] = "application/json";
+  }
+  const response = await fetch(url, init);
+  const text = await response.text();
+  let data: unknown = null;
+  try {
+    data = text ? JSON.parse(text) : null;
+  } catch {
+    data = text;
+  }
+  if (!response.ok) {
+    const detail = (data as { detail?: unknown } | null)?.detail;
+    const message = typeof detail === "string" ? detail : detail ? JSON.stringify(detail) : `${response.status} ${response.statusText}`;
+    throw new ApiError(response.status, message);
+  }
+  return data as T;
+}
+
+export const api = {
+  status: () => request<ServiceStatus>("GET", "api/status"),
+  streams: () => request<Record<string, StreamInfo>>("GET", "api/streams"),
+  events: (since = 0) => request<ServiceEvent[]>("GET", `api/events?since=${since}`),
+  setPath: (body: PathBody) => request<unknown>("POST", "api/path", body),
+  checkPath: (body: PathBody) => request<PathCheck>("POST", "api/path/check", body),
+  start: () => request<ScanSummary>("POST", "api/scan/start"),
+  pause: () => request<ScanSummary>("POST", "api/scan/pause"),
+  resume: () => request<ScanSummary>("POST", "api/scan/resume"),
+  abort: () => request<ScanSummary>("POST", "api/scan/abort"),
+  estop: () => request<unknown>("POST", "api/estop"),
+  estopReset: () => request<unknown>("POST", "api/estop/reset"),
+  scans: () => request<ScanSummary[]>("GET", "api/scans"),
+  metrics: (id: string) => request<Record<string, unknown>>("GET", `api/scans/${id}/metrics`),
+  viewer: () => request<{ url: string | null }>("GET", "api/viewer"),
+  alongPathUrl: (id: string, version: number) => `api/scans/${id}/along_path.png?v=${version}`,
+  reportUrl: (id: string) => `api/scans/${id}/report/report.html`,
+  recordingUrl: (id: string) => `api/scans/${id}/recording`,
+};
+
+/** Split a binary /ws/frames or /ws/bscans message: [4-byte LE n][n bytes JSON header][JPEG]. */
+export function unpack<H>(buffer: ArrayBuffer): { header: H; image: Blob } {
+  const n = new DataView(buffer).getUint32(0, true);
+  const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, 4, n))) as H;
+  return { header, image: new Blob([new Uint8Array(buffer, 4 + n)], { type: "image/jpeg" }) };
+}
+
+function wsUrl(path: string): string {
+  const url = new URL(path, window.location.href);
+  url.protocol = url.protocol === "https:" ? "wss:" : "ws:";
+  return url.toString();
+}
+
+/**
+ * A WebSocket that reconnects (after 1 s) when the service goes away and comes back.
+ * `onMessage` gets text as a string, binary as an ArrayBuffer.
+ */
+export class Stream {
+  private socket: WebSocket | null = null;
+  private closed = false;
+  connected = false;
+  messages = 0;
+
+  constructor(
+    private path: string,
+    private onMessage: (data: string | ArrayBuffer) => void,
+    private onState: (connected: boolean) => void = () => {},
+  ) {
+    this.open();
+  }
+
+  private open(): void {
+    if (this.closed) return;
+    const socket = new WebSocket(wsUrl(this.path));
+    socket.binaryType = "arraybuffer";
+    socket.onopen = () => {
+      this.connected = true;
+      this.onState(true);
+    };
+    socket.onmessage = (event: MessageEvent) => {
+      this.messages += 1;
+      this.onMessage(event.data as string | ArrayBuffer);
+    };
+    socket.onclose = () => {
+      const was = this.connected;
+      this.connected = false;
+      if (was) this.onState(false);
+      window.setTimeout(() => this.open(), 1000);
+    };
+    socket.onerror = () => socket.close();
+    this.socket = socket;
+  }
+
+  close(): void {
+    this.closed = true;
+    this.socket?.close();
+  }
+}
+
+/** Frames per second over a sliding window, from the times of the frames shown. */
+export class RateMeter {
+  private times: number[] = [];
+  constructor(private windowMs = 2000) {}
+
+  tick(now = performance.now()): void {
+    this.times.push(now);
+    while (this.times.length && this.times[0] < now - this.windowMs) this.times.shift();
+  }
+
+  rate(now = performance.now()): number {
+    while (this.times.length && this.times[0] < now - this.windowMs) this.times.shift();
+    if (this.times.length < 2) return 0;
+    return ((this.times.length - 1) * 1000) / (this.times[this.times.length - 1] - this.times[0]);
+  }
+}

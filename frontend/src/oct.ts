@@ -1,0 +1,430 @@
+// The live OCT views: the polar B-scan as it comes from the probe, the same B-scan resampled into
+// the disk seen along the probe, and the along-path image the service builds from the tracking
+// B-scans of the running scan.
+
+import { api, RateMeter, type BScanHeader, type Telemetry } from "./api";
+import "./panels.css";
+
+const BACKGROUND = "#14171c";
+const TEXT = "#d8dde6";
+const TWO_PI = 2 * Math.PI;
+/** The largest drawing buffer side we accept [px] (a canvas without a CSS size would grow). */
+const MAX_BUFFER_PX = 2048;
+
+/** Sets a canvas's drawing buffer to its CSS size × devicePixelRatio; true when it changed. */
+function fitBuffer(canvas: HTMLCanvasElement): boolean {
+  const dpr = window.devicePixelRatio || 1;
+  const width_px = Math.min(MAX_BUFFER_PX, Math.round(canvas.clientWidth * dpr));
+  const height_px = Math.min(MAX_BUFFER_PX, Math.round(canvas.clientHeight * dpr));
+  if (width_px <= 0 || height_px <= 0) return false; // not laid out (hidden tab)
+  if (canvas.width === width_px && canvas.height === height_px) return false;
+  canvas.width = width_px;
+  canvas.height = height_px;
+  return true;
+}
+
+/** A tick step from 1-2-5 multiples so that ticks lie at least minGap apart. */
+function niceStep(range: number, length_px: number, minGap_px: number): number {
+  const raw = (range * minGap_px) / Math.max(1, length_px);
+  const mag = Math.pow(10, Math.floor(Math.log10(raw)));
+  for (const m of [1, 2, 2.5, 5, 10]) if (m * mag >= raw) return m * mag;
+  return 10 * mag;
+}
+
+/** The geometry of one B-scan as drawn: image size and the radius of each row. */
+interface Layout {
+  cols: number;
+  rows: number;
+  start_mm: number;
+  rowPitch_mm: number;
+}
+
+/** The B-scan header's layout, fitted to the decoded image's size (in case they differ). */
+function layoutOf(header: BScanHeader, bitmap: ImageBitmap): Layout | null {
+  const { a_lines, depth_samples, start_radius_mm, depth_pixel_mm } = header;
+  if (!(a_lines > 0 && depth_samples > 0 && depth_pixel_mm > 0 && Number.isFinite(start_radius_mm))) return null;
+  if (bitmap.width <= 0 || bitmap.height <= 0) return null;
+  return {
+    cols: bitmap.width,
+    rows: bitmap.height,
+    start_mm: Math.max(0, start_radius_mm),
+    rowPitch_mm: (depth_pixel_mm * depth_samples) / bitmap.height,
+  };
+}
+
+/** Live B-scans on two canvases: polar (A-lines across, depth down) and the cartesian disk. */
+export class BScanView {
+  private readonly polarCtx: CanvasRenderingContext2D | null;
+  private readonly cartCtx: CanvasRenderingContext2D | null;
+  private readonly meter = new RateMeter();
+  private decoding = false;
+  private bitmap: ImageBitmap | null = null;
+  private layout: Layout | null = null;
+
+  // Pixel readback of the decoded JPEG (reused while its size stays).
+  private reader: OffscreenCanvas | HTMLCanvasElement | null = null;
+  private readerCtx: OffscreenCanvasRenderingContext2D | CanvasRenderingContext2D | null = null;
+
+  // Cartesian resampling: for each canvas pixel the byte offset of its polar sample, or
+  // OUTSIDE / INSIDE_SHEATH; rebuilt only when the canvas size or the layout changes.
+  private lut: Int32Array | null = null;
+  private lutKey = "";
+  private lutMmPerPx = 1;
+  private out: ImageData | null = null;
+  private out32: Uint32Array | null = null;
+  private readonly grey = new Uint32Array(256);
+
+  constructor(
+    private readonly polar: HTMLCanvasElement,
+    private readonly cartesian: HTMLCanvasElement,
+  ) {
+    this.polarCtx = polar.getContext("2d", { alpha: false });
+    this.cartCtx = cartesian.getContext("2d", { alpha: false });
+    for (let g = 0; g < 256; g++) this.grey[g] = (0xff000000 | (g << 16) | (g << 8) | g) >>> 0;
+    const refit = () => {
+      const a = fitBuffer(this.polar);
+      const b = fitBuffer(this.cartesian);
+      if (a || b) this.redraw();
+    };
+    if (typeof ResizeObserver !== "undefined") {
+      const observer = new ResizeObserver(refit);
+      observer.observe(polar);
+      observer.observe(cartesian);
+    }
+    window.addEventListener("resize", refit); // also catches a devicePixelRatio change
+    fitBuffer(polar);
+    fitBuffer(cartesian);
+    this.redraw();
+  }
+
+  /** Draw one B-scan from /ws/bscans (header + JPEG blob). Drops a frame if the previous one is still decoding. */
+  show(header: BScanHeader, image: Blob): void {
+    if (this.decoding) return;
+    // Nothing to draw on (hidden page, or both canvases out of the layout): save the decode.
+    if (document.hidden || (this.polar.clientWidth === 0 && this.cartesian.clientWidth === 0)) return;
+    this.decoding = true;
+    createImageBitmap(image)
+      .then((bitmap) => {
+        const layout = layoutOf(header, bitmap);
+        if (!layout) {
+          bitmap.close();
+          return;
+        }
+        this.bitmap?.close();
+        this.bitmap = bitmap;
+        this.layout = layout;
+        this.redraw();
+        this.meter.tick();
+      })
+      .catch(() => {
+        // An undecodable image: skip it, the next one comes in 20 ms.
+      })
+      .finally(() => {
+        this.decoding = false;
+      });
+  }
+
+  /** B-scans drawn per second in the browser (RateMeter). */
+  fps(): number {
+    return this.meter.rate();
+  }
+
+  private redraw(): void {
+    this.drawPolar();
+    this.drawCartesian();
+  }
+
+  private drawPolar(): void {
+    const ctx = this.polarCtx;
+    if (!ctx) return;
+    const W = this.polar.width;
+    const H = this.polar.height;
+    const dpr = window.devicePixelRatio || 1;
+    ctx.fillStyle = BACKGROUND;
+    ctx.fillRect(0, 0, W, H);
+    const bitmap = this.bitmap;
+    const layout = this.layout;
+    if (!bitmap || !layout) {
+      this.placeholder(ctx, W, H);
+      return;
+    }
+    const font_px = Math.round(10 * dpr);
+    const left = Math.round(30 * dpr);
+    const bottom = Math.round(24 * dpr);
+    const top = Math.round(4 * dpr);
+    const right = Math.round(6 * dpr);
+    const pw = W - left - right;
+    const ph = H - top - bottom;
+    if (pw <= 4 || ph <= 4) return;
+    ctx.imageSmoothingEnabled = true;
+    ctx.drawImage(bitmap, 0, 0, layout.cols, layout.rows, left, top, pw, ph);
+
+    ctx.font = `${font_px}px system-ui, sans-serif`;
+    ctx.fillStyle = TEXT;
+    ctx.strokeStyle = TEXT;
+    ctx.lineWidth = Math.max(1, dpr);
+    ctx.beginPath();
+    // A-line axis: quarter turns.
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    for (let q = 0; q <= 4; q++) {
+      const x = left + (pw * q) / 4;
+      ctx.moveTo(x, top + ph);
+      ctx.lineTo(x, top + ph + 3 * dpr);
+      const j = Math.round((layout.cols * q) / 4);
+      ctx.textAlign = q === 0 ? "left" : q === 4 ? "right" : "center";
+      ctx.fillText(String(j), x, top + ph + 4 * dpr);
+    }
+    ctx.textAlign = "center";
+    ctx.fillText("A-line", left + pw / 2, top + ph + 4 * dpr + font_px);
+    // Depth axis: depth below the sheath's inner wall (row 0) [mm].
+    const depth_mm = layout.rows * layout.rowPitch_mm;
+    const step_mm = niceStep(depth_mm, ph, 22 * dpr);
+    ctx.textAlign = "right";
+    ctx.textBaseline = "middle";
+    for (let d_mm = 0; d_mm <= depth_mm + 1e-9; d_mm += step_mm) {
+      const y = top + (d_mm / depth_mm) * ph;
+      ctx.moveTo(left - 3 * dpr, y);
+      ctx.lineTo(left, y);
+      ctx.fillText(d_mm.toFixed(step_mm < 1 ? 1 : 0), left - 4 * dpr, Math.min(Math.max(y, top + font_px / 2), top + ph - font_px / 2));
+    }
+    ctx.stroke();
+    ctx.save();
+    ctx.translate(font_px * 0.6, top + ph / 2);
+    ctx.rotate(-Math.PI / 2);
+    ctx.textAlign = "center";
+    ctx.fillText("depth [mm]", 0, 0);
+    ctx.restore();
+  }
+
+  private placeholder(ctx: CanvasRenderingContext2D, W: number, H: number): void {
+    const dpr = window.devicePixelRatio || 1;
+    ctx.fillStyle = "#8a8f98";
+    ctx.font = `${Math.round(12 * dpr)}px system-ui, sans-serif`;
+    ctx.textAlign = "center";
+    ctx.textBaseline = "middle";
+    ctx.fillText("waiting for B-scans", W / 2, H / 2);
+  }
+
+  /** The polar image's RGBA bytes, through a reused readback canvas. */
+  private readPixels(bitmap: ImageBitmap): Uint8ClampedArray | null {
+    const w = bitmap.width;
+    const h = bitmap.height;
+    if (!this.reader || this.reader.width !== w || this.reader.height !== h) {
+      this.reader = typeof OffscreenCanvas !== "undefined" ? new OffscreenCanvas(w, h) : document.createElement("canvas");
+      this.reader.width = w;
+      this.reader.height = h;
+      this.readerCtx = this.reader.getContext("2d", { willReadFrequently: true }) as
+        | OffscreenCanvasRenderingContext2D
+        | CanvasRenderingContext2D
+        | null;
+    }
+    const ctx = this.readerCtx;
+    if (!ctx) return null;
+    ctx.drawImage(bitmap, 0, 0);
+    return ctx.getImageData(0, 0, w, h).data;
+  }
+
+  /** Build the per-pixel lookup for the current canvas size and layout (once per change). */
+  private ensureLut(W: number, H: number, L: Layout): void {
+    const key = `${W}x${H}:${L.cols}x${L.rows}:${L.start_mm}:${L.rowPitch_mm}`;
+    if (this.lut && this.lutKey === key) return;
+    const n = W * H;
+    const lut = new Int32Array(n);
+    const outer_mm = L.start_mm + L.rows * L.rowPitch_mm;
+    const mmPerPx = outer_mm / (Math.min(W, H) / 2);
+    const cx = W / 2;
+    const cy = H / 2;
+    for (let y = 0, i = 0; y < H; y++) {
+      const Y_mm = (y + 0.5 - cy) * mmPerPx;
+      for (let x = 0; x < W; x++, i++) {
+        const X_mm = (x + 0.5 - cx) * mmPerPx;
+        const rho_mm = Math.hypot(X_mm, Y_mm);
+        if (rho_mm >= outer_mm) {
+          lut[i] = -1;
+          continue;
+        }
+        if (rho_mm < L.start_mm) {
+          lut[i] = -2;
+          continue;
+        }
+        const row = Math.min(L.rows - 1, Math.floor((rho_mm - L.start_mm) / L.rowPitch_mm));
+        // Screen y points down, so the angle grows clockwise on screen (as the service's own
+        // polar_to_cartesian draws it).
+        let phi_rad = Math.atan2(Y_mm, X_mm);
+        if (phi_rad < 0) phi_rad += TWO_PI;
+        const col = Math.round((phi_rad / TWO_PI) * L.cols) % L.cols;
+        lut[i] = (row * L.cols + col) * 4;
+      }
+    }
+    this.lut = lut;
+    this.lutKey = key;
+    this.lutMmPerPx = mmPerPx;
+    if (this.cartCtx && (!this.out || this.out.width !== W || this.out.height !== H)) {
+      this.out = this.cartCtx.createImageData(W, H);
+      this.out32 = new Uint32Array(this.out.data.buffer);
+    }
+  }
+
+  private drawCartesian(): void {
+    const ctx = this.cartCtx;
+    if (!ctx) return;
+    const W = this.cartesian.width;
+    const H = this.cartesian.height;
+    const bitmap = this.bitmap;
+    const layout = this.layout;
+    if (!bitmap || !layout) {
+      ctx.fillStyle = BACKGROUND;
+      ctx.fillRect(0, 0, W, H);
+      this.placeholder(ctx, W, H);
+      return;
+    }
+    const src = this.readPixels(bitmap);
+    if (!src) return;
+    this.ensureLut(W, H, layout);
+    const lut = this.lut;
+    const out32 = this.out32;
+    if (!lut || !out32 || !this.out) return;
+    const grey = this.grey;
+    const outside = 0xff1c1714; // BACKGROUND as little-endian ABGR
+    const sheath = 0xff000000;
+    for (let i = 0, n = lut.length; i < n; i++) {
+      const s = lut[i];
+      out32[i] = s >= 0 ? grey[src[s]] : s === -1 ? outside : sheath;
+    }
+    ctx.putImageData(this.out, 0, 0);
+    this.drawScaleBar(ctx, W, H);
+  }
+
+  private drawScaleBar(ctx: CanvasRenderingContext2D, W: number, H: number): void {
+    const dpr = window.devicePixelRatio || 1;
+    const bar_px = 1 / this.lutMmPerPx; // 1 mm
+    const x0 = Math.round(8 * dpr);
+    const y0 = H - Math.round(10 * dpr);
+    ctx.strokeStyle = TEXT;
+    ctx.fillStyle = TEXT;
+    ctx.lineWidth = Math.max(2, 2 * dpr);
+    ctx.beginPath();
+    ctx.moveTo(x0, y0);
+    ctx.lineTo(x0 + bar_px, y0);
+    ctx.moveTo(x0, y0 - 3 * dpr);
+    ctx.lineTo(x0, y0 + 3 * dpr);
+    ctx.moveTo(x0 + bar_px, y0 - 3 * dpr);
+    ctx.lineTo(x0 + bar_px, y0 + 3 * dpr);
+    ctx.stroke();
+    ctx.font = `${Math.round(10 * dpr)}px system-ui, sans-serif`;
+    ctx.textAlign = "left";
+    ctx.textBaseline = "bottom";
+    ctx.fillText("1 mm", x0, y0 - 4 * dpr);
+    // The probe axis.
+    const c = Math.round(3 * dpr);
+    ctx.lineWidth = Math.max(1, dpr);
+    ctx.beginPath();
+    ctx.moveTo(W / 2 - c, H / 2);
+    ctx.lineTo(W / 2 + c, H / 2);
+    ctx.moveTo(W / 2, H / 2 - c);
+    ctx.lineTo(W / 2, H / 2 + c);
+    ctx.stroke();
+  }
+}
+
+const POLL_MS = 1500;
+const FINAL_MODES = new Set(["done", "aborted", "fault", "idle"]);
+
+/** The along-path OCT image of the running (or last) scan, refreshed while it tracks. */
+export class AlongPathView {
+  private readonly img: HTMLImageElement;
+  private readonly caption: HTMLElement;
+  private version = 0;
+  private lastFetch_ms = -Infinity;
+  private inFlight = false;
+  /** The scan being watched (tracking or paused seen), until it ends. */
+  private watching: string | null = null;
+  /** A scan that ended while a request was in flight: fetch its final image next. */
+  private pendingFinal: string | null = null;
+  private shownId: string | null = null;
+  private objectUrl: string | null = null;
+
+  constructor(private readonly root: HTMLElement) {
+    this.root.classList.add("along-path");
+    this.img = document.createElement("img");
+    this.img.dataset.testid = "along-path-img";
+    this.img.alt = "along-path OCT image";
+    this.img.hidden = true;
+    this.caption = document.createElement("div");
+    this.caption.className = "along-path-caption";
+    this.caption.dataset.testid = "along-path-caption";
+    this.caption.textContent = "no along-path image yet";
+    this.root.append(this.img, this.caption);
+  }
+
+  /** Called with every telemetry message; fetches api.alongPathUrl(scanId, version) at most once per 1.5 s while mode is "tracking" or "paused", and once more when the scan ends. Keeps showing the last image between scans; caption says the scan id and the number of columns/width, or "no tracking B-scans yet" while the endpoint answers 404/409. */
+  update(t: Telemetry): void {
+    const id = t.scan_id;
+    const scanning = t.mode === "tracking" || t.mode === "paused";
+    if (this.watching && (id !== this.watching || FINAL_MODES.has(t.mode))) {
+      // The watched scan ended (or another one started): its final image, once.
+      this.pendingFinal = this.watching;
+      this.watching = null;
+    }
+    if (scanning && id) this.watching = id;
+    if (this.inFlight) return;
+    if (this.pendingFinal) {
+      const final = this.pendingFinal;
+      this.pendingFinal = null;
+      this.fetchImage(final);
+      return;
+    }
+    const now_ms = performance.now();
+    if (scanning && this.watching && !document.hidden && now_ms - this.lastFetch_ms >= POLL_MS) this.fetchImage(this.watching);
+  }
+
+  private fetchImage(id: string): void {
+    this.inFlight = true;
+    this.lastFetch_ms = performance.now();
+    this.version += 1;
+    fetch(api.alongPathUrl(id, this.version), { cache: "no-store" })
+      .then(async (response) => {
+        if (response.status === 404 || response.status === 409 || response.status === 204) {
+          this.setCaption(`scan ${id}: no tracking B-scans yet`);
+          return;
+        }
+        if (!response.ok) {
+          this.setCaption(`scan ${id}: along-path image unavailable (${response.status})`);
+          return;
+        }
+        const blob = await response.blob();
+        const url = URL.createObjectURL(blob);
+        // Decode aside first, so that a bad image leaves the last good one on screen.
+        const next = new Image();
+        next.src = url;
+        try {
+          await next.decode();
+        } catch {
+          URL.revokeObjectURL(url);
+          this.setCaption(`scan ${id}: undecodable along-path image`);
+          return;
+        }
+        this.img.src = url;
+        if (this.objectUrl) URL.revokeObjectURL(this.objectUrl);
+        this.objectUrl = url;
+        this.shownId = id;
+        this.img.hidden = false;
+        const w = next.naturalWidth;
+        const h = next.naturalHeight;
+        this.caption.textContent = `scan ${id}: ${w} columns along the path (${w} × ${h} px)`;
+      })
+      .catch(() => {
+        this.setCaption(`scan ${id}: service unreachable`);
+      })
+      .finally(() => {
+        this.inFlight = false;
+      });
+  }
+
+  /** A message about `id`, saying which scan's image stays on screen if it is another one. */
+  private setCaption(text: string): void {
+    const shown = this.shownId && !text.startsWith(`scan ${this.shownId}:`) ? ` (showing scan ${this.shownId})` : "";
+    this.caption.textContent = text + shown;
+  }
+}

@@ -1,0 +1,194 @@
+"""The console in a real browser: `octscan demo` (the twin and the service) and Debian's chromium.
+
+One demo for the module's tests, as a README user starts it; Playwright drives chromium at
+loopback. No test here downloads a browser: scripts/browser.sh installs Debian's chromium and
+``OCTSCAN_CHROMIUM`` names it. Every page fails its test on a console error or an uncaught
+exception.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from octscan.service.app import console_dir
+from octscan.sim.bridge_plant import free_loopback_port, stop_process
+
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+VIEWPORTS = {"1280x800": (1280, 800), "1920x1080": (1920, 1080)}
+SCREENSHOTS = Path(os.environ.get("OCTSCAN_SCREENSHOTS", "out/console"))
+
+
+def chromium_path() -> str:
+    path = os.environ.get("OCTSCAN_CHROMIUM", "/usr/bin/chromium")
+    if not Path(path).is_file():
+        pytest.fail(f"no chromium at {path}: scripts/test.sh installs Debian's (scripts/browser.sh)")
+    return path
+
+
+def _get(url: str) -> Any:
+    with urllib.request.urlopen(url, timeout=5) as r:
+        return json.loads(r.read())
+
+
+class Demo:
+    """A running `octscan demo`: its URL and its log."""
+
+    def __init__(self, url: str, process: subprocess.Popen[bytes], log: Path) -> None:
+        self.url = url
+        self.process = process
+        self.log = log
+
+    def api(self, path: str) -> Any:
+        return _get(self.url + path)
+
+    def post(self, path: str, body: Any = None) -> Any:
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.url + path, data=data, method="POST",
+                                     headers={"content-type": "application/json"})  # fmt: skip
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return json.loads(r.read())
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
+    """`octscan demo` on free loopback ports with its recordings in a temporary folder."""
+    if not (console_dir(None) / "index.html").is_file():
+        pytest.fail("the console is not built: scripts/test.sh builds it (scripts/console.sh)")
+    tmp = tmp_path_factory.mktemp("demo")
+    port, viser = free_loopback_port(), free_loopback_port()
+    log = tmp / "demo.log"
+    cmd = [sys.executable, "-m", "octscan", "demo", "--port", str(port),
+           "--set", f"service.viser_port={viser}",
+           "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}"]  # fmt: skip
+    with log.open("wb") as out:
+        process = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}/"
+    d = Demo(url, process, log)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            if process.poll() is not None:
+                pytest.fail(f"octscan demo exited: {log.read_text()[-2000:]}")
+            try:
+                s = d.api("api/status")
+                if s["bridge"]["alive"] and (s["telemetry"] or {}).get("q") is not None:
+                    break
+            except OSError:
+                pass
+            if time.monotonic() > deadline:
+                pytest.fail(f"octscan demo never saw its twin: {log.read_text()[-2000:]}")
+            time.sleep(0.2)
+        yield d
+    finally:
+        stop_process(process)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_FLAGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+class ConsolePage:
+    """A page on the console, with the console errors it logged."""
+
+    def __init__(self, page: Any, demo: Demo) -> None:
+        self.page = page
+        self.demo = demo
+        self.errors: list[str] = []
+        page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
+
+    def open(self) -> None:
+        self.page.goto(self.demo.url)
+        self.page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3",
+                                    timeout=20000)  # fmt: skip
+
+    def stats(self) -> dict[str, Any]:
+        return dict(self.page.evaluate("() => window.octscan.stats()"))
+
+    def frame_to_page(self, u_px: float, v_px: float) -> tuple[float, float]:
+        """Page coordinates of a pixel of the endoscope frame (the canvas scales it)."""
+        box = self.page.locator("#endoscope").bounding_box()
+        w, h = self.page.evaluate("() => [window.octscan.editor.width_px, window.octscan.editor.height_px]")
+        return box["x"] + u_px * box["width"] / w, box["y"] + v_px * box["height"] / h
+
+    def click_frame(self, u_px: float, v_px: float, button: str = "left") -> None:
+        x, y = self.frame_to_page(u_px, v_px)
+        self.page.mouse.click(x, y, button=button)
+
+    def drawn(self) -> list[list[float]]:
+        return list(self.page.evaluate("() => window.octscan.editor.points"))
+
+    def mode(self) -> str:
+        return str(self.page.locator("#mode").get_attribute("data-mode"))
+
+    def wait_mode(self, *modes: str, timeout_s: float = 60.0) -> list[str]:
+        """Poll the mode badge until it shows one of ``modes``; the modes seen on the way."""
+        seen: list[str] = []
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = self.mode()
+            if not seen or seen[-1] != m:
+                seen.append(m)
+            if m in modes:
+                return seen
+            self.page.wait_for_timeout(40)
+        raise AssertionError(f"mode never became {modes}; seen {seen}")
+
+    def screenshot(self, name: str) -> Path:
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        path = SCREENSHOTS / f"{name}.png"
+        self.page.screenshot(path=str(path))
+        return path
+
+
+@pytest.fixture(params=list(VIEWPORTS))
+def viewport(request: pytest.FixtureRequest) -> tuple[int, int]:
+    return VIEWPORTS[request.param]
+
+
+@pytest.fixture
+def console(browser: Any, demo: Demo) -> Iterator[ConsolePage]:
+    """The console at 1280x800 (a test that wants another size uses ``console_at``)."""
+    yield from _console(browser, demo, VIEWPORTS["1280x800"])
+
+
+@pytest.fixture
+def console_at(browser: Any, demo: Demo, viewport: tuple[int, int]) -> Iterator[ConsolePage]:
+    """The console at each of VIEWPORTS."""
+    yield from _console(browser, demo, viewport)
+
+
+def _console(browser: Any, demo: Demo, size: tuple[int, int]) -> Iterator[ConsolePage]:
+    context = browser.new_context(viewport={"width": size[0], "height": size[1]})
+    page = ConsolePage(context.new_page(), demo)
+    try:
+        yield page
+        assert page.errors == [], f"console errors: {page.errors}"
+    finally:
+        context.close()

@@ -1,0 +1,258 @@
+"""The operator console in Debian's chromium, driving a scan on the digital twin.
+
+The surgeon's claims: a path drawn with the mouse (points, freehand, edit, undo, clear) is
+checked before the scan, and the scan started from the console goes through positioning to
+tracking and contact; pause, resume, abort and the E-stop act on the robot. The page works at
+1280x800 and 1920x1080 without a console error (every test's page asserts it).
+"""
+
+from __future__ import annotations
+
+import time
+import urllib.request
+from typing import Any
+
+import pytest
+
+from tests.console.conftest import ConsolePage, Demo
+
+POLYLINE = [(200.0, 300.0), (320.0, 200.0), (450.0, 280.0)]
+
+
+@pytest.fixture(autouse=True)
+def idle_between_tests(demo: Demo) -> Any:
+    """Each test starts with no scan running and the E-stop released."""
+    yield
+    status = demo.api("api/status")
+    if status["scan"] and status["scan"]["state"] not in ("done", "aborted", "fault"):
+        demo.post("api/scan/abort")
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        status = demo.api("api/status")
+        if not status["scan"] or status["scan"]["state"] in ("done", "aborted", "fault"):
+            break
+        time.sleep(0.1)
+    if status["estop_engaged"]:
+        demo.post("api/estop/reset")
+
+
+def draw_polyline(console: ConsolePage) -> None:
+    console.page.click("#tool-points")
+    for u, v in POLYLINE:
+        console.click_frame(u, v)
+    assert len(console.drawn()) == 3
+
+
+def wait_check(console: ConsolePage, timeout_ms: float = 30000) -> str:
+    console.page.wait_for_function(
+        "() => ['ok', 'unreachable', 'error'].includes("
+        "document.querySelector('#check-summary').dataset.state)",
+        timeout=timeout_ms,
+    )
+    return str(console.page.locator("#check-summary").get_attribute("data-state"))
+
+
+def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_contact(
+    console: ConsolePage,
+) -> None:
+    console.open()
+    draw_polyline(console)
+    drawn = console.drawn()
+    for (u, v), (du, dv) in zip(drawn, POLYLINE, strict=True):
+        assert abs(u - du) < 1.5 and abs(v - dv) < 1.5  # the canvas maps clicks to frame pixels
+    assert wait_check(console) == "ok"
+    console.screenshot("drawn-and-checked")
+    page = console.page
+    assert page.locator("#btn-start").is_enabled()
+    page.click("#btn-start")
+    seen = console.wait_mode("tracking", timeout_s=30)
+    assert "positioning" in seen, seen
+    page.wait_for_selector("#contact[data-contact='3']", timeout=30000)
+    console.screenshot("tracking-in-contact")
+    # The scan follows the service: the covered part grows, the plots get samples.
+    stats = console.stats()
+    assert stats["telemetry"] > 10
+    covered = page.evaluate("() => (window.octscan.view.overlay?.covered ?? []).filter(Boolean).length")
+    assert covered >= 1
+    page.click("#btn-pause")
+    console.wait_mode("paused", timeout_s=10)
+    assert page.locator("#why").get_attribute("data-still") == "paused by the operator"
+    k_paused = console.demo.api("api/status")["scan"]["k"]
+    page.wait_for_timeout(500)
+    assert console.demo.api("api/status")["scan"]["k"] == k_paused  # the probe holds
+    page.click("#btn-resume")
+    console.wait_mode("tracking", "positioning", "done", timeout_s=10)
+    page.click("#btn-abort") if page.locator("#btn-abort").is_enabled() else None
+    final = console.wait_mode("aborted", "done", timeout_s=20)[-1]
+    assert final in ("aborted", "done")
+    scan = console.demo.api("api/scans")[-1]
+    assert scan["state"] == final
+
+
+def test_freehand_edit_undo_and_clear(console: ConsolePage) -> None:
+    console.open()
+    page = console.page
+    page.click("#tool-freehand")
+    x0, y0 = console.frame_to_page(180, 300)
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for i in range(1, 41):
+        x, y = console.frame_to_page(180 + 6 * i, 300 - 60 * (i / 40) ** 2)
+        page.mouse.move(x, y)
+    page.mouse.up()
+    stroke = console.drawn()
+    assert 3 <= len(stroke) < 41  # simplified, still a curve
+    assert stroke[0][0] == pytest.approx(180, abs=1.5) and stroke[-1][0] == pytest.approx(420, abs=2)
+    # Edit: drag the last point, then undo the drag.
+    page.click("#tool-edit")
+    last = stroke[-1]
+    x, y = console.frame_to_page(*last)
+    page.mouse.move(x, y)
+    page.mouse.down()
+    x2, y2 = console.frame_to_page(last[0], last[1] + 40)
+    page.mouse.move(x2, y2, steps=5)
+    page.mouse.up()
+    assert console.drawn()[-1][1] == pytest.approx(last[1] + 40, abs=2)
+    page.click("#btn-undo")
+    assert console.drawn() == stroke
+    # Right-click deletes a point; Ctrl+Z brings it back.
+    page.click("#tool-points")
+    console.click_frame(*stroke[1], button="right")
+    assert len(console.drawn()) == len(stroke) - 1
+    page.keyboard.press("Control+z")
+    assert console.drawn() == stroke
+    page.click("#btn-clear")
+    assert console.drawn() == []
+    assert not page.locator("#btn-start").is_enabled()
+    page.click("#btn-undo")
+    assert console.drawn() == stroke
+
+
+def test_visibility_rectangle_is_drawn_and_sent_with_the_path(console: ConsolePage) -> None:
+    console.open()
+    page = console.page
+    page.click("#tool-rect")
+    x0, y0 = console.frame_to_page(100, 120)
+    x1, y1 = console.frame_to_page(560, 420)
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x1, y1, steps=8)
+    page.mouse.up()
+    rect = page.evaluate("() => window.octscan.editor.rect")
+    assert rect == pytest.approx([100, 120, 560, 420], abs=1.5)
+    draw_polyline(console)
+    wait_check(console)
+    page.click("#btn-start")
+    console.wait_mode("positioning", "tracking", timeout_s=20)
+    path = console.demo.api("api/path")
+    assert path["visibility_rect_px"] == pytest.approx(rect, abs=1e-6)
+    page.click("#btn-abort")
+    console.wait_mode("aborted", "done", timeout_s=20)
+
+
+def test_unreachable_stretches_are_shaded_with_their_reason(console: ConsolePage) -> None:
+    console.open()
+    page = console.page
+    page.click("#tool-points")
+    # Far to the left and down: beyond the endoscope's reach (its tendon range).
+    for u, v in [(320.0, 240.0), (60.0, 440.0)]:
+        console.click_frame(u, v)
+    assert wait_check(console, 60000) == "unreachable"
+    text = page.locator("#check-summary").inner_text()
+    assert "reachable" in text and ":" in text
+    check = page.evaluate("() => window.octscan.view.check")
+    bad = [s for s in check["stretches"] if not s["reachable"]]
+    assert bad and all(s["reason"] for s in bad)
+    assert bad[0]["reason"] in text
+    console.screenshot("path-check-unreachable")
+
+
+def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> None:
+    console.open()
+    draw_polyline(console)
+    wait_check(console)
+    page = console.page
+    page.click("#btn-start")
+    console.wait_mode("positioning", "tracking", timeout_s=20)
+    page.click("#btn-estop")
+    console.wait_mode("fault", timeout_s=5)
+    status = console.demo.api("api/status")
+    assert status["estop_engaged"]
+    deadline = time.monotonic() + 5
+    while console.demo.api("api/status")["bridge"]["state"] != 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert console.demo.api("api/status")["bridge"]["state"] == 2  # the bridge's E-stop
+    scan = console.demo.api("api/scans")[-1]
+    assert scan["state"] == "fault" and "E-stop" in scan["reason"]
+    assert not page.locator("#btn-start").is_enabled()
+    assert page.locator("#btn-estop-reset").is_visible()
+    console.screenshot("estop")
+    page.click("#btn-estop-reset")
+    page.wait_for_function("() => document.body.dataset.estop === 'false'", timeout=5000)
+    page.wait_for_function("() => !document.querySelector('#btn-start').disabled", timeout=5000)
+
+
+def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> None:
+    console = console_at
+    console.open()
+    page = console.page
+    width, height = page.viewport_size["width"], page.viewport_size["height"]
+    estop = page.locator("#btn-estop").bounding_box()
+    assert estop["x"] + estop["width"] <= width and estop["y"] + estop["height"] <= height
+    for sel in ("#endoscope", "#bscan-polar", "#bscan-cart", "#plots", "#viewer-box", "#btn-start"):
+        box = page.locator(sel).bounding_box()
+        assert box and box["width"] > 50, sel
+        assert box["x"] >= 0 and box["x"] + box["width"] <= width + 1, sel
+    endoscope = page.locator("#endoscope").bounding_box()
+    assert endoscope["y"] + endoscope["height"] <= height  # the whole view without scrolling
+    assert page.evaluate("() => document.documentElement.scrollWidth") <= width
+    # Frames and B-scans keep coming while the telemetry updates; the browser's rate is shown.
+    before = console.stats()
+    page.wait_for_timeout(2000)
+    after = console.stats()
+    assert after["frames"] - before["frames"] >= 10
+    assert after["telemetry"] > before["telemetry"]
+    assert float(page.locator("#fps").get_attribute("data-fps")) > 0
+    assert "fps" in page.locator("#bscan-fps").inner_text()
+    console.screenshot(f"operate-{width}x{height}")
+    # The 3D view (viser) embedded: loaded at once with a GPU, on "Show 3D" without one.
+    viewer_url = console.demo.api("api/viewer")["url"]
+    if not page.locator("#viewer").is_visible():
+        page.click("#btn-3d")
+    page.wait_for_function(
+        f"() => document.querySelector('#viewer').src.startsWith({viewer_url!r})", timeout=5000
+    )
+    frame = page.frame_locator("#viewer")
+    frame.locator("canvas").first.wait_for(timeout=20000)
+    assert page.locator("#viewer").bounding_box()["width"] > 200
+    page.click("#btn-3d")
+    assert not page.locator("#viewer").is_visible()
+
+
+def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage) -> None:
+    console.open()
+    page = console.page
+    draw_polyline(console)
+    wait_check(console)
+    page.click("#btn-start")
+    console.wait_mode("done", "aborted", "fault", timeout_s=60)
+    page.click("#tab-engineer")
+    page.wait_for_selector("[data-testid='bridge-health']", timeout=5000)
+    page.wait_for_function(
+        "() => document.querySelector(\"[data-testid='stream-table']\")?.innerText.includes('bscan')",
+        timeout=5000,
+    )
+    health = page.locator("[data-testid='bridge-health']").inner_text()
+    assert "alive" in health.lower()
+    page.wait_for_function(
+        "() => document.querySelector(\"[data-testid='event-log']\")?.innerText.includes('scan')",
+        timeout=5000,
+    )
+    scans = page.locator("[data-testid='scan-list']")
+    scans.locator("a", has_text="report").first.wait_for(timeout=10000)
+    href = scans.locator("a", has_text="report").first.get_attribute("href")
+    with urllib.request.urlopen(console.demo.url + str(href), timeout=10) as r:
+        assert r.status == 200 and b"<html" in r.read(2000).lower()
+    console.screenshot("engineer")
+    page.click("#tab-operate")
+    assert page.locator("#endoscope").is_visible()
