@@ -39,7 +39,7 @@ SCREENSHOTS = Path(os.environ.get("OCTSCAN_SCREENSHOTS", "out/console"))
 def chromium_path() -> str:
     path = os.environ.get("OCTSCAN_CHROMIUM", "/usr/bin/chromium")
     if not Path(path).is_file():
-        pytest.fail(f"no chromium at {path}: scripts/test.sh installs Debian's (scripts/browser.sh)")
+        pytest.fail(f"no chromium at {path}: scripts/browser.sh installs Debian's")
     return path
 
 
@@ -134,7 +134,9 @@ class ConsolePage:
     def frame_to_page(self, u_px: float, v_px: float) -> tuple[float, float]:
         """Page coordinates of a pixel of the endoscope frame (the canvas scales it)."""
         box = self.page.locator("#endoscope").bounding_box()
-        w, h = self.page.evaluate("() => [window.octscan.editor.width_px, window.octscan.editor.height_px]")
+        w, h = self.page.evaluate(
+            "() => [window.octscan.editor.width_px, window.octscan.editor.height_px]"
+        )
         return box["x"] + u_px * box["width"] / w, box["y"] + v_px * box["height"] / h
 
     def click_frame(self, u_px: float, v_px: float, button: str = "left") -> None:

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import time
 import urllib.request
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
-from tests.console.conftest import ConsolePage, Demo
+if TYPE_CHECKING:
+    from tests.console.conftest import ConsolePage, Demo
 
 POLYLINE = [(200.0, 300.0), (320.0, 200.0), (450.0, 280.0)]
 
@@ -72,7 +73,9 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     # The scan follows the service: the covered part grows, the plots get samples.
     stats = console.stats()
     assert stats["telemetry"] > 10
-    covered = page.evaluate("() => (window.octscan.view.overlay?.covered ?? []).filter(Boolean).length")
+    covered = page.evaluate(
+        "() => (window.octscan.view.overlay?.covered ?? []).filter(Boolean).length"
+    )
     assert covered >= 1
     page.click("#btn-pause")
     console.wait_mode("paused", timeout_s=10)
@@ -102,7 +105,8 @@ def test_freehand_edit_undo_and_clear(console: ConsolePage) -> None:
     page.mouse.up()
     stroke = console.drawn()
     assert 3 <= len(stroke) < 41  # simplified, still a curve
-    assert stroke[0][0] == pytest.approx(180, abs=1.5) and stroke[-1][0] == pytest.approx(420, abs=2)
+    assert stroke[0][0] == pytest.approx(180, abs=1.5)
+    assert stroke[-1][0] == pytest.approx(420, abs=2)
     # Edit: drag the last point, then undo the drag.
     page.click("#tool-edit")
     last = stroke[-1]
@@ -239,7 +243,8 @@ def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage)
     page.click("#tab-engineer")
     page.wait_for_selector("[data-testid='bridge-health']", timeout=5000)
     page.wait_for_function(
-        "() => document.querySelector(\"[data-testid='stream-table']\")?.innerText.includes('bscan')",
+        "() => document.querySelector(\"[data-testid='stream-table']\")"
+        "?.innerText.includes('bscan')",
         timeout=5000,
     )
     health = page.locator("[data-testid='bridge-health']").inner_text()

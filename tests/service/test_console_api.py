@@ -1,0 +1,173 @@
+"""What the console reads from the service: the E-stop, stream health, events, the live
+along-path image, the plain-words reason the probe is still, the path check in pixels, and the
+console itself at ``/``.
+
+One real-time twin and one runtime for the module, on loopback.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from octscan.bridge.messages import BridgeStatus
+from octscan.service.app import create_app
+
+POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+
+
+@pytest.fixture(scope="module")
+def service(
+    tmp_path_factory: pytest.TempPathFactory, twin_service: Any, scan_end: Any
+) -> Iterator[dict[str, Any]]:
+    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
+        yield {"client": client, "runtime": runtime, "config": config, "wait": scan_end}
+
+
+def _wait(predicate: Any, timeout_s: float = 10.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError("timed out")
+
+
+def test_status_tells_the_console_the_frame_size_rates_and_default_rectangle(service):
+    status = service["client"].get("/api/status").json()
+    config = service["config"]
+    assert status["frame_size_px"] == [config.camera.width_px, config.camera.height_px]
+    assert status["camera_rate_hz"] == config.twin.camera_rate_hz
+    assert status["oct_rate_hz"] == config.twin.oct_rate_hz
+    assert status["default_visibility_rect_px"] == list(config.control.visibility_rect_px)
+    assert status["estop_engaged"] is False
+    idle = _wait(lambda: (t := service["client"].get("/api/status").json()["telemetry"])
+                 and t["why_still"] == "no scan running" and t)  # fmt: skip
+    assert idle["mode"] == "idle" and idle["scan_state"] is None
+
+
+def test_stream_health_lists_every_bridge_stream_with_rate_and_age(service):
+    client, config = service["client"], service["config"]
+    def rate(key: str) -> float:
+        return float(client.get("/api/streams").json().get(key, {}).get("rate_hz", 0.0))
+
+    _wait(lambda: rate("oct/bscan") > 0.7 * config.twin.oct_rate_hz
+          and rate("camera/frame") > 0.6 * config.twin.camera_rate_hz)  # fmt: skip
+    s = client.get("/api/streams").json()
+    # Keyed by the protocol's key suffixes (shared/PROTOCOL.md).
+    assert {"camera/frame", "oct/bscan", "state/joints", "status", "heartbeat/bridge"} <= set(s)
+    assert s["oct/bscan"]["rate_hz"] == pytest.approx(config.twin.oct_rate_hz, rel=0.3)
+    assert s["camera/frame"]["rate_hz"] == pytest.approx(config.twin.camera_rate_hz, rel=0.4)
+    assert 0 <= s["camera/frame"]["age_s"] < 0.5 and s["camera/frame"]["received"] > 0
+
+
+def test_events_are_numbered_and_read_since_a_number(service):
+    client, runtime = service["client"], service["runtime"]
+    runtime.event("test", "first")
+    runtime.event("test", "second")
+    events = client.get("/api/events").json()
+    numbers = [e["n"] for e in events]
+    assert numbers == sorted(numbers) and len(set(numbers)) == len(numbers)
+    last_two = client.get(f"/api/events?since={numbers[-3]}").json()
+    assert [e["text"] for e in last_two] == ["first", "second"]
+    assert client.get("/api/events?since=-1").status_code == 422
+
+
+def test_the_path_check_gives_the_desired_points_in_the_image(service):
+    client = service["client"]
+    r = client.post("/api/path/check", json={"image_points": POLYLINE})
+    assert r.status_code == 200, r.text
+    check = r.json()
+    points = np.array(check["points_px"])
+    assert points.shape[1] == 2 and len(points) == check["stretches"][-1]["last"] + 1
+    # The resampled path starts and ends where it was drawn.
+    assert np.linalg.norm(points[0] - POLYLINE[0]) < 3
+    assert np.linalg.norm(points[-1] - POLYLINE[-1]) < 3
+
+
+def test_a_scan_grows_its_along_path_image_and_says_why_the_probe_is_still(service):
+    client = service["client"]
+    assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
+    scan_id = client.post("/api/scan/start").json()["id"]
+    # Before tracking: no image yet (204, not an error the browser logs).
+    first = client.get(f"/api/scans/{scan_id}/along_path.png")
+    assert first.status_code in (200, 204)
+    telemetry = _wait(lambda: (t := client.get("/api/status").json()["telemetry"])
+                      and t.get("mode") == "tracking" and t)  # fmt: skip
+    assert telemetry["thresholds"] == {
+        "orientation": service["config"].control.orientation_threshold,
+        "image_px": service["config"].control.image_threshold_px,
+    }
+    assert "why_still" in telemetry
+    widths = []
+    for _ in range(3):
+        time.sleep(0.6)
+        r = client.get(f"/api/scans/{scan_id}/along_path.png")
+        if r.status_code == 200:
+            image = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_GRAYSCALE)
+            widths.append(image.shape[1])
+    assert len(widths) >= 2 and widths[-1] > widths[0]  # it grows as the scan goes
+    assert client.post("/api/scan/pause").status_code == 200
+    paused = _wait(lambda: (t := client.get("/api/status").json()["telemetry"])
+                   and t.get("mode") == "paused" and t)  # fmt: skip
+    assert paused["why_still"] == "paused by the operator"
+    client.post("/api/scan/abort")
+    service["wait"](client, scan_id)
+
+
+def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_reset(service):
+    client, runtime = service["client"], service["runtime"]
+    assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
+    scan_id = client.post("/api/scan/start").json()["id"]
+    _wait(lambda: client.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning",
+                                                                          "tracking"))  # fmt: skip
+    r = client.post("/api/estop", json={"reason": "test"})
+    assert r.status_code == 200 and r.json() == {"estop_engaged": True}
+    final = service["wait"](client, scan_id, 5.0)
+    assert final["state"] == "fault" and "E-stop" in final["reason"]
+    _wait(lambda: (s := runtime.client.status.latest()) and s.state == BridgeStatus.STATE_ESTOP)
+    start = client.post("/api/scan/start")
+    assert start.status_code == 409 and "E-stop" in start.json()["detail"]
+    idle = _wait(lambda: (t := client.get("/api/status").json()["telemetry"])
+                 and t.get("mode") == "idle" and t)  # fmt: skip
+    assert idle["estop_engaged"] and "E-stop" in idle["why_still"]
+    assert client.post("/api/estop", json={"reason": "x" * 500}).status_code == 422
+    assert client.post("/api/estop", json={"bogus": 1}).status_code == 422
+    r = client.post("/api/estop/reset")
+    assert r.status_code == 200
+    _wait(lambda: (s := runtime.client.status.latest()) and s.state != BridgeStatus.STATE_ESTOP)
+    assert client.get("/api/status").json()["estop_engaged"] is False
+    scan_id = client.post("/api/scan/start").json()["id"]
+    client.post("/api/scan/abort")
+    service["wait"](client, scan_id)
+
+
+def test_the_console_is_served_at_the_root_or_says_how_to_build_it(service, tmp_path: Path):
+    runtime = service["runtime"]
+    built = tmp_path / "dist"
+    built.mkdir()
+    (built / "index.html").write_text("<!doctype html><title>octscan console</title>")
+    cfg = runtime.config
+    runtime.config = cfg.model_copy(
+        update={"service": cfg.service.model_copy(update={"console_dir": str(built)})}
+    )
+    try:
+        served = TestClient(create_app(runtime))
+        r = served.get("/")
+        assert r.status_code == 200 and "octscan console" in r.text
+        assert served.get("/api/status").status_code == 200  # the API still answers
+        runtime.config = cfg.model_copy(
+            update={"service": cfg.service.model_copy(update={"console_dir": str(tmp_path / "no")})}
+        )
+        r = TestClient(create_app(runtime)).get("/")
+        assert r.status_code == 503 and "scripts/demo.sh" in r.text
+    finally:
+        runtime.config = cfg
