@@ -28,6 +28,10 @@ export class EndoscopeView {
   readonly meter = new RateMeter(2000);
   frames = 0;
   lastSeq = -1;
+  /** performance.now() of the last frames drawn (for the benchmark's intervals). */
+  readonly drawTimes: number[] = [];
+  /** Camera seq of the last frames drawn, beside drawTimes. */
+  readonly drawSeqs: number[] = [];
   /** Frames the browser never drew (a newer one came while one was decoding). */
   skipped = 0;
   tool: Tool = "points";
@@ -67,6 +71,12 @@ export class EndoscopeView {
         this.lastSeq = header.seq;
         this.frames += 1;
         this.meter.tick();
+        this.drawTimes.push(performance.now());
+        this.drawSeqs.push(header.seq);
+        if (this.drawTimes.length > 1200) {
+          this.drawTimes.splice(0, 600);
+          this.drawSeqs.splice(0, 600);
+        }
         this.dirty = true;
       })
       .catch(() => {

@@ -327,7 +327,9 @@ export class EngineerTab {
       for (const a of [report, recording]) a.addEventListener("click", (ev) => ev.stopPropagation());
       const cells = [s.id, s.state, s.reason, String(s.steps), String(s.path_points), duration(s)].map((text) => el("td", "", text ?? ""));
       const rc = el("td");
-      rc.append(report);
+      // A scan's report exists once it ended with at least one step.
+      if (s.ended_at_s != null && s.steps > 0) rc.append(report);
+      else rc.textContent = s.ended_at_s == null ? "running" : "no steps";
       const mc = el("td");
       mc.append(recording);
       row.append(...cells, rc, mc);

@@ -309,7 +309,8 @@ async function main(): Promise<void> {
       bar.style.width = `${(100 * k) / Math.max(1, t.path_points - 1)}%`;
       text.textContent = `${k + 1}/${t.path_points}`;
     } else if (!running && t.scan_state) {
-      text.textContent = `last scan ${t.scan_state}${t.scan_reason ? `: ${t.scan_reason}` : ""}`;
+      text.textContent = `last scan: ${t.scan_state}`;
+      text.title = t.scan_reason ? String(t.scan_reason) : "";
     } else {
       bar.style.width = "0%";
       text.textContent = "no scan";

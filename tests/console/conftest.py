@@ -160,7 +160,11 @@ class ConsolePage:
             if m in modes:
                 return seen
             self.page.wait_for_timeout(40)
-        raise AssertionError(f"mode never became {modes}; seen {seen}")
+        t = self.demo.api("api/status")["telemetry"] or {}
+        keys = ("mode", "why_still", "q", "orientation_err", "image_err_px", "contact_state",
+                "active_constraints", "k")  # fmt: skip
+        raise AssertionError(f"mode never became {modes}; seen {seen}; now "
+                             f"{ {k: t.get(k) for k in keys} }")  # fmt: skip
 
     def screenshot(self, name: str) -> Path:
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)

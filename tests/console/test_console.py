@@ -144,14 +144,14 @@ def test_visibility_rectangle_is_drawn_and_sent_with_the_path(console: ConsolePa
     page.mouse.up()
     rect = page.evaluate("() => window.octscan.editor.rect")
     assert rect == pytest.approx([100, 120, 560, 420], abs=1.5)
-    draw_polyline(console)
+    # The path check (and Start's POST /api/path) carries the drawn rectangle.
+    with page.expect_request(lambda r: r.url.endswith("/api/path/check")) as request:
+        draw_polyline(console)
+    body = request.value.post_data_json
+    assert body["visibility_rect_px"] == pytest.approx(rect, abs=1e-9)
+    sent = [c for point in body["image_points"] for c in point]
+    assert sent == pytest.approx([c for point in POLYLINE for c in point], abs=1.5)
     wait_check(console)
-    page.click("#btn-start")
-    console.wait_mode("positioning", "tracking", timeout_s=20)
-    path = console.demo.api("api/path")
-    assert path["visibility_rect_px"] == pytest.approx(rect, abs=1e-6)
-    page.click("#btn-abort")
-    console.wait_mode("aborted", "done", timeout_s=20)
 
 
 def test_unreachable_stretches_are_shaded_with_their_reason(console: ConsolePage) -> None:
@@ -236,10 +236,12 @@ def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> Non
 def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage) -> None:
     console.open()
     page = console.page
-    draw_polyline(console)
-    wait_check(console)
-    page.click("#btn-start")
-    console.wait_mode("done", "aborted", "fault", timeout_s=60)
+    if not [s for s in console.demo.api("api/scans") if s["steps"] > 0]:
+        draw_polyline(console)  # this test alone: a scan of its own
+        wait_check(console)
+        page.click("#btn-start")
+        console.wait_mode("positioning", "tracking", timeout_s=20)
+        console.wait_mode("done", "aborted", "fault", timeout_s=60)
     page.click("#tab-engineer")
     page.wait_for_selector("[data-testid='bridge-health']", timeout=5000)
     page.wait_for_function(

@@ -1,0 +1,202 @@
+"""Benchmark of the console in a browser: the endoscope view's frame rate while the plots update.
+
+    .venv/bin/python bench/bench_console.py [--seconds 20] [--width 1280 --height 800]
+                                            [--json out.json]
+
+An ``octscan demo`` (real-time twin: camera 30 Hz JPEG 640 x 480, OCT 50 Hz; the service; the
+3D view) runs the paper's circle, scan after scan (bench_service's ScanDriver, through the API).
+Debian's chromium (headless, no GPU: ``OCTSCAN_CHROMIUM``, default /usr/bin/chromium) opens the
+console at the given size and watches; on two cores the browser, the service and the twin share
+the machine, which is part of what is measured. Phases of ``--seconds`` each, in one command:
+
+1. **camera** (the baseline): the rate at which the service receives the twin's frames
+   (``/api/streams``, ``camera/frame``), sampled each second, no browser;
+2. **console**: the console open, the 3D view hidden (what it does by itself on a machine
+   without a GPU: docs/console.md);
+3. **console + 3D**: the same with the viser view shown (WebGL in software here).
+
+Per console phase, from the page's own counters (``window.octscan``): the frames the endoscope
+view drew per second (each full second of the phase), the intervals between drawn frames
+(median, p99), the camera frames it never drew (seq gaps), the B-scans drawn per second and the
+telemetry messages per second that fed the plots (one per control step). The ratio of the view's
+median rate to the camera's is the figure: 1.0 is every frame drawn.
+
+Target: the console phase draws >= 0.9 x the camera's rate (median of the per-second counts) and
+its telemetry keeps >= 40 messages/s while scanning. Exit status 1 if missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_service import ScanDriver, _free_port, stop_demo  # noqa: E402
+from octscan.client import ApiError, OctscanClient  # noqa: E402
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
+TARGET_RATIO = 0.9
+TARGET_TELEMETRY_HZ = 40.0
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return None if not values else round(float(np.percentile(values, q)), 2)
+
+
+class Scans:
+    """ScanDriver in a thread: circles back to back until stopped."""
+
+    def __init__(self, api: OctscanClient) -> None:
+        self.driver = ScanDriver(api)
+        self.done: list[dict[str, Any]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.done.append(self.driver.scan())
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=60)
+
+
+def camera_phase(api_url: str, seconds: float) -> dict[str, Any]:
+    import urllib.request
+
+    rates = []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        time.sleep(1.0)
+        with urllib.request.urlopen(api_url + "/api/streams", timeout=5) as r:
+            rates.append(float(json.loads(r.read())["camera/frame"]["rate_hz"]))
+    return {"camera_hz_median": round(statistics.median(rates), 2), "samples": len(rates)}
+
+
+def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
+    if show_3d and page.locator("#viewer").is_hidden():
+        page.click("#btn-3d")
+    if not show_3d and page.locator("#viewer").is_visible():
+        page.click("#btn-3d")
+    page.wait_for_timeout(2000)  # settle (viser's page loads)
+    get = "() => ({t: performance.now(), s: window.octscan.stats()})"
+    start = page.evaluate(get)
+    per_second: list[float] = []
+    telemetry_hz: list[float] = []
+    bscan_fps: list[float] = []
+    prev = start
+    for _ in range(int(seconds)):
+        page.wait_for_timeout(1000)
+        now = page.evaluate(get)
+        dt = (now["t"] - prev["t"]) / 1000
+        per_second.append((now["s"]["frames"] - prev["s"]["frames"]) / dt)
+        telemetry_hz.append((now["s"]["telemetry"] - prev["s"]["telemetry"]) / dt)
+        bscan_fps.append(now["s"]["bscan_fps"])
+        prev = now
+    times, seqs = page.evaluate(
+        "() => [window.octscan.view.drawTimes, window.octscan.view.drawSeqs]"
+    )
+    t0 = start["t"]
+    pairs = [(t, s) for t, s in zip(times, seqs, strict=True) if t >= t0]
+    intervals = list(np.diff([t for t, _ in pairs])) if len(pairs) > 1 else []
+    gaps = int(sum(max(0, b - a - 1) for (_, a), (_, b) in zip(pairs, pairs[1:], strict=False)))
+    return {
+        "fps_median": round(statistics.median(per_second), 2),
+        "fps_min": round(min(per_second), 2),
+        "interval_ms_median": _pct(intervals, 50),
+        "interval_ms_p99": _pct(intervals, 99),
+        "frames_drawn": len(pairs),
+        "camera_frames_not_drawn": gaps,
+        "bscan_fps_median": round(statistics.median(bscan_fps), 2),
+        "telemetry_hz_median": round(statistics.median(telemetry_hz), 2),
+    }
+
+
+def bench(seconds: float, width: int, height: int) -> dict[str, Any]:
+    from playwright.sync_api import sync_playwright
+
+    port, viser = _free_port(), _free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="octscan-bench-console-"))
+    log = (tmp / "demo.log").open("w")
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "octscan", "demo", "--port", str(port),
+         "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}",
+         "--set", f"service.viser_port={viser}"],
+        stdout=log, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+    api = OctscanClient(url, timeout_s=10.0)
+    scans: Scans | None = None
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                api.wait_for_bridge(timeout_s=60.0)
+                break
+            except ApiError:
+                if demo.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError((tmp / "demo.log").read_text()[-2000:]) from None
+                time.sleep(0.3)
+        scans = Scans(api)
+        out: dict[str, Any] = {"viewport": f"{width}x{height}", "seconds": seconds}
+        out["camera"] = camera_phase(url, seconds)
+        chromium = os.environ.get("OCTSCAN_CHROMIUM", "/usr/bin/chromium")
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_FLAGS)
+            page = browser.new_page(viewport={"width": width, "height": height})
+            errors: list[str] = []
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.goto(url + "/")
+            page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3")
+            out["console"] = console_phase(page, seconds, show_3d=False)
+            out["console_3d"] = console_phase(page, seconds, show_3d=True)
+            out["console_errors"] = errors
+            browser.close()
+        camera = out["camera"]["camera_hz_median"]
+        for name in ("console", "console_3d"):
+            out[name]["ratio_to_camera"] = round(out[name]["fps_median"] / camera, 3)
+        scans.stop()
+        out["scans"] = len(scans.done)
+        out["scans_done"] = sum(1 for s in scans.done if s.get("reason") == "path done")
+        return out
+    finally:
+        if scans is not None:
+            scans.stop()
+        stop_demo(demo)
+        log.close()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--width", type=int, default=1280)
+    ap.add_argument("--height", type=int, default=800)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    result = bench(args.seconds, args.width, args.height)
+    print(json.dumps(result, indent=2))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    c = result["console"]
+    ok = c["ratio_to_camera"] >= TARGET_RATIO and c["telemetry_hz_median"] >= TARGET_TELEMETRY_HZ
+    ok = ok and not result["console_errors"]
+    print(f"target (view >= {TARGET_RATIO} x camera, telemetry >= {TARGET_TELEMETRY_HZ} Hz, no "
+          f"console error): {'met' if ok else 'MISSED'}", file=sys.stderr)  # fmt: skip
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
