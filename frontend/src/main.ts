@@ -289,8 +289,10 @@ async function main(): Promise<void> {
     const t = state.telemetry;
     if (!t) return;
     const running = RUNNING.has(t.mode);
-    view.scanning = running;
-    view.invalidate();
+    if (view.scanning !== running) {
+      view.scanning = running;
+      view.invalidate(); // the overlay changes with the next frame otherwise
+    }
     let mode: string = t.mode;
     if (mode === "idle" && t.scan_state && ENDED.has(t.scan_state)) mode = t.scan_state;
     if (t.estop_engaged) mode = "fault";

@@ -10,6 +10,8 @@ const TEXT = "#d8dde6";
 const TWO_PI = 2 * Math.PI;
 /** The largest drawing buffer side we accept [px] (a canvas without a CSS size would grow). */
 const MAX_BUFFER_PX = 2048;
+/** B-scans drawn per second at most (the OCT gives 50; docs/console.md has the cost). */
+export const BSCAN_MAX_FPS = 25;
 
 /** Sets a canvas's drawing buffer to its CSS size × devicePixelRatio; true when it changed. */
 function fitBuffer(canvas: HTMLCanvasElement): boolean {
@@ -54,6 +56,7 @@ function layoutOf(header: BScanHeader, bitmap: ImageBitmap): Layout | null {
 
 /** Live B-scans on two canvases: polar (A-lines across, depth down) and the cartesian disk. */
 export class BScanView {
+  private lastShown_ms = -Infinity;
   private readonly polarCtx: CanvasRenderingContext2D | null;
   private readonly cartCtx: CanvasRenderingContext2D | null;
   private readonly meter = new RateMeter();
@@ -100,6 +103,10 @@ export class BScanView {
   /** Draw one B-scan from /ws/bscans (header + JPEG blob). Drops a frame if the previous one is still decoding. */
   show(header: BScanHeader, image: Blob): void {
     if (this.decoding) return;
+    // At most BSCAN_MAX_FPS: the eye sees no more, and the endoscope view keeps its CPU.
+    const now_ms = performance.now();
+    if (now_ms - this.lastShown_ms < 1000 / BSCAN_MAX_FPS - 2) return;
+    this.lastShown_ms = now_ms;
     // Nothing to draw on (hidden page, or both canvases out of the layout): save the decode.
     if (document.hidden || (this.polar.clientWidth === 0 && this.cartesian.clientWidth === 0)) return;
     this.decoding = true;

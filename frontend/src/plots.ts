@@ -12,7 +12,7 @@ const KEEP = 1500;
 const MAX_KEPT = 1800;
 /** The charts redraw at most this often [ms] (≈ 10 Hz). */
 const REDRAW_MS = 100;
-const CHART_HEIGHT_PX = 150;
+const CHART_HEIGHT_PX = 130;
 const CONTACT_HEIGHT_PX = 120;
 const FALLBACK_WIDTH_PX = 400;
 
@@ -105,6 +105,16 @@ export class LivePlots {
   private shownCounts = "";
   private scheduled = false;
   private lastDraw_ms = -Infinity;
+
+  private readonly visible = new Set<Element>();
+  private readonly stale = new Set<Element>();
+  private readonly seen = new IntersectionObserver((entries) => {
+    for (const e of entries) {
+      if (e.isIntersecting) this.visible.add(e.target);
+      else this.visible.delete(e.target);
+      if (e.isIntersecting && this.stale.delete(e.target)) this.schedule();
+    }
+  });
 
   constructor(root: HTMLElement) {
     root.classList.add("live-plots");
@@ -199,6 +209,7 @@ export class LivePlots {
     cell.className = "plot-cell";
     cell.dataset.testid = testid;
     parent.append(cell);
+    this.seen.observe(cell);
     const width_px = cell.clientWidth || FALLBACK_WIDTH_PX;
     const opts: uPlot.Options = {
       title,
@@ -315,7 +326,11 @@ export class LivePlots {
   private draw(): void {
     this.scheduled = false;
     this.lastDraw_ms = performance.now();
-    for (const chart of this.charts) chart.plot.setData(chart.data());
+    // Charts scrolled out of view wait until they are seen again (the observer redraws them).
+    for (const chart of this.charts) {
+      if (this.visible.has(chart.cell)) chart.plot.setData(chart.data());
+      else this.stale.add(chart.cell);
+    }
     this.twinNote.hidden = this.err3dCount > 0;
     this.renderConstraints();
   }
