@@ -119,9 +119,20 @@ def _parser() -> argparse.ArgumentParser:
                       help='JSON file: {"image_points": [[u, v], ...], "visibility_rect_px": '
                            "[u_min, v_min, u_max, v_max] (optional)}")  # fmt: skip
     scan.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
+    scan.add_argument("--token", default=None,
+                      help="bearer token (default: $OCTSCAN_TOKEN, or the one `octscan demo` "
+                           "stored in ~/.config/octscan/token)")
+    scan.add_argument("--takeover", action="store_true",
+                      help="take the control lease from whoever holds it")
     scan.add_argument("--wait", action="store_true",
                       help="wait for the end and print the metrics JSON last")  # fmt: skip
 
+    token = sub.add_parser("token", help="the service's access tokens")
+    token_sub = token.add_subparsers(dest="token_command", required=True)
+    token_add = token_sub.add_parser("add", help="make a token and print it (once)")
+    _add_config_args(token_add)
+    token_add.add_argument("name", help="who holds it (shown in the lease and the log)")
+    token_add.add_argument("--role", choices=["viewer", "operator", "admin"], default="viewer")
     replay = sub.add_parser(
         "replay", help="re-run a recorded scan through the controller; report where it differs"
     )
@@ -270,17 +281,32 @@ def _check_port_free(host: str, port: int, key: str) -> None:
             raise OctscanError(f"{key}: cannot listen on {host}:{port} ({exc.strerror})") from None
 
 
-def _serve(config: Config) -> int:
-    """Run the service until interrupted."""
+def _serve(config: Config, local_user_token: bool = False) -> int:
+    """Run the service until interrupted.
+
+    ``local_user_token`` (``octscan demo``): make sure the local user has an operator token
+    (:func:`octscan.service.access.ensure_user_token`); a new one is printed once.
+    """
     import uvicorn
 
-    from octscan.service.app import create_app
+    from octscan.service.access import TokenStore, ensure_user_token, user_token_file
+    from octscan.service.app import create_app, tokens_path
     from octscan.service.runtime import ServiceRuntime
 
     s = config.service
     _check_port_free(s.host, s.port, "service.port")
     if s.viser_port > 0:
         _check_port_free(s.host, s.viser_port, "service.viser_port")
+    store = None
+    token, created = None, False
+    if s.auth.enabled:
+        store = TokenStore(tokens_path(s.auth.tokens_file))
+        if local_user_token:
+            token, created = ensure_user_token(store)
+        if len(store) == 0:
+            print(f"octscan serve: no tokens in {store.path}: nobody can use the service until "
+                  "one is made (`octscan token add NAME --role operator`)",
+                  file=sys.stderr, flush=True)  # fmt: skip
     runtime = ServiceRuntime(config, Path(s.recordings_dir))
     scene = updater = None
     try:
@@ -302,7 +328,7 @@ def _serve(config: Config) -> int:
             runtime.scene_listeners.append(updater.publish)
             # Listening on all interfaces (a container) is not an address a browser can open.
             viser_url = scene.url.replace("//0.0.0.0:", "//127.0.0.1:")
-        app = create_app(runtime, viser_url=viser_url)
+        app = create_app(runtime, viser_url=viser_url, tokens=store)
         url = f"http://{s.host}:{s.port}"
         where = config.bridge.zenoh_config or config.bridge.endpoint
         robot = config.bridge.robot_id
@@ -310,6 +336,14 @@ def _serve(config: Config) -> int:
 
         built = (console_dir(s.console_dir) / "index.html").is_file()
         console = f"console {url}/" if built else "console not built (scripts/demo.sh builds it)"
+        if built and created:
+            # The token, once: in the link's fragment (the browser never sends it to a server).
+            console = f"console {url}/#token={token}"
+            print(f"octscan serve: a new operator token for you, kept in {user_token_file()} "
+                  f"(the CLI and octscan.client find it there): {token}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+        elif built and token is not None:
+            console += f"  (log in with the token in {user_token_file()})"
         print(f"octscan serve: {console}", file=sys.stderr, flush=True)
         line = f"{url}  (API: {url}/docs; robot '{robot}' on {where}; "
         line += f"recordings in {s.recordings_dir}"
@@ -319,8 +353,9 @@ def _serve(config: Config) -> int:
         # every viewer took most of the event loop's time with five viewers (bench_service).
         server = uvicorn.Server(
             uvicorn.Config(
-                app, host=s.host, port=s.port, log_level="warning", ws_per_message_deflate=False
-            )
+                app, host=s.host, port=s.port, log_level="warning",
+                ws_per_message_deflate=False, ws_max_size=s.max_ws_message_bytes,
+            )  # fmt: skip
         )
         server.run()
         if not server.started:
@@ -360,7 +395,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     bridge = BridgeProcess(config.model_dump(mode="json"))
     print(f"octscan demo: the digital twin on {endpoint}", file=sys.stderr, flush=True)
     try:
-        return _serve(config)
+        return _serve(config, local_user_token=True)
     finally:
         bridge.close()
 
@@ -397,12 +432,26 @@ def _read_path_file(path: Path) -> tuple[list[list[float]], list[float] | None]:
     return points, rect
 
 
+def _cmd_token_add(args: argparse.Namespace) -> int:
+    from octscan.service.access import Role, TokenStore
+    from octscan.service.app import tokens_path
+
+    config = load_config(args.config, args.overrides)
+    store = TokenStore(tokens_path(config.service.auth.tokens_file))
+    token = store.add(args.name, Role.parse(args.role))
+    print(f"octscan token: {args.role} token for {args.name!r} added to {store.path}",
+          file=sys.stderr)  # fmt: skip
+    print(token)
+    return 0
+
+
 def _cmd_scan(args: argparse.Namespace) -> int:
     from octscan.client import OctscanClient
 
     points, rect = _read_path_file(args.path)
-    with OctscanClient(args.server) as api:
+    with OctscanClient(args.server, token=args.token) as api:
         api.wait_for_bridge(timeout_s=30.0)
+        api.take_control(takeover=args.takeover)
         api.set_path(image_points=points, visibility_rect_px=rect)
         scan = api.start()
         print(f"octscan scan: {scan['id']} started", file=sys.stderr, flush=True)
@@ -410,6 +459,7 @@ def _cmd_scan(args: argparse.Namespace) -> int:
             _print_json_last(scan)
             return 0
         final = api.wait(scan["id"])
+        api.release_control()
         print(f"octscan scan: {scan['id']} {final['state']}: {final['reason']}", file=sys.stderr)
         metrics = api.metrics(scan["id"]) if final["steps"] > 0 else {}
         _print_json_last(metrics | {"scan_id": scan["id"], "state": final["state"]})
@@ -448,12 +498,14 @@ def main(argv: list[str] | None = None) -> int:
         ("demo", "None"): _cmd_demo,
         ("scan", "None"): _cmd_scan,
         ("replay", "None"): _cmd_replay,
+        ("token", "add"): _cmd_token_add,
     }
     sub = (
         getattr(args, "sim_command", None)
         or getattr(args, "config_command", None)
         or getattr(args, "twin_command", None)
         or getattr(args, "perception_command", None)
+        or getattr(args, "token_command", None)
     )
     key = (str(args.command), str(sub))
     try:

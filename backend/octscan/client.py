@@ -37,9 +37,20 @@ class ApiError(OctscanError):
 class OctscanClient:
     """One service, over HTTP."""
 
-    def __init__(self, base_url: str = DEFAULT_URL, timeout_s: float = 10.0) -> None:
+    def __init__(
+        self, base_url: str = DEFAULT_URL, timeout_s: float = 10.0, token: str | None = None
+    ) -> None:
+        """A client of the service at ``base_url``.
+
+        ``token``: the bearer token; default ``$OCTSCAN_TOKEN`` or the one ``octscan demo``
+        stored for this user (``~/.config/octscan/token``).
+        """
+        from octscan.service.access import find_token
+
         self.base_url = base_url.rstrip("/")
-        self._http = httpx.Client(base_url=self.base_url, timeout=timeout_s)
+        self.token = find_token(token)
+        headers = {} if self.token is None else {"authorization": f"Bearer {self.token}"}
+        self._http = httpx.Client(base_url=self.base_url, timeout=timeout_s, headers=headers)
 
     def _unreachable(self, exc: Exception) -> ApiError:
         return ApiError(0, f"cannot reach the octscan service at {self.base_url}: {exc}")
@@ -90,6 +101,16 @@ class OctscanClient:
 
     def abort(self) -> dict[str, Any]:
         return dict(self._call("POST", "/api/scan/abort"))
+
+    def take_control(self, takeover: bool = False) -> dict[str, Any]:
+        """Take the control lease (needed for path, start, resume, abort)."""
+        return dict(self._call("POST", "/api/lease", json={"takeover": takeover}))
+
+    def release_control(self) -> dict[str, Any]:
+        return dict(self._call("DELETE", "/api/lease"))
+
+    def estop(self, reason: str = "E-stop from a script") -> dict[str, Any]:
+        return dict(self._call("POST", "/api/estop", json={"reason": reason}))
 
     def scans(self) -> list[dict[str, Any]]:
         return list(self._call("GET", "/api/scans"))

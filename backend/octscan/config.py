@@ -437,6 +437,20 @@ class PerceptionConfig(_Model):
     path, deterministic (``sim run``)."""
 
 
+class AuthConfig(_Model):
+    """Who may use the service (octscan.service.access)."""
+
+    enabled: bool = True
+    """Off only for a service nobody else can reach; every request is then an admin's."""
+    tokens_file: str | None = None
+    """The known tokens (their SHA-256 and role); None: ``<user config dir>/tokens.json``."""
+    allowed_origins: list[str] = []
+    """Origins a browser's WebSocket may come from; empty: the service's own URL (and
+    localhost for 127.0.0.1)."""
+    enable_timeout_s: float = Field(0.5, gt=0, le=10)
+    """A console's dead-man enable signal missing this long pauses the running scan."""
+
+
 class ServiceConfig(_Model):
     """``octscan serve``: where it listens and what it keeps."""
 
@@ -449,6 +463,11 @@ class ServiceConfig(_Model):
     """Each scan's folder: its MCAP recording, metrics, timeline and report."""
     sensor_timeout_s: float = Field(0.2, gt=0, le=10)
     """No B-scan for this long during a scan: the scan stops in fault, the robot holds."""
+    auth: AuthConfig = AuthConfig()
+    max_body_bytes: int = Field(1_000_000, ge=1024, le=100_000_000)
+    """Larger request bodies are refused (413) before they are read."""
+    max_ws_message_bytes: int = Field(65_536, ge=256, le=16_777_216)
+    """Larger WebSocket messages from a client close its socket (1009)."""
     console_dir: str | None = None
     """The built browser console served at ``/`` (``npm run build``'s output); None: the
     checkout's ``frontend/dist``."""

@@ -13,6 +13,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from octscan.config import Config, load_config
+from octscan.service.access import Role, TokenStore
 from octscan.service.app import create_app
 from octscan.service.runtime import ServiceRuntime
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
@@ -24,13 +25,22 @@ POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 def service_on_twin(
     recordings: Path, *overrides: str
 ) -> Iterator[tuple[TestClient, ServiceRuntime, Config]]:
-    """A bridge-sim on a free loopback port and a service runtime seeing it (its client up)."""
+    """A bridge-sim on a free loopback port and a service runtime seeing it (its client up).
+
+    The client is an operator's holding the control lease; ``client.tokens`` is the token
+    store (for tests that need other roles).
+    """
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}", *overrides])
     bridge = BridgeProcess(config.model_dump(mode="json"))
     runtime = ServiceRuntime(config, recordings)
+    tokens = TokenStore(recordings / "tokens.json")
+    token = tokens.add("test operator", Role.OPERATOR)
     try:
-        client = TestClient(create_app(runtime))
+        client = TestClient(create_app(runtime, tokens=tokens),
+                            headers={"authorization": f"Bearer {token}"})  # fmt: skip
+        client.tokens = tokens  # type: ignore[attr-defined]
+        assert client.post("/api/lease").status_code == 200
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             status = client.get("/api/status").json()

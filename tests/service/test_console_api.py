@@ -56,6 +56,7 @@ def test_status_tells_the_console_the_frame_size_rates_and_default_rectangle(ser
 
 def test_stream_health_lists_every_bridge_stream_with_rate_and_age(service):
     client, config = service["client"], service["config"]
+
     def rate(key: str) -> float:
         return float(client.get("/api/streams").json().get(key, {}).get("rate_hz", 0.0))
 
@@ -160,14 +161,21 @@ def test_the_console_is_served_at_the_root_or_says_how_to_build_it(service, tmp_
         update={"service": cfg.service.model_copy(update={"console_dir": str(built)})}
     )
     try:
-        served = TestClient(create_app(runtime))
+        client = service["client"]
+        served = TestClient(create_app(runtime, tokens=client.tokens), headers=client.headers)
         r = served.get("/")
         assert r.status_code == 200 and "octscan console" in r.text
         assert served.get("/api/status").status_code == 200  # the API still answers
+        # The page itself needs no token (it asks for one); the API does.
+        assert TestClient(create_app(runtime, tokens=client.tokens)).get("/").status_code == 200
+        assert (
+            TestClient(create_app(runtime, tokens=client.tokens)).get("/api/status").status_code
+            == 401
+        )
         runtime.config = cfg.model_copy(
             update={"service": cfg.service.model_copy(update={"console_dir": str(tmp_path / "no")})}
         )
-        r = TestClient(create_app(runtime)).get("/")
+        r = TestClient(create_app(runtime, tokens=client.tokens)).get("/")
         assert r.status_code == 503 and "scripts/demo.sh" in r.text
     finally:
         runtime.config = cfg

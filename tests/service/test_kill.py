@@ -21,6 +21,7 @@ from octscan.bridge import messages as msg
 from octscan.bridge.transport import SessionSettings, StreamCache, open_session
 from octscan.client import OctscanClient
 from octscan.config import load_config
+from octscan.service.access import Role, TokenStore
 from octscan.service.recording import read_recording
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 
@@ -31,9 +32,12 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
     bridge = BridgeProcess(config.model_dump(mode="json"))
     port = free_loopback_port()
     scans = tmp_path / "scans"
+    tokens = TokenStore(tmp_path / "tokens.json")
+    token = tokens.add("kill test", Role.OPERATOR)
     service = subprocess.Popen(
         [sys.executable, "-m", "octscan", "serve", "--port", str(port),
          "--set", f"bridge.endpoint={json.dumps(endpoint)}",
+         "--set", f"service.auth.tokens_file={json.dumps(str(tokens.path))}",
          "--set", f"service.recordings_dir={json.dumps(str(scans))}",
          "--set", "service.viser_port=0"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -44,7 +48,7 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
                                lambda f: faults.append((time.time(), f)))  # fmt: skip
     joints = StreamCache(listener, "twin", keys.STATE_JOINTS, msg.JointState)
     try:
-        api = OctscanClient(f"http://127.0.0.1:{port}")
+        api = OctscanClient(f"http://127.0.0.1:{port}", token=token)
         deadline = time.monotonic() + 30
         while True:
             try:
@@ -53,6 +57,7 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
             except Exception:
                 if time.monotonic() > deadline or service.poll() is not None:
                     pytest.fail(f"the service did not come up: {service.stderr}")
+        api.take_control()
         api.set_path(preset="circle")
         scan_id = api.start()["id"]
         deadline = time.monotonic() + 20

@@ -27,7 +27,16 @@ from typing import Any
 
 import cv2
 import numpy as np
-from fastapi import FastAPI, HTTPException, Query, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi import (
+    Depends,
+    FastAPI,
+    HTTPException,
+    Query,
+    Request,
+    Response,
+    WebSocket,
+    WebSocketDisconnect,
+)
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
@@ -35,6 +44,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from octscan.bridge.transport import NewestTaker
 from octscan.errors import ConfigError, OctscanError
 from octscan.perception.estimator import decode_bscan
+from octscan.service.access import (
+    ControlLease,
+    LeaseRefused,
+    Principal,
+    Role,
+    TokenStore,
+    user_config_dir,
+)
 from octscan.service.runtime import RequestRefused, Scan, ServiceRuntime
 from octscan.service.scan_path import PRESETS, ScanPath
 from octscan.service.streams import POLL_S
@@ -140,6 +157,48 @@ class EStopRequest(_Body):
     reason: str = Field("E-stop pressed by the operator", max_length=200)
 
 
+class LeaseRequest(_Body):
+    takeover: bool = Field(False, description="take the lease from whoever holds it")
+    deadman: bool = Field(
+        False, description="a console: pause the scan when its enable signal (/ws/enable) stops"
+    )
+
+
+class LoginRequest(_Body):
+    token: str = Field(..., min_length=1, max_length=200)
+
+
+TOKEN_COOKIE = "octscan_token"
+WS_POLICY_VIOLATION = 1008
+WS_TOO_BIG = 1009
+
+
+def tokens_path(configured: str | None) -> Path:
+    """``service.auth.tokens_file``, or ``<user config dir>/tokens.json``."""
+    return Path(configured) if configured else user_config_dir() / "tokens.json"
+
+
+def _bearer(headers: Any, cookies: Any, query: Any | None = None) -> str | None:
+    value = headers.get("authorization", "")
+    if value.lower().startswith("bearer "):
+        return str(value[7:].strip())
+    token = cookies.get(TOKEN_COOKIE)
+    if token:
+        return str(token)
+    if query is not None and query.get("token"):
+        return str(query.get("token"))
+    return None
+
+
+def allowed_origins(config: Any) -> set[str]:
+    """``service.auth.allowed_origins``, or the service's own URL (and localhost's)."""
+    s = config.service
+    if s.auth.allowed_origins:
+        return {o.rstrip("/") for o in s.auth.allowed_origins}
+    local = {"localhost", "127.0.0.1"} if s.host in ("127.0.0.1", "localhost") else set()
+    return {f"http://{h}:{s.port}" for h in {s.host} | local}
+
+
 def _path_response(path: ScanPath) -> PathResponse:
     axis = path.axis_c0_mm
     length = float(np.sum(np.linalg.norm(np.diff(axis, axis=0), axis=1))) if len(axis) > 1 else 0.0
@@ -155,10 +214,56 @@ def _summary(scan: Scan) -> ScanSummary:
     return ScanSummary(**scan.summary())
 
 
-def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI:
-    """The app for one runtime (the caller owns and closes the runtime)."""
+def create_app(
+    runtime: ServiceRuntime, viser_url: str | None = None, tokens: TokenStore | None = None
+) -> FastAPI:
+    """The app for one runtime (the caller owns and closes the runtime).
+
+    ``tokens``: who may use it; default ``service.auth.tokens_file``. With ``service.auth``
+    disabled every request is an admin's.
+    """
     app = FastAPI(title="octscan", version=API_VERSION)
     config = runtime.config
+    auth = config.service.auth
+    store = tokens
+    if store is None and auth.enabled:
+        store = TokenStore(tokens_path(auth.tokens_file))
+    lease: ControlLease = runtime.lease
+    origins = allowed_origins(config)
+    anyone = Principal("local (auth disabled)", Role.ADMIN)
+    app.add_middleware(BodyLimit, max_bytes=config.service.max_body_bytes)
+
+    def principal_of(token: str | None) -> Principal | None:
+        if not auth.enabled:
+            return anyone
+        return None if store is None else store.check(token)
+
+    def need(role: Role) -> Any:
+        def dependency(request: Request) -> Principal:
+            who = principal_of(_bearer(request.headers, request.cookies))
+            if who is None:
+                raise HTTPException(
+                    401, "missing or unknown token (Authorization: Bearer <token>)",
+                    headers={"WWW-Authenticate": "Bearer"},
+                )  # fmt: skip
+            if who.role < role:
+                have, want = who.role.name.lower(), role.name.lower()
+                raise HTTPException(403, f"{who.name!r} is a {have}: this needs {want}")
+            return who
+
+        return Depends(dependency)
+
+    viewer, operator, admin = need(Role.VIEWER), need(Role.OPERATOR), need(Role.ADMIN)
+
+    def controlling(who: Principal = operator) -> Principal:
+        lease.require(who)
+        return who
+
+    control = Depends(controlling)
+
+    @app.exception_handler(LeaseRefused)
+    async def _lease(_request: Request, exc: LeaseRefused) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=exc.status_code)
 
     @app.exception_handler(RequestRefused)
     async def _refused(_request: Request, exc: RequestRefused) -> JSONResponse:
@@ -172,8 +277,55 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
     async def _octscan(_request: Request, exc: OctscanError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=400)
 
+    @app.post("/api/login")
+    def login(body: LoginRequest, response: Response) -> dict[str, Any]:
+        """Check a token and keep it in an HttpOnly cookie (the console's login)."""
+        who = principal_of(body.token)
+        if who is None:
+            raise HTTPException(401, "unknown token")
+        response.set_cookie(TOKEN_COOKIE, body.token, httponly=True, samesite="strict")
+        return {"name": who.name, "role": who.role.name.lower()}
+
+    @app.post("/api/logout")
+    def logout(response: Response) -> dict[str, Any]:
+        response.delete_cookie(TOKEN_COOKIE)
+        return {"logged_out": True}
+
+    @app.get("/api/whoami")
+    def whoami(who: Principal = viewer) -> dict[str, Any]:
+        return {"name": who.name, "role": who.role.name.lower(), "lease": lease.state()}
+
+    @app.get("/api/lease")
+    def get_lease(_: Principal = viewer) -> dict[str, Any]:
+        """Who holds the control lease, and how old its enable signal is."""
+        return lease.state()
+
+    @app.post("/api/lease")
+    def take_lease(body: LeaseRequest | None = None, who: Principal = operator) -> dict[str, Any]:
+        """Take the control lease (409 if another holds it, unless ``takeover``)."""
+        b = body or LeaseRequest()
+        before = lease.holder()
+        state = lease.acquire(who, takeover=b.takeover, deadman=b.deadman)
+        if before is not None and before != who.name:
+            runtime.lease_lost(f"control taken over by {who.name!r} from {before!r}")
+        runtime.event("lease", f"control lease taken by {who.name!r}")
+        return state
+
+    @app.delete("/api/lease")
+    def drop_lease(who: Principal = operator) -> dict[str, Any]:
+        held = lease.holder() == who.name
+        state = lease.release(who)
+        if held:
+            runtime.lease_lost(f"control lease released by {who.name!r}")
+        return state
+
+    @app.get("/api/config")
+    def get_config(_: Principal = admin) -> dict[str, Any]:
+        """The service's effective configuration (admin)."""
+        return dict(config.model_dump(mode="json"))
+
     @app.get("/api/status", response_model=ServiceStatus)
-    def status() -> ServiceStatus:
+    def status(_: Principal = viewer) -> ServiceStatus:
         scan = runtime.active()
         return ServiceStatus(
             api_version=API_VERSION,
@@ -192,38 +344,39 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
         )
 
     @app.post("/api/estop")
-    def estop(body: EStopRequest | None = None) -> dict[str, Any]:
+    def estop(body: EStopRequest | None = None, who: Principal = viewer) -> dict[str, Any]:
         """Stop the robot at once (the bridge latches its E-stop); a running scan ends in fault."""
-        runtime.estop((body or EStopRequest()).reason)
+        runtime.estop(f"{(body or EStopRequest()).reason} ({who.name})")
         return {"estop_engaged": True}
 
     @app.post("/api/estop/reset")
-    def estop_reset() -> dict[str, Any]:
+    def estop_reset(_: Principal = control) -> dict[str, Any]:
         """Release the E-stop; nothing moves until a new scan starts."""
         runtime.estop_reset()
         return {"estop_engaged": runtime.estop_engaged()}
 
     @app.get("/api/streams")
-    def streams() -> dict[str, Any]:
+    def streams(_: Principal = viewer) -> dict[str, Any]:
         """Each bridge stream as the service sees it: received, rate [Hz], age [s], rejected."""
         return runtime.stream_stats()
 
     @app.get("/api/events")
     def events(
         since: int = Query(0, ge=0, description="only events numbered above this"),
+        _: Principal = viewer,
     ) -> list[dict[str, Any]]:
         """The service's events (scan, bridge, gap, fault, E-stop), oldest first, numbered."""
         return runtime.events_since(since)
 
     @app.post("/api/path", response_model=PathResponse)
-    def set_path(body: PathRequest) -> PathResponse:
+    def set_path(body: PathRequest, _: Principal = control) -> PathResponse:
         options = [] if body.options is None else body.options.overrides()
         return _path_response(
             runtime.set_path(body.image_points, body.preset, body.visibility_rect_px, options)
         )
 
     @app.post("/api/path/check")
-    def check(body: PathRequest | None = None) -> dict[str, Any]:
+    def check(body: PathRequest | None = None, _: Principal = operator) -> dict[str, Any]:
         """Which stretches of a path the model reaches within the joint and visibility limits.
 
         A dry run of the controller on the ideal model from the current configuration, faster
@@ -239,38 +392,38 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
         return runtime.check(path)
 
     @app.get("/api/path", response_model=PathResponse)
-    def get_path() -> PathResponse:
+    def get_path(_: Principal = viewer) -> PathResponse:
         path = runtime.current_path()
         if path is None:
             raise HTTPException(404, "no path set")
         return _path_response(path)
 
     @app.post("/api/scan/start", response_model=ScanSummary)
-    def start() -> ScanSummary:
+    def start(_: Principal = control) -> ScanSummary:
         return _summary(runtime.start())
 
     @app.post("/api/scan/pause", response_model=ScanSummary)
-    def pause() -> ScanSummary:
+    def pause(_: Principal = viewer) -> ScanSummary:
         return _summary(runtime.pause())
 
     @app.post("/api/scan/resume", response_model=ScanSummary)
-    def resume() -> ScanSummary:
+    def resume(_: Principal = control) -> ScanSummary:
         return _summary(runtime.resume())
 
     @app.post("/api/scan/abort", response_model=ScanSummary)
-    def abort() -> ScanSummary:
+    def abort(_: Principal = control) -> ScanSummary:
         return _summary(runtime.abort())
 
     @app.get("/api/scans", response_model=list[ScanSummary])
-    def scans() -> list[ScanSummary]:
+    def scans(_: Principal = viewer) -> list[ScanSummary]:
         return [_summary(s) for s in runtime.scans()]
 
     @app.get("/api/scans/{scan_id}", response_model=ScanSummary)
-    def scan(scan_id: str) -> ScanSummary:
+    def scan(scan_id: str, _: Principal = viewer) -> ScanSummary:
         return _summary(runtime.scan(scan_id))
 
     @app.get("/api/scans/{scan_id}/metrics")
-    def metrics(scan_id: str) -> dict[str, Any]:
+    def metrics(scan_id: str, _: Principal = viewer) -> dict[str, Any]:
         s = runtime.scan(scan_id)
         if s.metrics is None:
             raise HTTPException(409, f"scan {scan_id} has no metrics yet (state {s.state.value})")
@@ -283,12 +436,12 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
         return path
 
     @app.get("/api/scans/{scan_id}/recording")
-    def recording(scan_id: str) -> FileResponse:
+    def recording(scan_id: str, _: Principal = viewer) -> FileResponse:
         return FileResponse(_file(scan_id, "scan.mcap"), media_type="application/octet-stream",
                             filename=f"octscan-{scan_id}.mcap")  # fmt: skip
 
     @app.get("/api/scans/{scan_id}/along_path.png")
-    def along_path(scan_id: str) -> Response:
+    def along_path(scan_id: str, _: Principal = viewer) -> Response:
         """The along-path OCT image of the scan so far (flattened: depth below the surface).
 
         204 while the scan has no tracking B-scan yet (the console polls it as the scan goes).
@@ -299,23 +452,58 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
         return Response(png, media_type="image/png", headers={"cache-control": "no-store"})
 
     @app.get("/api/scans/{scan_id}/report")
-    def report(scan_id: str) -> dict[str, Any]:
+    def report(scan_id: str, _: Principal = viewer) -> dict[str, Any]:
         return dict(json.loads(_file(scan_id, "report", "report.json").read_text()))
 
     @app.get("/api/scans/{scan_id}/report/{name}")
-    def report_file(scan_id: str, name: str) -> FileResponse:
+    def report_file(scan_id: str, name: str, _: Principal = viewer) -> FileResponse:
         if "/" in name or name.startswith("."):
             raise HTTPException(404, "no such report file")
         return FileResponse(_file(scan_id, "report", name))
 
     @app.get("/api/viewer")
-    def viewer() -> dict[str, str | None]:
+    def viewer_url_of(_: Principal = viewer) -> dict[str, str | None]:
         """Where the 3D view (viser) is served."""
         return {"url": viser_url}
 
+    async def admit(ws: WebSocket) -> Principal | None:
+        """Accept a WebSocket, then check its Origin and token; close with 1008 if they fail.
+
+        CORS does not cover WebSockets: a page of any origin may open one with the user's
+        cookie, hence the Origin allow-list (a client that is not a browser sends none).
+        """
+        await ws.accept()
+        origin = ws.headers.get("origin")
+        if origin is not None and origin.rstrip("/") not in origins:
+            await ws.close(WS_POLICY_VIOLATION, f"origin {origin} is not allowed")
+            return None
+        who = principal_of(_bearer(ws.headers, ws.cookies, ws.query_params))
+        if who is None:
+            await ws.close(WS_POLICY_VIOLATION, "missing or unknown token")
+            return None
+        return who
+
+    @app.websocket("/ws/enable")
+    async def ws_enable(ws: WebSocket) -> None:
+        """The console's dead-man signal: any text message renews the holder's enable."""
+        who = await admit(ws)
+        if who is None:
+            return
+        try:
+            while True:
+                text = await ws.receive_text()
+                if len(text) > config.service.max_ws_message_bytes:
+                    await ws.close(WS_TOO_BIG, "message too big")
+                    return
+                held = lease.enable(who)
+                await ws.send_text("1" if held else "0")
+        except (WebSocketDisconnect, RuntimeError):
+            return
+
     @app.websocket("/ws/telemetry")
     async def ws_telemetry(ws: WebSocket) -> None:
-        await ws.accept()
+        if await admit(ws) is None:
+            return
         version = 0
         try:
             while True:
@@ -326,7 +514,8 @@ def create_app(runtime: ServiceRuntime, viser_url: str | None = None) -> FastAPI
 
     async def stream_newest(ws: WebSocket, cache: Any, pack: Any) -> None:
         """Send each newest message of a bridge stream once, as ``pack(message)`` bytes."""
-        await ws.accept()
+        if await admit(ws) is None:
+            return
         taker = NewestTaker(cache)
         try:
             while cache is not None:
@@ -395,6 +584,51 @@ def _mount_console(app: FastAPI, directory: Path) -> None:
             'The API is at <a href="docs">/docs</a>.</p>',
             status_code=503,
         )
+
+
+class BodyLimit:
+    """Refuse request bodies over ``max_bytes`` with 413, before the app reads them (ASGI)."""
+
+    def __init__(self, app: Any, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers") or [])
+        length = headers.get(b"content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
+            await _too_large(send, self.max_bytes)
+            return
+        seen = 0
+
+        async def counted() -> Any:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    raise _BodyTooLarge
+            return message
+
+        try:
+            await self.app(scope, counted, send)
+        except _BodyTooLarge:
+            await _too_large(send, self.max_bytes)
+
+
+class _BodyTooLarge(Exception):
+    pass
+
+
+async def _too_large(send: Any, max_bytes: int) -> None:
+    body = json.dumps({"detail": f"request body over {max_bytes} bytes"}).encode()
+    await send({"type": "http.response.start", "status": 413,
+                "headers": [(b"content-type", b"application/json"),
+                            (b"content-length", str(len(body)).encode())]})  # fmt: skip
+    await send({"type": "http.response.body", "body": body})
 
 
 def _pack(header: dict[str, Any], payload: bytes) -> bytes:

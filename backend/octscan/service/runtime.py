@@ -37,6 +37,7 @@ from octscan.control.algorithm1 import Mode
 from octscan.errors import OctscanError
 from octscan.perception.estimator import decode_bscan, decode_frame
 from octscan.perception.joint_history import JointHistory
+from octscan.service.access import ControlLease
 from octscan.service.live import LiveBridge, LiveModelPlant, SensorStale
 from octscan.service.recording import RecordingError, ScanRecorder
 from octscan.service.scan_path import ScanPath, build_path, preset_points, scan_scenario
@@ -204,6 +205,8 @@ class ServiceRuntime:
         """What the endoscope view draws over the frame: the desired path, the probe estimate."""
         self.events: list[dict[str, Any]] = []
         self._event_n = 0
+        self.lease = ControlLease(config.service.auth.enable_timeout_s)
+        """Who may move the robot (octscan.service.access); a scan pauses without its holder."""
         self._along_lock = threading.Lock()
         self._estop_engaged = False
         self._lock = threading.RLock()
@@ -400,6 +403,18 @@ class ServiceRuntime:
             scan.abort_requested = True
         return scan
 
+    def lease_lost(self, reason: str) -> None:
+        """The control lease changed hands or its enable stopped: a running scan pauses."""
+        with self._lock:
+            scan = self._active
+            running = scan is not None and scan.state not in FINAL_STATES
+            if running and scan is not None and not scan.pause_requested:
+                scan.pause_requested = True
+            else:
+                running = False
+        if running:
+            self.event("lease", f"scan paused: {reason}")
+
     def estop(self, reason: str = "E-stop pressed by the operator") -> None:
         """Stop the robot now: the bridge latches its E-stop; a running scan ends in fault.
 
@@ -514,6 +529,12 @@ class ServiceRuntime:
         if scan.stepper is None:
             self._begin(scan)
             return
+        if not scan.pause_requested and scan.stepper is not None:
+            if self.lease.holder() is None:
+                self.lease_lost("no one holds the control lease")
+            elif self.lease.enable_lost():
+                timeout = self.lease.enable_timeout_s
+                self.lease_lost(f"the console's enable signal stopped for over {timeout:g} s")
         if scan.pause_requested:
             self._hold_tick(scan)
             return
