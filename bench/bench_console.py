@@ -31,7 +31,6 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -42,7 +41,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_service import ScanDriver, _free_port, stop_demo  # noqa: E402
+from bench_service import ScanDriver, _free_port, start_demo, stop_demo  # noqa: E402
 from octscan.client import ApiError, OctscanClient  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -130,15 +129,8 @@ def bench(seconds: float, width: int, height: int) -> dict[str, Any]:
 
     port, viser = _free_port(), _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="octscan-bench-console-"))
-    log = (tmp / "demo.log").open("w")
-    demo = subprocess.Popen(
-        [sys.executable, "-m", "octscan", "demo", "--port", str(port),
-         "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}",
-         "--set", f"service.viser_port={viser}"],
-        stdout=log, stderr=subprocess.STDOUT,
-    )  # fmt: skip
+    demo, api, log = start_demo(tmp, port, "--set", f"service.viser_port={viser}")
     url = f"http://127.0.0.1:{port}"
-    api = OctscanClient(url, timeout_s=10.0)
     scans: Scans | None = None
     try:
         deadline = time.monotonic() + 60
@@ -150,6 +142,7 @@ def bench(seconds: float, width: int, height: int) -> dict[str, Any]:
                 if demo.poll() is not None or time.monotonic() > deadline:
                     raise RuntimeError((tmp / "demo.log").read_text()[-2000:]) from None
                 time.sleep(0.3)
+        api.take_control()
         scans = Scans(api)
         out: dict[str, Any] = {"viewport": f"{width}x{height}", "seconds": seconds}
         out["camera"] = camera_phase(url, seconds)
@@ -159,7 +152,7 @@ def bench(seconds: float, width: int, height: int) -> dict[str, Any]:
             page = browser.new_page(viewport={"width": width, "height": height})
             errors: list[str] = []
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-            page.goto(url + "/")
+            page.goto(f"{url}/#token={os.environ['OCTSCAN_TOKEN']}")  # the demo's link
             page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3")
             out["console"] = console_phase(page, seconds, show_3d=False)
             out["console_3d"] = console_phase(page, seconds, show_3d=True)

@@ -110,7 +110,8 @@ async def _viewer_socket(
 
     from octscan.service.app import unpack
 
-    async with connect(url, max_size=None, compression="deflate" if deflate else None) as ws:
+    async with connect(url, max_size=None, compression="deflate" if deflate else None,
+                       additional_headers=_auth()) as ws:  # fmt: skip
         response = ws.response
         extensions.append(None if response is None else response.headers.get(EXTENSIONS))
         ready.set()
@@ -227,7 +228,8 @@ class TelemetryMeter:
         from websockets.asyncio.client import connect
         from websockets.exceptions import ConnectionClosed
 
-        async with connect(f"{base_ws}/ws/telemetry", max_size=None) as ws:
+        async with connect(f"{base_ws}/ws/telemetry", max_size=None,
+                           additional_headers=_auth()) as ws:  # fmt: skip
             self._connected.set()
             with contextlib.suppress(ConnectionClosed):  # the service stopped
                 await self._receive(ws)
@@ -500,18 +502,44 @@ def _loop_ok(p: dict[str, Any], oct_hz: float) -> bool:
     return bool(median >= LOOP_MIN_HZ and median >= LOOP_MIN_OVER_OCT * oct_hz)
 
 
+def _auth() -> dict[str, str]:
+    """The bearer header for the demo's token (``OCTSCAN_TOKEN``, set by :func:`start_demo`)."""
+    return {"Authorization": f"Bearer {os.environ.get('OCTSCAN_TOKEN', '')}"}
+
+
+def start_demo(
+    tmp: Path, port: int, *extra: str
+) -> tuple[subprocess.Popen, OctscanClient, Any]:
+    """``octscan demo`` with its local user in ``tmp`` (its token there, not the real user's).
+
+    Returns the process, a client holding the control lease, and the log file; the token is
+    put in ``OCTSCAN_TOKEN`` for this process and its children (the viewers).
+    """
+    log = (tmp / "demo.log").open("w")
+    env = os.environ | {"XDG_CONFIG_HOME": str(tmp / "config")}
+    env.pop("OCTSCAN_TOKEN", None)
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "octscan", "demo", "--port", str(port),
+         "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}", *extra],
+        stdout=log, stderr=subprocess.STDOUT, env=env,
+    )  # fmt: skip
+    token_file = tmp / "config" / "octscan" / "token"
+    deadline = time.monotonic() + 60.0
+    while not token_file.is_file() or not token_file.read_text().strip():
+        if demo.poll() is not None or time.monotonic() > deadline:
+            tail = (tmp / "demo.log").read_text()[-2000:]
+            raise RuntimeError(f"the demo did not come up: {tail}")
+        time.sleep(0.2)
+    os.environ["OCTSCAN_TOKEN"] = token_file.read_text().strip()
+    api = OctscanClient(f"http://127.0.0.1:{port}", timeout_s=10.0)
+    return demo, api, log
+
+
 def bench(seconds: float, n_viewers: int, deflate: bool) -> dict[str, Any]:
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="octscan-bench-service-"))
-    log = (tmp / "demo.log").open("w")
-    demo = subprocess.Popen(
-        [sys.executable, "-m", "octscan", "demo", "--port", str(port),
-         "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}",
-         "--set", "service.viser_port=0"],
-        stdout=log, stderr=subprocess.STDOUT,
-    )  # fmt: skip
-    base_http, base_ws = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}"
-    api = OctscanClient(base_http, timeout_s=10.0)
+    demo, api, log = start_demo(tmp, port, "--set", "service.viser_port=0")
+    base_ws = f"ws://127.0.0.1:{port}"
     meter: TelemetryMeter | None = None
     viewers: Viewers | None = None
     try:
@@ -525,6 +553,7 @@ def bench(seconds: float, n_viewers: int, deflate: bool) -> dict[str, Any]:
                     log_tail = (tmp / "demo.log").read_text()[-2000:]
                     raise RuntimeError(f"the demo did not come up ({exc}): {log_tail}") from exc
                 time.sleep(0.3)
+        api.take_control()
         meter = TelemetryMeter(base_ws)
         driver = ScanDriver(api)
         warm_up = driver.scan()  # the first frame, numba's caches, the report's first figure

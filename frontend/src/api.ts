@@ -175,7 +175,26 @@ async function request<T>(method: string, url: string, body?: unknown): Promise<
   return data as T;
 }
 
+export interface LeaseState {
+  holder: string | null;
+  deadman: boolean;
+  enable_age_s: number | null;
+  enable_timeout_s: number;
+}
+
+export interface WhoAmI {
+  name: string;
+  role: "viewer" | "operator" | "admin";
+  lease: LeaseState;
+}
+
 export const api = {
+  login: (token: string) => request<{ name: string; role: string }>("POST", "api/login", { token }),
+  logout: () => request<unknown>("POST", "api/logout"),
+  whoami: () => request<WhoAmI>("GET", "api/whoami"),
+  lease: () => request<LeaseState>("GET", "api/lease"),
+  takeLease: (takeover: boolean) => request<LeaseState>("POST", "api/lease", { takeover, deadman: true }),
+  releaseLease: () => request<LeaseState>("DELETE", "api/lease"),
   status: () => request<ServiceStatus>("GET", "api/status"),
   streams: () => request<Record<string, StreamInfo>>("GET", "api/streams"),
   events: (since = 0) => request<ServiceEvent[]>("GET", `api/events?since=${since}`),
@@ -251,6 +270,49 @@ export class Stream {
   close(): void {
     this.closed = true;
     this.socket?.close();
+  }
+}
+
+/**
+ * The dead-man enable signal of a console holding the control lease: a message every
+ * `period_ms` on /ws/enable while `on`; the service pauses the scan when they stop.
+ */
+export class EnableSignal {
+  private socket: WebSocket | null = null;
+  private timer = 0;
+  on = false;
+  /** The service's last answer: true while this console holds the lease. */
+  held = false;
+
+  constructor(private period_ms = 100) {}
+
+  start(): void {
+    if (this.on) return;
+    this.on = true;
+    this.connect();
+    this.timer = window.setInterval(() => {
+      if (this.socket?.readyState === WebSocket.OPEN) this.socket.send("1");
+    }, this.period_ms);
+  }
+
+  stop(): void {
+    this.on = false;
+    window.clearInterval(this.timer);
+    this.socket?.close();
+    this.socket = null;
+    this.held = false;
+  }
+
+  private connect(): void {
+    if (!this.on) return;
+    const socket = new WebSocket(wsUrl("ws/enable"));
+    socket.onmessage = (e: MessageEvent) => (this.held = e.data === "1");
+    socket.onclose = () => {
+      if (this.socket === socket) this.socket = null;
+      if (this.on) window.setTimeout(() => this.connect(), 500);
+    };
+    socket.onerror = () => socket.close();
+    this.socket = socket;
   }
 }
 

@@ -5,6 +5,7 @@ import {
   api,
   ApiError,
   CONTACT_NAMES,
+  EnableSignal,
   Stream,
   unpack,
   type BScanHeader,
@@ -12,6 +13,7 @@ import {
   type PathCheck,
   type ServiceStatus,
   type Telemetry,
+  type WhoAmI,
 } from "./api";
 import { EndoscopeView } from "./endoscope";
 import { EngineerTab } from "./engineer";
@@ -53,7 +55,48 @@ function errorText(e: unknown): string {
   return String(e);
 }
 
+/**
+ * Log in: a token in the URL's fragment (the link `octscan demo` prints; the fragment never
+ * reaches a server) is exchanged for the service's HttpOnly cookie and removed from the URL;
+ * without a valid cookie the login form asks for one. Resolves with who we are.
+ */
+async function logIn(): Promise<WhoAmI> {
+  const fragment = new URLSearchParams(window.location.hash.slice(1)).get("token");
+  if (fragment) {
+    history.replaceState(null, "", window.location.pathname + window.location.search);
+    try {
+      await api.login(fragment);
+    } catch (e) {
+      $("login-error").textContent = `the token in the link was refused (${errorText(e)})`;
+    }
+  }
+  for (;;) {
+    try {
+      return await api.whoami();
+    } catch (e) {
+      if (!(e instanceof ApiError) || e.status !== 401) {
+        banner(`service unreachable (${errorText(e)}); retrying…`);
+        await new Promise((r) => setTimeout(r, 1000));
+        continue;
+      }
+    }
+    $("login").hidden = false;
+    await new Promise<void>((resolve) => {
+      $("login-form").onsubmit = (ev) => {
+        ev.preventDefault();
+        const token = ($("login-token") as HTMLInputElement).value.trim();
+        api
+          .login(token)
+          .then(() => resolve())
+          .catch((err) => ($("login-error").textContent = `refused: ${errorText(err)}`));
+      };
+    });
+    $("login").hidden = true;
+  }
+}
+
 async function main(): Promise<void> {
+  const me = await logIn();
   let status: ServiceStatus;
   for (;;) {
     try {
@@ -96,6 +139,11 @@ async function main(): Promise<void> {
   let checkTimer = 0;
   const summary = $("check-summary");
   const runCheck = async (version: number) => {
+    if (me.role === "viewer") {
+      summary.dataset.state = "none";
+      summary.textContent = "logged in as a viewer: an operator draws and checks paths";
+      return;
+    }
     if (editor.points.length < 2) {
       view.setCheck(null);
       summary.dataset.state = "none";
@@ -166,8 +214,52 @@ async function main(): Promise<void> {
       updateButtons();
     }
   };
+  // -- the control lease: this console's while it holds it, with the enable signal ----------
+  const enable = new EnableSignal(100);
+  let holder: string | null = me.lease.holder;
+  const mine = () => holder === me.name;
+  const renderLease = () => {
+    const el = $("lease");
+    el.dataset.lease = holder === null ? "free" : mine() ? "you" : "other";
+    el.textContent = holder === null ? "free" : mine() ? "you" : holder;
+    el.title = holder === null ? "no one holds the control lease" : `held by ${holder}`;
+    const b = $("btn-control") as HTMLButtonElement;
+    b.textContent = mine() ? "Release" : holder === null ? "Take control" : "Take over";
+    b.hidden = me.role === "viewer";
+    if (mine()) enable.start();
+    else enable.stop();
+  };
+  const takeControl = async (takeover: boolean) => {
+    holder = (await api.takeLease(takeover)).holder;
+    renderLease();
+  };
+  $("btn-control").addEventListener("click", () =>
+    act("control", async () => {
+      if (mine()) holder = (await api.releaseLease()).holder;
+      else if (holder !== null && !window.confirm(`Take control from ${holder}? Their scan pauses.`)) return;
+      else await takeControl(holder !== null);
+      renderLease();
+    }),
+  );
+  window.setInterval(() => {
+    api
+      .lease()
+      .then((l) => {
+        if (l.holder !== holder) {
+          holder = l.holder;
+          renderLease();
+        }
+      })
+      .catch(() => undefined);
+  }, 1000);
+  renderLease();
+
   $("btn-start").addEventListener("click", () =>
     act("start", async () => {
+      if (!mine()) {
+        if (holder !== null) throw new Error(`control is held by ${holder}: Take over first`);
+        await takeControl(false);
+      }
       await api.setPath({ image_points: editor.points as Point[], visibility_rect_px: editor.rect });
       await api.start();
       plots.reset();
@@ -331,10 +423,11 @@ async function main(): Promise<void> {
     const alive = t?.bridge_alive ?? false;
     const estop = state.estop || Boolean(t?.estop_engaged);
     const set = (id: string, enabled: boolean) => (($(id) as HTMLButtonElement).disabled = !enabled || state.busy);
-    set("btn-start", !running && alive && !estop && editor.points.length >= 2);
+    const operator = me.role !== "viewer";
+    set("btn-start", operator && !running && alive && !estop && editor.points.length >= 2);
     set("btn-pause", running && mode !== "paused");
-    set("btn-resume", mode === "paused");
-    set("btn-abort", running);
+    set("btn-resume", operator && mode === "paused");
+    set("btn-abort", operator && running);
     $("btn-estop-reset").hidden = !estop;
     document.body.dataset.estop = String(estop);
     for (const id of ["btn-undo", "btn-clear", ...tools.map((b) => b.id)]) ($(id) as HTMLButtonElement).disabled = running;

@@ -43,26 +43,29 @@ def chromium_path() -> str:
     return path
 
 
-def _get(url: str) -> Any:
-    with urllib.request.urlopen(url, timeout=5) as r:
-        return json.loads(r.read())
-
-
 class Demo:
     """A running `octscan demo`: its URL and its log."""
 
-    def __init__(self, url: str, process: subprocess.Popen[bytes], log: Path) -> None:
+    def __init__(self, url: str, process: subprocess.Popen[bytes], log: Path, config_home: Path):
         self.url = url
         self.process = process
         self.log = log
+        self.config_home = config_home
+        self.token = ""
+        """The operator token `octscan demo` made for the (temporary) local user."""
+
+    def _headers(self) -> dict[str, str]:
+        return {"content-type": "application/json", "authorization": f"Bearer {self.token}"}
 
     def api(self, path: str) -> Any:
-        return _get(self.url + path)
+        req = urllib.request.Request(self.url + path, headers=self._headers())
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return json.loads(r.read())
 
-    def post(self, path: str, body: Any = None) -> Any:
+    def post(self, path: str, body: Any = None, method: str = "POST") -> Any:
         data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.url + path, data=data, method="POST",
-                                     headers={"content-type": "application/json"})  # fmt: skip
+        req = urllib.request.Request(self.url + path, data=data, method=method,
+                                     headers=self._headers())  # fmt: skip
         with urllib.request.urlopen(req, timeout=30) as r:
             return json.loads(r.read())
 
@@ -78,16 +81,21 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     cmd = [sys.executable, "-m", "octscan", "demo", "--port", str(port),
            "--set", f"service.viser_port={viser}",
            "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}"]  # fmt: skip
+    # The demo's local user lives in the test's folder: its token file, its tokens.
+    env = os.environ | {"XDG_CONFIG_HOME": str(tmp / "config")}
+    env.pop("OCTSCAN_TOKEN", None)
     with log.open("wb") as out:
-        process = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
     url = f"http://127.0.0.1:{port}/"
-    d = Demo(url, process, log)
+    d = Demo(url, process, log, tmp / "config")
+    token_file = tmp / "config" / "octscan" / "token"
     try:
         deadline = time.monotonic() + 60
         while True:
             if process.poll() is not None:
                 pytest.fail(f"octscan demo exited: {log.read_text()[-2000:]}")
             try:
+                d.token = token_file.read_text().strip() if token_file.is_file() else ""
                 s = d.api("api/status")
                 if s["bridge"]["alive"] and (s["telemetry"] or {}).get("q") is not None:
                     break
@@ -120,11 +128,14 @@ class ConsolePage:
         self.page = page
         self.demo = demo
         self.errors: list[str] = []
+        self.expected: list[str] = []
+        """Console messages a test expects (e.g. the 401s a login page meets)."""
         page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
 
-    def open(self) -> None:
-        self.page.goto(self.demo.url)
+    def open(self, token: str | None = None) -> None:
+        """The console, logged in by the link `octscan demo` prints (the token in the fragment)."""
+        self.page.goto(f"{self.demo.url}#token={token or self.demo.token}")
         self.page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3",
                                     timeout=20000)  # fmt: skip
 
@@ -195,6 +206,7 @@ def _console(browser: Any, demo: Demo, size: tuple[int, int]) -> Iterator[Consol
     page = ConsolePage(context.new_page(), demo)
     try:
         yield page
-        assert page.errors == [], f"console errors: {page.errors}"
+        errors = [e for e in page.errors if not any(x in e for x in page.expected)]
+        assert errors == [], f"console errors: {errors}"
     finally:
         context.close()

@@ -8,8 +8,10 @@ tracking and contact; pause, resume, abort and the E-stop act on the robot. The 
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
-import urllib.request
 from typing import TYPE_CHECKING, Any
 
 import pytest
@@ -258,8 +260,48 @@ def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage)
     scans = page.locator("[data-testid='scan-list']")
     scans.locator("a", has_text="report").first.wait_for(timeout=10000)
     href = scans.locator("a", has_text="report").first.get_attribute("href")
-    with urllib.request.urlopen(console.demo.url + str(href), timeout=10) as r:
-        assert r.status == 200 and b"<html" in r.read(2000).lower()
+    r = page.request.get(console.demo.url + str(href))  # with the console's login cookie
+    assert r.status == 200 and b"<html" in r.body()[:2000].lower()
     console.screenshot("engineer")
     page.click("#tab-operate")
     assert page.locator("#endoscope").is_visible()
+
+
+def test_the_demo_link_logs_in_and_without_it_the_console_asks_for_a_token(
+    console: ConsolePage,
+) -> None:
+    demo = console.demo
+    log = demo.log.read_text()
+    assert f"#token={demo.token}" in log  # printed once, in the console's link
+    assert (demo.config_home / "octscan" / "token").stat().st_mode & 0o077 == 0  # owner only
+    page = console.page
+    # No token, no cookie: the login form (the 401s it meets are expected, not errors).
+    page.goto(demo.url)
+    console.expected.append("status of 401")  # what the browser logs for a refused token
+    page.wait_for_selector("#login:not([hidden])", timeout=10000)
+    page.fill("#login-token", "not-a-token")
+    page.click("#btn-login")
+    page.wait_for_function("() => document.querySelector('#login-error').textContent.length > 0")
+    page.fill("#login-token", demo.token)
+    page.click("#btn-login")
+    page.wait_for_selector("#login", state="hidden", timeout=10000)
+    page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3",
+                           timeout=20000)  # fmt: skip
+    assert page.locator("#lease").get_attribute("data-lease") in ("you", "free")
+
+
+def test_a_viewer_sees_the_scan_but_cannot_start_it(console: ConsolePage) -> None:
+    env = {**os.environ, "XDG_CONFIG_HOME": str(console.demo.config_home)}
+    out = subprocess.run(
+        [sys.executable, "-m", "octscan", "token", "add", "a viewer", "--role", "viewer"],
+        capture_output=True, text=True, env=env, check=True,
+    )  # fmt: skip
+    console.open(out.stdout.strip())
+    page = console.page
+    assert page.locator("#btn-control").is_hidden()
+    draw_polyline(console)
+    page.wait_for_function(
+        "() => document.querySelector('#check-summary').textContent.includes('viewer')"
+    )
+    assert not page.locator("#btn-start").is_enabled()
+    assert page.locator("#btn-estop").is_enabled()  # anyone may stop the robot

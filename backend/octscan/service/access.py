@@ -115,7 +115,23 @@ class TokenStore:
         self._entries: dict[str, Principal] = {}
         self.reload()
 
+    def _reload_if_changed(self) -> None:
+        """Tokens added by ``octscan token add`` while the service runs count at once."""
+        try:
+            mtime = self.path.stat().st_mtime_ns
+        except OSError:
+            mtime = None
+        if mtime != self._mtime:
+            try:
+                self.reload()
+            except OctscanError:
+                pass  # a file being written: keep the tokens known so far
+
     def reload(self) -> None:
+        try:
+            self._mtime: int | None = self.path.stat().st_mtime_ns
+        except OSError:
+            self._mtime = None
         if not self.path.is_file():
             entries: dict[str, Principal] = {}
         else:
@@ -143,6 +159,7 @@ class TokenStore:
     def check(self, token: str | None) -> Principal | None:
         if not token:
             return None
+        self._reload_if_changed()
         h = token_hash(token)
         with self._lock:
             for known, principal in self._entries.items():
