@@ -73,15 +73,12 @@ class Scans:
         self._thread.join(timeout=60)
 
 
-def camera_phase(api_url: str, seconds: float) -> dict[str, Any]:
-    import urllib.request
-
+def camera_phase(api: OctscanClient, seconds: float) -> dict[str, Any]:
     rates = []
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:
         time.sleep(1.0)
-        with urllib.request.urlopen(api_url + "/api/streams", timeout=5) as r:
-            rates.append(float(json.loads(r.read())["camera/frame"]["rate_hz"]))
+        rates.append(float(api.streams()["camera/frame"]["rate_hz"]))
     return {"camera_hz_median": round(statistics.median(rates), 2), "samples": len(rates)}
 
 
@@ -145,7 +142,7 @@ def bench(seconds: float, width: int, height: int) -> dict[str, Any]:
         api.take_control()
         scans = Scans(api)
         out: dict[str, Any] = {"viewport": f"{width}x{height}", "seconds": seconds}
-        out["camera"] = camera_phase(url, seconds)
+        out["camera"] = camera_phase(api, seconds)
         chromium = os.environ.get("OCTSCAN_CHROMIUM", "/usr/bin/chromium")
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_FLAGS)

@@ -112,6 +112,10 @@ class OctscanClient:
     def estop(self, reason: str = "E-stop from a script") -> dict[str, Any]:
         return dict(self._call("POST", "/api/estop", json={"reason": reason}))
 
+    def streams(self) -> dict[str, Any]:
+        """Each bridge stream's rate, age and counts as the service sees them."""
+        return dict(self._call("GET", "/api/streams"))
+
     def scans(self) -> list[dict[str, Any]]:
         return list(self._call("GET", "/api/scans"))
 
