@@ -669,6 +669,13 @@ class ServiceRuntime:
                 reads = _reads(scan.sensing)
                 recorder.put_json("/telemetry", _jsonable({**row, "reads": reads}), time.time_ns())
         self._publish(scan, row)
+        out = stepper.last
+        if row is not None and out is not None and out.solution.source == "hold":
+            # The verified QP gave no solution (osqp failed or its answer did not verify, and
+            # the exact solver failed too): this step moved nothing; the scan stops here.
+            status = out.solution.osqp_status
+            self._finish(scan, ScanState.FAULT, f"QP not solved (osqp: {status}): zero motion")
+            return
         if stepper.finished:
             result = stepper.result
             if result.done:
