@@ -23,7 +23,7 @@ import asyncio
 import json
 import struct
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import cv2
 import numpy as np
@@ -38,6 +38,7 @@ from fastapi import (
     WebSocketDisconnect,
 )
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -93,16 +94,23 @@ class ScanOptions(_Body):
         return out
 
 
+FinitePx = Annotated[float, Field(allow_inf_nan=False)]
+"""A pixel coordinate: a finite number."""
+PixelPoint = Annotated[list[FinitePx], Field(min_length=2, max_length=2)]
+"""[u, v] [px]."""
+
+
 class PathRequest(_Body):
     """A scan path: pixels of the current endoscope frame, or a named preset."""
 
-    image_points: list[list[float]] | None = Field(
+    image_points: list[PixelPoint] | None = Field(
         None, description="[[u, v], ...] in pixels of the current endoscope frame", max_length=20000
     )
     preset: str | None = Field(None, description=f"one of {', '.join(PRESETS)}")
-    visibility_rect_px: list[float] | None = Field(
-        None, description="[u_min, v_min, u_max, v_max]; default: control.visibility_rect_px"
-    )
+    visibility_rect_px: list[FinitePx] | None = Field(
+        None, description="[u_min, v_min, u_max, v_max]; default: control.visibility_rect_px",
+        min_length=4, max_length=4,
+    )  # fmt: skip
     options: ScanOptions | None = None
 
 
@@ -238,9 +246,15 @@ def create_app(
             return anyone
         return None if store is None else store.check(token)
 
+    bearer = HTTPBearer(auto_error=False, description="a token from `octscan token add`")
+
     def need(role: Role) -> Any:
-        def dependency(request: Request) -> Principal:
-            who = principal_of(_bearer(request.headers, request.cookies))
+        def dependency(
+            request: Request,
+            credentials: HTTPAuthorizationCredentials | None = Depends(bearer),  # noqa: B008
+        ) -> Principal:
+            token = credentials.credentials if credentials is not None else None
+            who = principal_of(token or _bearer(request.headers, request.cookies))
             if who is None:
                 raise HTTPException(
                     401, "missing or unknown token (Authorization: Bearer <token>)",
