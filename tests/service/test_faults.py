@@ -87,3 +87,36 @@ def test_a_non_finite_measurement_stops_the_scan_with_the_reason(service):
     scan_id = client.post("/api/scan/start").json()["id"]
     client.post("/api/scan/abort")
     assert service["wait"](client, scan_id)["state"] in ("aborted", "done")
+
+
+def test_sequence_gaps_from_the_source_are_counted_and_written_as_events(service):
+    runtime, client = service["runtime"], service["client"]
+
+    class Fake:
+        MSG = "Heartbeat"
+
+        def __init__(self, seq: int) -> None:
+            self.header = type("H", (), {"seq": seq, "stamp_ns": 0})()
+
+    for seq in (10, 11, 14, 15, 3):  # 12 and 13 lost; then the source restarted
+        runtime._tap("test/stream", Fake(seq), b"")
+    assert runtime.seq_gaps["test/stream"] == 2
+    texts = [e["text"] for e in client.get("/api/events").json()]
+    assert "test/stream: 2 message(s) missing (seq 11 -> 14)" in texts
+
+
+def test_a_real_time_scan_loses_no_b_scan(service):
+    client, runtime = service["client"], service["runtime"]
+    before = runtime.seq_gaps.get("oct/bscan", 0)
+    assert client.post("/api/path", json={"preset": "circle"}).status_code == 200
+    scan_id = client.post("/api/scan/start").json()["id"]
+    deadline = time.monotonic() + 30
+    while (s := client.get(f"/api/scans/{scan_id}").json())["steps"] < 150:  # 3 s at 50 Hz
+        assert s["state"] not in ("aborted", "fault") and time.monotonic() < deadline, s
+        if s["state"] == "done":
+            break
+        time.sleep(0.1)
+    client.post("/api/scan/abort")
+    assert service["wait"](client, scan_id)["steps"] >= 150
+    assert runtime.seq_gaps.get("oct/bscan", 0) == before
+    assert client.get("/api/streams").json()["oct/bscan"]["seq_gaps"] == before

@@ -205,6 +205,10 @@ class ServiceRuntime:
         """What the endoscope view draws over the frame: the desired path, the probe estimate."""
         self.events: list[dict[str, Any]] = []
         self._event_n = 0
+        self._last_seq: dict[str, int] = {}
+        self.seq_gaps: dict[str, int] = {}
+        """Messages missing per bridge stream, by the source's seq (a restarted source's seq
+        going back is a new start, not a gap)."""
         self.lease = ControlLease(config.service.auth.enable_timeout_s)
         """Who may move the robot (octscan.service.access); a scan pauses without its holder."""
         self._along_lock = threading.Lock()
@@ -260,6 +264,15 @@ class ServiceRuntime:
         """
         if suffix == keys.OCT_BSCAN:
             self._latest_bscan = message
+        seq = int(message.header.seq)
+        last = self._last_seq.get(suffix)
+        self._last_seq[suffix] = seq
+        if last is not None and seq > last + 1:
+            # Messages the source numbered but that never came (dropped on the way): counted,
+            # and written as an event into the running scan's recording.
+            missing = seq - last - 1
+            self.seq_gaps[suffix] = self.seq_gaps.get(suffix, 0) + missing
+            self.event("gap", f"{suffix}: {missing} message(s) missing (seq {last} -> {seq})")
         scan = self._active
         if scan is not None and scan.first_frame is None and suffix == keys.CAMERA_FRAME:
             scan.first_frame = message  # the report's background: the first frame of the scan
@@ -444,7 +457,8 @@ class ServiceRuntime:
     def stream_stats(self) -> dict[str, dict[str, Any]]:
         """Each bridge stream's counts, rate [Hz] and age [s] (None before the first)."""
         return {
-            name: _jsonable(asdict(stats)) for name, stats in self.client.stream_stats().items()
+            name: _jsonable(asdict(stats) | {"seq_gaps": self.seq_gaps.get(name, 0)})
+            for name, stats in self.client.stream_stats().items()
         }
 
     def events_since(self, n: int) -> list[dict[str, Any]]:
