@@ -512,8 +512,8 @@ def start_demo(
 ) -> tuple[subprocess.Popen, OctscanClient, Any]:
     """``octscan demo`` with its local user in ``tmp`` (its token there, not the real user's).
 
-    Returns the process, a client holding the control lease, and the log file; the token is
-    put in ``OCTSCAN_TOKEN`` for this process and its children (the viewers).
+    Returns the process (its service seeing its twin), a client, and the log file; the token
+    is put in ``OCTSCAN_TOKEN`` for this process and its children (the viewers).
     """
     log = (tmp / "demo.log").open("w")
     env = os.environ | {"XDG_CONFIG_HOME": str(tmp / "config")}
@@ -532,6 +532,14 @@ def start_demo(
         time.sleep(0.2)
     os.environ["OCTSCAN_TOKEN"] = token_file.read_text().strip()
     api = OctscanClient(f"http://127.0.0.1:{port}", timeout_s=10.0)
+    while True:  # the service first listens, then sees the bridge
+        try:
+            api.wait_for_bridge(timeout_s=60.0)
+            break
+        except ApiError:
+            if demo.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.3)
     return demo, api, log
 
 

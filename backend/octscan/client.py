@@ -112,6 +112,10 @@ class OctscanClient:
     def estop(self, reason: str = "E-stop from a script") -> dict[str, Any]:
         return dict(self._call("POST", "/api/estop", json={"reason": reason}))
 
+    def estop_reset(self) -> dict[str, Any]:
+        """Release the E-stop (needs the control lease)."""
+        return dict(self._call("POST", "/api/estop/reset"))
+
     def streams(self) -> dict[str, Any]:
         """Each bridge stream's rate, age and counts as the service sees them."""
         return dict(self._call("GET", "/api/streams"))
