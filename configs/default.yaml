@@ -133,7 +133,7 @@ service:                           # octscan serve
   recordings_dir: out/scans        # one folder per scan: scan.mcap, metrics, timeline, report
   sensor_timeout_s: 0.2            # no B-scan this long during a scan: fault, hold
   console_dir: null                # the built console served at / (null: frontend/dist)
-  max_body_bytes: 1000000          # larger request bodies: 413
+  max_body_bytes: 4000000          # larger request bodies: 413
   max_ws_message_bytes: 65536      # larger WebSocket messages from a client: closed (1009)
   auth:
     enabled: true                  # tokens with roles viewer / operator / admin

@@ -464,7 +464,7 @@ class ServiceConfig(_Model):
     sensor_timeout_s: float = Field(0.2, gt=0, le=10)
     """No B-scan for this long during a scan: the scan stops in fault, the robot holds."""
     auth: AuthConfig = AuthConfig()
-    max_body_bytes: int = Field(1_000_000, ge=1024, le=100_000_000)
+    max_body_bytes: int = Field(4_000_000, ge=1024, le=100_000_000)
     """Larger request bodies are refused (413) before they are read."""
     max_ws_message_bytes: int = Field(65_536, ge=256, le=16_777_216)
     """Larger WebSocket messages from a client close its socket (1009)."""

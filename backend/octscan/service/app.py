@@ -37,10 +37,11 @@ from fastapi import (
     WebSocket,
     WebSocketDisconnect,
 )
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from octscan.bridge.transport import NewestTaker
 from octscan.errors import ConfigError, OctscanError
@@ -94,6 +95,9 @@ class ScanOptions(_Body):
         return out
 
 
+MAX_PATH_POINTS = 20000
+"""Drawn points a path may have (a freehand stroke keeps a point every 4 px)."""
+
 FinitePx = Annotated[float, Field(allow_inf_nan=False)]
 """A pixel coordinate: a finite number."""
 PixelPoint = Annotated[list[FinitePx], Field(min_length=2, max_length=2)]
@@ -104,14 +108,23 @@ class PathRequest(_Body):
     """A scan path: pixels of the current endoscope frame, or a named preset."""
 
     image_points: list[PixelPoint] | None = Field(
-        None, description="[[u, v], ...] in pixels of the current endoscope frame", max_length=20000
-    )
+        None, description="[[u, v], ...] in pixels of the current endoscope frame",
+        max_length=MAX_PATH_POINTS,
+    )  # fmt: skip
     preset: str | None = Field(None, description=f"one of {', '.join(PRESETS)}")
     visibility_rect_px: list[FinitePx] | None = Field(
         None, description="[u_min, v_min, u_max, v_max]; default: control.visibility_rect_px",
         min_length=4, max_length=4,
     )  # fmt: skip
     options: ScanOptions | None = None
+
+    @field_validator("image_points", mode="before")
+    @classmethod
+    def _not_too_many(cls, value: Any) -> Any:
+        # Refuse a huge path by its length first, not after validating every point of it.
+        if isinstance(value, list) and len(value) > MAX_PATH_POINTS:
+            raise ValueError(f"at most {MAX_PATH_POINTS} points, got {len(value)}")
+        return value
 
 
 class PathResponse(BaseModel):
@@ -278,6 +291,14 @@ def create_app(
     @app.exception_handler(LeaseRefused)
     async def _lease(_request: Request, exc: LeaseRefused) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=exc.status_code)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes each bad input back, and a NaN in it is not JSON (500).
+        errors = [
+            {k: v for k, v in e.items() if k in ("type", "loc", "msg")} for e in exc.errors()
+        ]
+        return JSONResponse({"detail": errors}, status_code=422)
 
     @app.exception_handler(RequestRefused)
     async def _refused(_request: Request, exc: RequestRefused) -> JSONResponse:
