@@ -217,7 +217,8 @@ def test_the_console_logs_in_with_a_cookie(service):
 
 def test_oversized_bodies_and_websocket_messages_are_refused(service):
     op, config = service["operator"], service["config"]
-    huge = b'{"image_points": [' + b"[1, 1]," * 300_000 + b"[1, 1]]}"
+    n = config.service.max_body_bytes // 7 + 1
+    huge = b'{"image_points": [' + b"[1, 1]," * n + b"[1, 1]]}"
     assert len(huge) > config.service.max_body_bytes
     r = op.post("/api/path", content=huge, headers={"content-type": "application/json"})
     assert r.status_code == 413 and "bytes" in r.json()["detail"]
