@@ -339,9 +339,9 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
         if built and created:
             # The token, once: in the link's fragment (the browser never sends it to a server).
             console = f"console {url}/#token={token}"
-            print(f"octscan serve: a new operator token for you, kept in {user_token_file()} "
-                  f"(the CLI and octscan.client find it there): {token}",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(f"octscan serve: a new operator token for you, in the console link below "
+                  f"(shown this once) and kept in {user_token_file()}, where the CLI and "
+                  "octscan.client find it", file=sys.stderr, flush=True)  # fmt: skip
         elif built and token is not None:
             console += f"  (log in with the token in {user_token_file()})"
         print(f"octscan serve: {console}", file=sys.stderr, flush=True)
