@@ -76,3 +76,11 @@ def twin_service() -> Any:
 def scan_end() -> Any:
     """:func:`wait_final`."""
     return wait_final
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """One twin and one service for a test module: its operator client, runtime, config and
+    :func:`wait_final` (a module may define its own ``service`` instead)."""
+    with service_on_twin(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
+        yield {"client": client, "runtime": runtime, "config": config, "wait": wait_final}

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -16,13 +15,9 @@ import pytest
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
 
-@pytest.fixture(scope="module")
-def service(
-    tmp_path_factory: pytest.TempPathFactory, twin_service: Any, scan_end: Any
-) -> Iterator[dict[str, Any]]:
-    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
-        assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
-        yield {"client": client, "runtime": runtime, "config": config}
+@pytest.fixture(scope="module", autouse=True)
+def a_path_is_set(service: dict[str, Any]) -> None:
+    assert service["client"].post("/api/path", json={"image_points": POLYLINE}).status_code == 200
 
 
 def _post_raw(client: Any, path: str, body: bytes) -> Any:

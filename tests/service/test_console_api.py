@@ -8,7 +8,6 @@ One real-time twin and one runtime for the module, on loopback.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,14 +20,6 @@ from octscan.bridge.messages import BridgeStatus
 from octscan.service.app import create_app
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
-
-
-@pytest.fixture(scope="module")
-def service(
-    tmp_path_factory: pytest.TempPathFactory, twin_service: Any, scan_end: Any
-) -> Iterator[dict[str, Any]]:
-    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
-        yield {"client": client, "runtime": runtime, "config": config, "wait": scan_end}
 
 
 def _wait(predicate: Any, timeout_s: float = 10.0) -> Any:

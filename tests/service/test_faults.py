@@ -7,24 +7,14 @@ the recording closed with the fault as its last event.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
-import pytest
 
 from octscan.service.recording import read_recording
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
-
-
-@pytest.fixture(scope="module")
-def service(
-    tmp_path_factory: pytest.TempPathFactory, twin_service: Any, scan_end: Any
-) -> Iterator[dict[str, Any]]:
-    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
-        yield {"client": client, "runtime": runtime, "config": config, "wait": scan_end}
 
 
 def _running_stepper(service: dict[str, Any], steps: int = 20) -> tuple[str, Any]:

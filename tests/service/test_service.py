@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import cv2
@@ -21,14 +20,6 @@ from octscan.service.recording import read_recording, recording_summary
 from octscan.service.runtime import ServiceRuntime
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
-
-
-@pytest.fixture(scope="module")
-def service(
-    tmp_path_factory: pytest.TempPathFactory, twin_service: Any, scan_end: Any
-) -> Iterator[dict[str, Any]]:
-    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
-        yield {"client": client, "runtime": runtime, "config": config, "wait": scan_end}
 
 
 @pytest.fixture(scope="module")

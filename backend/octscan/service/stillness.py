@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from octscan.service.path_check import VISIBILITY_EDGES
 from octscan.types import FloatArray
 
 JOINT_WORDS = {
@@ -25,12 +26,8 @@ JOINT_WORDS = {
 
 JOINT_INDEX = {"alpha": 0, "beta": 1, "d": 2, "q_x": 3, "q_y": 4}
 
-EDGE_WORDS = {
-    "visibility_u_min": "left edge",
-    "visibility_u_max": "right edge",
-    "visibility_v_min": "top edge",
-    "visibility_v_max": "bottom edge",
-}
+EDGE_WORDS = VISIBILITY_EDGES
+"""Which side of the image rectangle each visibility row's bound is (the path check's words)."""
 
 STILL_RAD = 1e-4
 """|Delta alpha|, |Delta beta| below this [rad per step] count as not moving."""
