@@ -705,10 +705,11 @@ class ServiceRuntime:
             return
         if row is not None:
             scan.travelled.append([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]])
+        model = stepper.sensing.model(stepper.q_cmd)  # once per step: the 3D view and the arrow
         if self.scene_listeners:
             bscan = self._latest_bscan
             state = SceneState.from_q(
-                stepper.sensing.model(stepper.q_cmd).q,
+                model.q,
                 desired_path_c0_mm=scan.live_path.axis_c0_mm,
                 travelled_c0_mm=np.asarray(scan.travelled) if len(scan.travelled) > 1 else None,
                 bscan_polar=None if bscan is None else decode_bscan(bscan),
@@ -765,7 +766,7 @@ class ServiceRuntime:
                 "path_px": path_px, "k": k, "probe_px": sensed.s_px.tolist(),
                 "probe_n": sensed.n.tolist(), "covered": [bool(r) for r in reached],
                 "probe_tip_px": _direction_tip_px(
-                    scan.scenario.camera, stepper.sensing.model(stepper.q_cmd).t_ck_oct,
+                    scan.scenario.camera, model.t_ck_oct,
                     sensed.n, sensed.s_px,
                 ).tolist(),
             }))  # fmt: skip
