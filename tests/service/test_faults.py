@@ -110,3 +110,43 @@ def test_a_real_time_scan_loses_no_b_scan(service):
     assert service["wait"](client, scan_id)["steps"] >= 150
     assert runtime.seq_gaps.get("oct/bscan", 0) == before
     assert client.get("/api/streams").json()["oct/bscan"]["seq_gaps"] == before
+
+
+def test_a_full_disk_stops_the_scan_holds_and_raises_an_alarm(service, monkeypatch):
+    import os
+    import threading
+
+    from octscan.service import recording
+
+    client = service["client"]
+    assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
+    scan_id = client.post("/api/scan/start").json()["id"]
+    deadline = time.monotonic() + 20
+    while client.get(f"/api/scans/{scan_id}").json()["steps"] < 10:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    real_fsync = os.fsync
+
+    def fsync(fd: int) -> None:
+        if threading.current_thread().name == "octscan-recorder":
+            raise OSError(28, "No space left on device")
+        real_fsync(fd)
+
+    monkeypatch.setattr(recording.os, "fsync", fsync)
+    final = service["wait"](client, scan_id, 10.0)
+    assert final["state"] == "fault" and "No space left" in final["reason"], final
+    alarms = [e for e in client.get("/api/events").json() if e["kind"] == "alarm"]
+    assert alarms and "recording failed" in alarms[-1]["text"]
+    runtime = service["runtime"]
+    deadline = time.monotonic() + 2.0  # no command after the fault: the bridge holds the robot
+    while (st := runtime.client.status.latest()) is None or st.state != st.STATE_HOLDING:
+        assert time.monotonic() < deadline, st
+        time.sleep(0.02)
+    monkeypatch.undo()
+    # What was synced before the failure reads back; the service takes the next scan.
+    path = service["runtime"].scan(scan_id).directory / "scan.mcap"
+    assert any(m.topic == "/telemetry" for m in read_recording(path))
+    assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
+    next_id = client.post("/api/scan/start").json()["id"]
+    client.post("/api/scan/abort")
+    assert service["wait"](client, next_id)["state"] in ("aborted", "done")

@@ -664,6 +664,10 @@ class ServiceRuntime:
         stepper = scan.stepper
         if stepper is None:
             return
+        recorder = scan.recorder
+        if recorder is not None and recorder.error is not None:
+            self._recording_failed(scan, recorder.error)
+            return
         try:
             row = stepper.step()
         except SensorStale as exc:
@@ -681,7 +685,13 @@ class ServiceRuntime:
             recorder = scan.recorder
             if recorder is not None:
                 reads = _reads(scan.sensing)
-                recorder.put_json("/telemetry", _jsonable({**row, "reads": reads}), time.time_ns())
+                try:
+                    recorder.put_json(
+                        "/telemetry", _jsonable({**row, "reads": reads}), time.time_ns()
+                    )
+                except RecordingError as exc:
+                    self._recording_failed(scan, recorder.error or exc)
+                    return
         self._publish(scan, row)
         out = stepper.last
         if row is not None and out is not None and out.solution.source == "hold":
@@ -698,6 +708,16 @@ class ServiceRuntime:
                 self._finish(scan, ScanState.FAULT, result.stopped_by)
             else:
                 self._finish(scan, ScanState.DONE, "step budget (control.max_steps) spent")
+
+    def _recording_failed(self, scan: Scan, error: BaseException) -> None:
+        """The recording cannot be written (a full disk, a failing drive): the scan stops.
+
+        No scan goes on unrecorded. The robot holds: the service sends no command after a
+        fault, and the bridge's watchdog holds it within its timeout; the alarm is an event.
+        """
+        reason = f"recording failed, scan stopped: {error}"
+        self.event("alarm", reason)
+        self._finish(scan, ScanState.FAULT, reason)
 
     def _publish(self, scan: Scan, row: dict[str, Any] | None) -> None:
         stepper = scan.stepper
