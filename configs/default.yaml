@@ -132,6 +132,7 @@ service:                           # octscan serve
   viser_port: 8081                 # the 3D view (0: none)
   recordings_dir: out/scans        # one folder per scan: scan.mcap, metrics, timeline, report
   sensor_timeout_s: 0.2            # no B-scan this long during a scan: fault, hold
+  markers_lost_hold_frames: 5      # images mode: a marker lost longer holds until resumed (0: never)
   console_dir: null                # the built console served at / (null: frontend/dist)
   max_body_bytes: 4000000          # larger request bodies: 413
   max_ws_message_bytes: 65536      # larger WebSocket messages from a client: closed (1009)

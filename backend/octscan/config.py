@@ -463,6 +463,9 @@ class ServiceConfig(_Model):
     """Each scan's folder: its MCAP recording, metrics, timeline and report."""
     sensor_timeout_s: float = Field(0.2, gt=0, le=10)
     """No B-scan for this long during a scan: the scan stops in fault, the robot holds."""
+    markers_lost_hold_frames: int = Field(5, ge=0, le=1000)
+    """perception.mode images: a marker lost for more frames than this holds the scan (paused)
+    until the operator resumes it; 0: never."""
     auth: AuthConfig = AuthConfig()
     max_body_bytes: int = Field(4_000_000, ge=1024, le=100_000_000)
     """Larger request bodies are refused (413) before they are read."""

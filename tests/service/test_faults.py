@@ -150,3 +150,33 @@ def test_a_full_disk_stops_the_scan_holds_and_raises_an_alarm(service, monkeypat
     next_id = client.post("/api/scan/start").json()["id"]
     client.post("/api/scan/abort")
     assert service["wait"](client, next_id)["state"] in ("aborted", "done")
+
+
+def test_a_marker_lost_beyond_five_frames_holds_the_scan_until_resumed(service):
+    client, runtime = service["client"], service["runtime"]
+    scan_id, stepper = _running_stepper(service, steps=5)
+    scan = runtime.scan(scan_id)
+    limit = service["config"].service.markers_lost_hold_frames
+    assert limit == 5
+    # Images mode's per-step counts (issue 4's tracker): within the limit nothing happens...
+    runtime._hold_if_markers_lost(scan, {"marker0_frames_lost": 5.0, "marker1_frames_lost": 0.0})
+    assert not scan.pause_requested
+    # ... beyond it the scan holds, says why, and waits for the operator.
+    runtime._hold_if_markers_lost(scan, {"marker0_frames_lost": 6.0, "marker1_frames_lost": 0.0})
+    deadline = time.monotonic() + 5
+    while client.get(f"/api/scans/{scan_id}").json()["state"] != "paused":
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    k = client.get(f"/api/scans/{scan_id}").json()["k"]
+    time.sleep(0.3)
+    assert client.get(f"/api/scans/{scan_id}").json()["k"] == k  # held
+    texts = [e["text"] for e in client.get("/api/events").json()]
+    assert any("a marker lost for 6 frames" in t for t in texts)
+    # Model mode has no markers (NaN counts): never held for them.
+    runtime._hold_if_markers_lost(scan, {"marker0_frames_lost": float("nan")})
+    assert client.post("/api/scan/resume").status_code == 200
+    while client.get(f"/api/scans/{scan_id}").json()["state"] == "paused":
+        assert time.monotonic() < deadline + 5
+        time.sleep(0.02)
+    client.post("/api/scan/abort")
+    assert service["wait"](client, scan_id)["state"] in ("aborted", "done")

@@ -693,6 +693,8 @@ class ServiceRuntime:
                     self._recording_failed(scan, recorder.error or exc)
                     return
         self._publish(scan, row)
+        if row is not None:
+            self._hold_if_markers_lost(scan, row)
         out = stepper.last
         if row is not None and out is not None and out.solution.source == "hold":
             # The verified QP gave no solution (osqp failed or its answer did not verify, and
@@ -708,6 +710,20 @@ class ServiceRuntime:
                 self._finish(scan, ScanState.FAULT, result.stopped_by)
             else:
                 self._finish(scan, ScanState.DONE, "step budget (control.max_steps) spent")
+
+    def _hold_if_markers_lost(self, scan: Scan, row: dict[str, Any]) -> None:
+        """Images mode: a marker lost beyond ``service.markers_lost_hold_frames`` pauses the scan.
+
+        The probe pose then rests on the model alone (VI-A); the operator looks and resumes.
+        """
+        limit = self.config.service.markers_lost_hold_frames
+        lost = max(float(row.get("marker0_frames_lost", math.nan)),
+                   float(row.get("marker1_frames_lost", math.nan)))  # fmt: skip
+        if limit <= 0 or not math.isfinite(lost) or lost <= limit or scan.pause_requested:
+            return
+        scan.pause_requested = True
+        self.event("markers", f"scan held: a marker lost for {lost:.0f} frames (over {limit}); "
+                              "resume when the markers are in view again")  # fmt: skip
 
     def _recording_failed(self, scan: Scan, error: BaseException) -> None:
         """The recording cannot be written (a full disk, a failing drive): the scan stops.
