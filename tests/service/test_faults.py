@@ -180,3 +180,45 @@ def test_a_marker_lost_beyond_five_frames_holds_the_scan_until_resumed(service):
         time.sleep(0.02)
     client.post("/api/scan/abort")
     assert service["wait"](client, scan_id)["state"] in ("aborted", "done")
+
+
+def test_a_stale_oct_holds_the_robot_with_a_gap_event_after_two_periods(service):
+    client, runtime, config = service["client"], service["runtime"], service["config"]
+    scan_id, stepper = _running_stepper(service, steps=10)
+    bscans = runtime.client.bscans
+    real = bscans.wait_for_seq
+    silent_until = time.monotonic() + 0.3  # 15 OCT periods without a B-scan
+    sent: list[tuple[float, Any]] = []
+    send = runtime.client.send_joint_command
+
+    def late(seq: int, timeout_s: float) -> Any:
+        if time.monotonic() < silent_until:
+            time.sleep(timeout_s)
+            return None
+        return real(seq, timeout_s)
+
+    def recorded_send(x: Any, *a: Any, **k: Any) -> Any:
+        sent.append((time.monotonic(), np.array(x, dtype=float)))
+        return send(x, *a, **k)
+
+    n_events = len(client.get("/api/events").json())
+    bscans.wait_for_seq = late
+    runtime.client.send_joint_command = recorded_send
+    try:
+        time.sleep(0.5)
+    finally:
+        bscans.wait_for_seq = real
+        runtime.client.send_joint_command = send
+    period_ms = 1e3 / config.twin.oct_rate_hz
+    gaps = [e["text"] for e in client.get("/api/events").json()[n_events:] if e["kind"] == "gap"]
+    assert gaps and gaps[0] == f"no B-scan for {2 * period_ms:.0f} ms: holding", gaps
+    held = [x for t, x in sent if t < silent_until - 0.05]
+    assert len(held) >= 5 and np.ptp(np.array(held), axis=0).max() < 1e-9  # one target: held
+    # The OCT back, the scan goes on.
+    steps = client.get(f"/api/scans/{scan_id}").json()["steps"]
+    deadline = time.monotonic() + 5
+    while client.get(f"/api/scans/{scan_id}").json()["steps"] < steps + 10:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    client.post("/api/scan/abort")
+    assert service["wait"](client, scan_id)["state"] in ("aborted", "done")

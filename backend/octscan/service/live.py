@@ -39,6 +39,10 @@ FAULT_AFTER_S = 2.0
 """No B-scan for this long during a scan: it stops in fault (before that: hold and gap events)."""
 
 
+OCT_STALE_PERIODS = 2
+"""No B-scan for this many OCT periods: the OCT is stale (hold, and a gap event)."""
+
+
 class SensorStale(OctscanError):
     """A sensor stopped sending: the loop holds the robot."""
 
@@ -84,15 +88,15 @@ class LiveBridge:
         """Block until a B-scan newer than the last one taken arrives (the control clock).
 
         While none comes the robot is held where it was sent (``hold_x`` re-sent each period, so
-        that its watchdog does not trip on a late sensor) and each ``stale_after_s`` without one
-        is reported as a gap (:attr:`on_gap`); after ``fault_after_s`` the scan stops
-        (:class:`SensorStale`).
+        that its watchdog does not trip on a late sensor); ``OCT_STALE_PERIODS`` periods without
+        one are reported as a gap (:attr:`on_gap`), and again each ``stale_after_s`` it lasts;
+        after ``fault_after_s`` the scan stops (:class:`SensorStale`).
         """
         bscans = self.client.bscans
         if bscans is None:
             raise SensorStale("the bridge client receives no B-scans")
         period_s = 1.0 / self.scenario.config.twin.oct_rate_hz
-        waited_s, since_gap_s = 0.0, 0.0
+        waited_s, since_gap_s, reported = 0.0, 0.0, False
         while bscans.wait_for_seq(self._bscans.last_seq + 1, period_s) is None:
             waited_s += period_s
             since_gap_s += period_s
@@ -100,8 +104,11 @@ class LiveBridge:
                 raise SensorStale(f"no B-scan for {waited_s * 1e3:.0f} ms")
             if hold_x is not None:
                 self.client.send_joint_command(hold_x)
-            if since_gap_s >= self.stale_after_s:
-                since_gap_s = 0.0
+            # OCT stale: the first gap event after OCT_STALE_PERIODS periods, then one each
+            # stale_after_s while it lasts.
+            due = since_gap_s >= self.stale_after_s
+            if due or (not reported and waited_s >= OCT_STALE_PERIODS * period_s - 1e-9):
+                reported, since_gap_s = True, 0.0
                 for callback in self.on_gap:
                     callback(waited_s)
 
