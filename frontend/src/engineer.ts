@@ -18,6 +18,15 @@ function el<K extends keyof HTMLElementTagNameMap>(tag: K, className = "", text 
   return e;
 }
 
+/** A table with its test id and header row; its body to fill. */
+function table(className: string, testid: string, headers: string[]): [HTMLTableElement, HTMLTableSectionElement] {
+  const t = el("table", className);
+  t.dataset.testid = testid;
+  const head = t.createTHead().insertRow();
+  for (const h of headers) head.append(el("th", "", h));
+  return [t, t.createTBody()];
+}
+
 function two(n: number, width = 2): string {
   return String(n).padStart(width, "0");
 }
@@ -116,11 +125,9 @@ export class EngineerTab {
     // Streams.
     const streams = el("section", "eng-box");
     streams.append(el("h3", "", "streams from the bridge"));
-    const streamTable = el("table", "eng-table");
-    streamTable.dataset.testid = "stream-table";
-    const sh = streamTable.createTHead().insertRow();
-    for (const h of ["stream", "received", "rate [Hz]", "age [ms]", "rejected", "last seq"]) sh.append(el("th", "", h));
-    this.streamBody = streamTable.createTBody();
+    const [streamTable, streamBody] = table("eng-table", "stream-table",
+      ["stream", "received", "rate [Hz]", "age [ms]", "rejected", "last seq"]);
+    this.streamBody = streamBody;
     this.streamNote = el("div", "eng-note");
     streams.append(streamTable, this.streamNote);
 
@@ -128,11 +135,8 @@ export class EngineerTab {
     const events = el("section", "eng-box");
     events.append(el("h3", "", "events"));
     const eventWrap = el("div", "scroll");
-    const eventTable = el("table", "eng-table events");
-    eventTable.dataset.testid = "event-log";
-    const eh = eventTable.createTHead().insertRow();
-    for (const h of ["time", "kind", "text"]) eh.append(el("th", "", h));
-    this.eventBody = eventTable.createTBody();
+    const [eventTable, eventBody] = table("eng-table events", "event-log", ["time", "kind", "text"]);
+    this.eventBody = eventBody;
     this.eventNote = el("div", "eng-note");
     eventWrap.append(eventTable);
     events.append(eventWrap, this.eventNote);
@@ -141,11 +145,9 @@ export class EngineerTab {
     const scans = el("section", "eng-box wide");
     scans.append(el("h3", "", "scans"));
     const scanWrap = el("div", "scroll");
-    const scanTable = el("table", "eng-table scans");
-    scanTable.dataset.testid = "scan-list";
-    const ch = scanTable.createTHead().insertRow();
-    for (const h of ["id", "state", "reason", "steps", "path points", "duration", "", ""]) ch.append(el("th", "", h));
-    this.scanBody = scanTable.createTBody();
+    const [scanTable, scanBody] = table("eng-table scans", "scan-list",
+      ["id", "state", "reason", "steps", "path points", "duration", "", ""]);
+    this.scanBody = scanBody;
     this.scanNote = el("div", "eng-note");
     this.metricsBox = el("div", "metrics-box", "click a scan for its metrics");
     this.metricsBox.dataset.testid = "scan-metrics";

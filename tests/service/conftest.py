@@ -72,6 +72,23 @@ def twin_service() -> Any:
     return service_on_twin
 
 
+def wait_until(predicate: Any, timeout_s: float = 10.0) -> Any:
+    """Poll ``predicate`` every 20 ms until it returns something true; that value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError("timed out")
+
+
+@pytest.fixture(scope="session")
+def until() -> Any:
+    """:func:`wait_until`."""
+    return wait_until
+
+
 @pytest.fixture(scope="session")
 def scan_end() -> Any:
     """:func:`wait_final`."""

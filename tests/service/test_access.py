@@ -61,16 +61,6 @@ def lease_back(service):
         op.post("/api/estop/reset")
 
 
-def _wait(predicate: Any, timeout_s: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError("timed out")
-
-
 def _ws_close_code(client: TestClient, path: str, **kwargs: Any) -> int | None:
     """The close code the service sends right after the handshake (None: it stayed open)."""
     with client.websocket_connect(path, **kwargs) as ws:
@@ -119,7 +109,7 @@ def test_only_an_admin_reads_the_configuration(service):
     assert r.status_code == 200 and r.json()["service"]["auth"]["enabled"] is True
 
 
-def test_two_operators_contend_for_the_lease_and_takeover_is_explicit(service):
+def test_two_operators_contend_for_the_lease_and_takeover_is_explicit(service, until):
     a, b = service["operator"], service["operator2"]
     assert a.get("/api/lease").json()["holder"] == "test operator"
     r = b.post("/api/lease")
@@ -128,10 +118,10 @@ def test_two_operators_contend_for_the_lease_and_takeover_is_explicit(service):
     assert r.status_code == 403 and "test operator" in r.json()["detail"]
     assert a.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
     scan_id = a.post("/api/scan/start").json()["id"]
-    _wait(lambda: a.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning", "tracking"))
+    until(lambda: a.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning", "tracking"))
     # B takes over: A's scan pauses at once, A can no longer resume or abort it; B can.
     assert b.post("/api/lease", json={"takeover": True}).json()["holder"] == "second operator"
-    _wait(lambda: a.get(f"/api/scans/{scan_id}").json()["state"] == "paused")
+    until(lambda: a.get(f"/api/scans/{scan_id}").json()["state"] == "paused")
     assert a.post("/api/scan/resume").status_code == 403
     assert a.post("/api/scan/abort").status_code == 403
     events = [e["text"] for e in a.get("/api/events").json()]
@@ -140,7 +130,7 @@ def test_two_operators_contend_for_the_lease_and_takeover_is_explicit(service):
     assert service["wait"](a, scan_id)["state"] == "aborted"
 
 
-def test_no_motion_command_leaves_the_service_without_the_lease(service):
+def test_no_motion_command_leaves_the_service_without_the_lease(service, until):
     """What the robot got, from its own joint state: after the lease goes, only the hold."""
     op, runtime, config = service["operator"], service["runtime"], service["config"]
     listener = open_session(SessionSettings(connect=(config.bridge.endpoint,)))
@@ -153,10 +143,10 @@ def test_no_motion_command_leaves_the_service_without_the_lease(service):
     try:
         op.post("/api/path", json={"image_points": POLYLINE})
         scan_id = op.post("/api/scan/start").json()["id"]
-        _wait(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "tracking", 20)
+        until(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "tracking", 20)
         assert op.delete("/api/lease").json()["holder"] is None
         released = time.monotonic()
-        _wait(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "paused")
+        until(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "paused")
         time.sleep(0.6)
         after = [s for t, s in states if t > released + 0.15]
         assert len(after) > 20
@@ -172,7 +162,7 @@ def test_no_motion_command_leaves_the_service_without_the_lease(service):
         listener.close()
 
 
-def test_a_console_that_stops_its_enable_signal_pauses_the_scan(service):
+def test_a_console_that_stops_its_enable_signal_pauses_the_scan(service, until):
     op, config = service["operator"], service["config"]
     assert op.post("/api/lease", json={"deadman": True}).status_code == 200
     op.post("/api/path", json={"image_points": POLYLINE})
@@ -184,7 +174,7 @@ def test_a_console_that_stops_its_enable_signal_pauses_the_scan(service):
             stopped = time.monotonic()  # the last enable the service has seen
             time.sleep(0.1)
         assert op.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning", "tracking")
-        state = _wait(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "paused"
+        state = until(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "paused"
                       and time.monotonic())  # fmt: skip
     paused_after_s = state - stopped
     assert config.service.auth.enable_timeout_s <= paused_after_s + 0.05 < 1.0

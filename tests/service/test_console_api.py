@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -22,17 +21,7 @@ from octscan.service.app import create_app
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
 
-def _wait(predicate: Any, timeout_s: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError("timed out")
-
-
-def test_status_tells_the_console_the_frame_size_rates_and_default_rectangle(service):
+def test_status_tells_the_console_the_frame_size_rates_and_default_rectangle(service, until):
     status = service["client"].get("/api/status").json()
     config = service["config"]
     assert status["frame_size_px"] == [config.camera.width_px, config.camera.height_px]
@@ -40,18 +29,18 @@ def test_status_tells_the_console_the_frame_size_rates_and_default_rectangle(ser
     assert status["oct_rate_hz"] == config.twin.oct_rate_hz
     assert status["default_visibility_rect_px"] == list(config.control.visibility_rect_px)
     assert status["estop_engaged"] is False
-    idle = _wait(lambda: (t := service["client"].get("/api/status").json()["telemetry"])
+    idle = until(lambda: (t := service["client"].get("/api/status").json()["telemetry"])
                  and t["why_still"] == "no scan running" and t)  # fmt: skip
     assert idle["mode"] == "idle" and idle["scan_state"] is None
 
 
-def test_stream_health_lists_every_bridge_stream_with_rate_and_age(service):
+def test_stream_health_lists_every_bridge_stream_with_rate_and_age(service, until):
     client, config = service["client"], service["config"]
 
     def rate(key: str) -> float:
         return float(client.get("/api/streams").json().get(key, {}).get("rate_hz", 0.0))
 
-    _wait(lambda: rate("oct/bscan") > 0.7 * config.twin.oct_rate_hz
+    until(lambda: rate("oct/bscan") > 0.7 * config.twin.oct_rate_hz
           and rate("camera/frame") > 0.6 * config.twin.camera_rate_hz)  # fmt: skip
     s = client.get("/api/streams").json()
     # Keyed by the protocol's key suffixes (shared/PROTOCOL.md).
@@ -85,14 +74,14 @@ def test_the_path_check_gives_the_desired_points_in_the_image(service):
     assert np.linalg.norm(points[-1] - POLYLINE[-1]) < 3
 
 
-def test_a_scan_grows_its_along_path_image_and_says_why_the_probe_is_still(service):
+def test_a_scan_grows_its_along_path_image_and_says_why_the_probe_is_still(service, until):
     client = service["client"]
     assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
     scan_id = client.post("/api/scan/start").json()["id"]
     # Before tracking: no image yet (204, not an error the browser logs).
     first = client.get(f"/api/scans/{scan_id}/along_path.png")
     assert first.status_code in (200, 204)
-    telemetry = _wait(lambda: (t := client.get("/api/status").json()["telemetry"])
+    telemetry = until(lambda: (t := client.get("/api/status").json()["telemetry"])
                       and t.get("mode") == "tracking" and t)  # fmt: skip
     assert telemetry["thresholds"] == {
         "orientation": service["config"].control.orientation_threshold,
@@ -108,34 +97,34 @@ def test_a_scan_grows_its_along_path_image_and_says_why_the_probe_is_still(servi
             widths.append(image.shape[1])
     assert len(widths) >= 2 and widths[-1] > widths[0]  # it grows as the scan goes
     assert client.post("/api/scan/pause").status_code == 200
-    paused = _wait(lambda: (t := client.get("/api/status").json()["telemetry"])
+    paused = until(lambda: (t := client.get("/api/status").json()["telemetry"])
                    and t.get("mode") == "paused" and t)  # fmt: skip
     assert paused["why_still"] == "paused by the operator"
     client.post("/api/scan/abort")
     service["wait"](client, scan_id)
 
 
-def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_reset(service):
+def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_reset(service, until):
     client, runtime = service["client"], service["runtime"]
     assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
     scan_id = client.post("/api/scan/start").json()["id"]
-    _wait(lambda: client.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning",
+    until(lambda: client.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning",
                                                                           "tracking"))  # fmt: skip
     r = client.post("/api/estop", json={"reason": "test"})
     assert r.status_code == 200 and r.json() == {"estop_engaged": True}
     final = service["wait"](client, scan_id, 5.0)
     assert final["state"] == "fault" and "E-stop" in final["reason"]
-    _wait(lambda: (s := runtime.client.status.latest()) and s.state == BridgeStatus.STATE_ESTOP)
+    until(lambda: (s := runtime.client.status.latest()) and s.state == BridgeStatus.STATE_ESTOP)
     start = client.post("/api/scan/start")
     assert start.status_code == 409 and "E-stop" in start.json()["detail"]
-    idle = _wait(lambda: (t := client.get("/api/status").json()["telemetry"])
+    idle = until(lambda: (t := client.get("/api/status").json()["telemetry"])
                  and t.get("mode") == "idle" and t)  # fmt: skip
     assert idle["estop_engaged"] and "E-stop" in idle["why_still"]
     assert client.post("/api/estop", json={"reason": "x" * 500}).status_code == 422
     assert client.post("/api/estop", json={"bogus": 1}).status_code == 422
     r = client.post("/api/estop/reset")
     assert r.status_code == 200
-    _wait(lambda: (s := runtime.client.status.latest()) and s.state != BridgeStatus.STATE_ESTOP)
+    until(lambda: (s := runtime.client.status.latest()) and s.state != BridgeStatus.STATE_ESTOP)
     assert client.get("/api/status").json()["estop_engaged"] is False
     scan_id = client.post("/api/scan/start").json()["id"]
     client.post("/api/scan/abort")
