@@ -77,6 +77,7 @@ twin:                              # octscan bridge-sim
   control_period_s: 0.02           # simulated time per controller step in lock-step
   joint_speed_max: [10.0, 12.0, 120.0, 10.0, 10.0]   # x: rad/s, mm/s, mm/s, mm/s, mm/s
   watchdog_s: 0.1
+  command_latch_s: 0.3             # commanded and no command this long: latched fault until acknowledged
   frame_encoding: jpeg             # jpeg | png | bgr8
   jpeg_quality: 90
   bscan_encoding: mono8            # mono8 | png
@@ -133,6 +134,10 @@ service:                           # octscan serve
   recordings_dir: out/scans        # one folder per scan: scan.mcap, metrics, timeline, report
   sensor_timeout_s: 0.2            # no B-scan this long during a scan: fault, hold
   markers_lost_hold_frames: 5      # images mode: a marker lost longer holds until resumed (0: never)
+  bridge_lost_after_s: 0.08        # no bridge heartbeat this long: bridge lost, scan fault (latched)
+  camera_stale_frames: 3           # images mode: no frame for this many periods holds the robot (0: never)
+  penetration_limit_mm: 0.5        # contact arc says the sheath is pressed in deeper: retract, hold
+  retract_mm: 1.0                  # how far a retraction moves the lens off the tissue
   console_dir: null                # the built console served at / (null: frontend/dist)
   max_body_bytes: 4000000          # larger request bodies: 413
   max_ws_message_bytes: 65536      # larger WebSocket messages from a client: closed (1009)

@@ -116,6 +116,13 @@ class OctscanClient:
         """Release the E-stop (needs the control lease)."""
         return dict(self._call("POST", "/api/estop/reset"))
 
+    def acknowledge_faults(self) -> dict[str, Any]:
+        """Acknowledge latched faults, the service's and the bridge's (needs the control lease).
+
+        Returns ``{"cleared": [codes]}``.
+        """
+        return dict(self._call("POST", "/api/fault/ack"))
+
     def streams(self) -> dict[str, Any]:
         """Each bridge stream's rate, age and counts as the service sees them."""
         return dict(self._call("GET", "/api/streams"))

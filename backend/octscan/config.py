@@ -280,6 +280,9 @@ class TwinConfig(_Model):
     """Speed limits of the joints x [rad/s, mm/s, mm/s, mm/s, mm/s]."""
     watchdog_s: float = Field(0.1, gt=0, le=10)
     """No valid command for this long: hold position."""
+    command_latch_s: float = Field(0.3, gt=0, le=60)
+    """Commanded (no Hold, no E-stop) and no accepted command for this long: latch the
+    ``command_timeout`` fault until an operator acknowledges it (protocol minor 1)."""
     frame_encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
     jpeg_quality: int = Field(90, ge=10, le=100)
     bscan_encoding: Literal["mono8", "png"] = "mono8"
@@ -466,6 +469,18 @@ class ServiceConfig(_Model):
     markers_lost_hold_frames: int = Field(5, ge=0, le=1000)
     """perception.mode images: a marker lost for more frames than this holds the scan (paused)
     until the operator resumes it; 0: never."""
+    bridge_lost_after_s: float = Field(0.08, gt=0, le=10)
+    """No bridge heartbeat for this long: the bridge is lost and a running scan ends in fault,
+    latched until acknowledged. The service's own watchdog thread checks every 5 ms, so the loss
+    is seen within this + 5 ms of the last heartbeat."""
+    camera_stale_frames: int = Field(3, ge=0, le=1000)
+    """perception.mode images: no endoscope frame for this many camera periods holds the robot
+    (a gap event) until frames come again; 0: never."""
+    penetration_limit_mm: float = Field(0.5, gt=0, le=10)
+    """The sheath pressed into the tissue deeper than this, as the B-scan's contact arc tells:
+    the probe retracts by ``retract_mm`` along the tissue normal and the scan holds (paused)."""
+    retract_mm: float = Field(1.0, gt=0, le=10)
+    """How far a retraction moves the lens away from the tissue, along the normal estimate."""
     auth: AuthConfig = AuthConfig()
     max_body_bytes: int = Field(4_000_000, ge=1024, le=100_000_000)
     """Larger request bodies are refused (413) before they are read."""

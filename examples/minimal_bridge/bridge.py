@@ -27,7 +27,7 @@ import threading
 import time
 
 PROTOCOL_VERSION = 1  # the major version: keys are octscan/v1/...
-PROTOCOL_MINOR = 0    # fields this bridge knows; newer minors may append fields we ignore
+PROTOCOL_MINOR = 1    # what this bridge knows (1: Hold, FaultAck, the command-loss latch)
 
 # ---------------------------------------------------------------------------------------------
 # Message schemas: the fields of shared/octscan_msgs/msg/*.msg, in order (constants are below).
@@ -37,6 +37,8 @@ SCHEMAS = {
     "JointState": "Envelope header, float64[5] position, float64[5] velocity, float64[5] target,"
                   " int64 last_command_seq, uint8 motion",
     "EStop": "Envelope header, bool engage, string reason",
+    "Hold": "Envelope header, string reason",
+    "FaultAck": "Envelope header, string code, string operator",
     "Heartbeat": "Envelope header, string sender, float64 period_s",
     "BridgeStatus": "Envelope header, string bridge_name, string time_mode, uint8 state,"
                     " bool backend_alive, int64 sim_time_ns, uint64 commands_accepted,"
@@ -256,11 +258,13 @@ class ToyJoints:
 # Not thread-safe: ZenohBridge calls it under one lock.
 class BridgeCore:
     TIMEOUT_S = 0.100          # command watchdog and backend heartbeat timeout
+    LATCH_S = 0.300            # no command this long while commanded: latch command_timeout
     REJECT_EVENT_S = 1.0       # at most one command_rejected event per second
     COUNTERS = ["commands_accepted", "rejected_malformed", "rejected_version",
                 "rejected_nonfinite", "rejected_estop", "rejected_stale",
                 "clamped_to_limits", "watchdog_trips"]
-    INPUTS = {"cmd/joints": "JointCommand", "cmd/estop": "EStop", "heartbeat/backend": "Heartbeat"}
+    INPUTS = {"cmd/joints": "JointCommand", "cmd/estop": "EStop", "heartbeat/backend": "Heartbeat",
+              "cmd/hold": "Hold", "cmd/ack": "FaultAck"}
 
     def __init__(self, joints=None):
         self.joints = joints or ToyJoints()
@@ -268,6 +272,8 @@ class BridgeCore:
         self.faults = {}              # active faults: code -> message
         self.events = []              # Fault messages (fields) waiting to be published
         self.estop = False
+        self.latched = {}             # latched faults (STATE_FAULT): code -> message
+        self.commanded = False        # commands came and no Hold/E-stop said they would stop
         self.armed = False            # a command was accepted since the last hold
         self.motion = MOTION_HOLDING  # a bridge holds from its start (section 6.2)
         self.target = list(self.joints.position)  # the last accepted command's (clamped) target
@@ -292,6 +298,10 @@ class BridgeCore:
                 self._estop(msg)
             elif msg is not None and stream == "cmd/joints":
                 self._command(msg, now)
+            elif msg is not None and stream == "cmd/hold":
+                self._hold_requested(msg)
+            elif msg is not None and stream == "cmd/ack":
+                self._acknowledge(msg)
             elif msg is not None:
                 self.last_hb_time = now  # only a heartbeat that passes the checks counts
         except Exception as e:  # a bug must not crash the bridge or move the robot (6.6)
@@ -324,6 +334,9 @@ class BridgeCore:
                                 % seq, now)
         if self.estop:
             return self._reject("rejected_estop", "E-stop engaged: command %d refused" % seq, now)
+        if self.latched:
+            return self._reject("rejected_estop", "latched %s: command %d refused until a FaultAck"
+                                % (",".join(sorted(self.latched)), seq), now)
         # seq 0 with a newer stamp: a restarted backend (section 4), even before its token shows
         restart = seq == 0 and self.last_cmd is not None and stamp > self.last_cmd[1]
         if self.last_cmd and not restart and (seq <= self.last_cmd[0] or stamp < self.last_cmd[1]):
@@ -336,7 +349,7 @@ class BridgeCore:
         # velocity_limit 0 = our own limit; a command may slow a joint, never speed it up
         self.speed = [min(v, s) if v > 0 else s
                       for v, s in zip(cmd["velocity_limit"], ToyJoints.SPEED)]
-        self.target, self.armed = target, True
+        self.target, self.armed, self.commanded = target, True, True
         self.last_cmd, self.last_command_seq, self.last_cmd_time = (seq, stamp), seq, now
         self.counters["commands_accepted"] += 1
         self._set_fault("watchdog_hold", False, "a command arrived: following again")
@@ -352,10 +365,33 @@ class BridgeCore:
             self.hold = list(self.joints.position)
             self._set_fault("estop", False, "E-stop reset: holding until a new command")
 
+    def _hold_requested(self, msg):
+        """Hold (minor 1): the backend stops on purpose; no watchdog, no latch, no fault."""
+        self.armed = self.commanded = False
+        self._set_fault("watchdog_hold", False, "hold requested: %s" % msg["reason"])
+
+    def _acknowledge(self, msg):
+        """FaultAck (minor 1): clear one latched fault ("" all); nothing moves until a command."""
+        codes = [c for c in list(self.latched) if msg["code"] in ("", c)]
+        for code in codes:
+            del self.latched[code]
+            self._set_fault(code, False, "acknowledged by %s" % (msg["operator"] or "the operator"))
+        if codes:
+            self.armed = self.commanded = False
+            self.hold = list(self.joints.position)
+
+    def _latch(self, code, message):
+        """A latched fault: stop like an E-stop, refuse commands until acknowledged."""
+        self.joints.stop()
+        self.latched[code] = message
+        self.armed = self.commanded = False
+        self.hold = list(self.joints.position)
+        self._set_fault(code, True, message, SEVERITY_ERROR)
+
     def _engage(self, reason):
         """Stop at once (here, in the handler, not at the next loop tick) and latch."""
         self.joints.stop()  # a real bridge calls its drives' quick stop here
-        self.estop, self.armed, self.motion = True, False, MOTION_STOPPED
+        self.estop, self.armed, self.commanded, self.motion = True, False, False, MOTION_STOPPED
         self.hold = list(self.joints.position)
         self._set_fault("estop", True, reason, SEVERITY_ERROR)
 
@@ -413,8 +449,11 @@ class BridgeCore:
             self.armed = False
             self.counters["watchdog_trips"] += 1
             self._set_fault("watchdog_hold", True, "no valid command for 100 ms: holding")
+        if self.commanded and not self.estop and now - self.last_cmd_time > self.LATCH_S:
+            self._latch("command_timeout", "no command for 300 ms while commanded: latched,"
+                        " acknowledge (FaultAck) before moving")
         # Following needs a live backend: a bridge that has never seen one simply holds (6.4).
-        motion = (MOTION_STOPPED if self.estop else
+        motion = (MOTION_STOPPED if self.estop or self.latched else
                   MOTION_FOLLOWING if self.armed and alive else MOTION_HOLDING)
         if motion != MOTION_FOLLOWING and self.motion == MOTION_FOLLOWING:
             self.hold = list(self.joints.position)  # hold where we are now, not at the target
@@ -427,9 +466,11 @@ class BridgeCore:
                 "motion": motion}
 
     def state(self):
-        # STATE_FAULT: for your own latched faults (drive error, limit switch); the toy has none
+        # STATE_FAULT: latched faults (command_timeout; add your drive errors, limit switches)
         if self.estop:
             return STATE_ESTOP
+        if self.latched:
+            return STATE_FAULT
         return STATE_OK if self.motion == MOTION_FOLLOWING else STATE_HOLDING
 
     def status_key(self):

@@ -81,12 +81,65 @@ def test_watchdog_holds_within_100_ms_of_the_last_command(lockstep) -> None:  # 
     assert 10.0 * 0.1 <= held_at <= 10.0 * 0.104
     state = client.joints.latest()
     assert state is not None and state.motion == msg.JointState.MOTION_HOLDING
-    client.sim_step(0.2)
+    client.sim_step(0.05)  # 270 ms since the command: held, not yet latched
     assert _position(client)[2] - x0[2] == pytest.approx(held_at)
     status = _wait_status(client, lambda s: s.watchdog_trips == 1)
     assert status.state == msg.BridgeStatus.STATE_HOLDING
     assert "watchdog_hold" in status.active_faults
     assert any(f.code == "watchdog_hold" and f.active for f in client.faults)
+
+
+def test_commands_lost_for_300_ms_latch_a_fault_that_only_an_acknowledgement_clears(lockstep) -> None:  # type: ignore[no-untyped-def]
+    _, client = lockstep
+    x0 = _position(client)
+    target = x0 + np.array([0.0, 0.0, 20.0, 0.0, 0.0])
+    seq = client.send_joint_command(target, velocity_limit=np.array([0, 0, 10.0, 0, 0]))
+    client.sim_step(0.02, after_command_seq=seq)
+    client.sim_step(0.27)  # 290 ms without a command: held by the watchdog only
+    assert _wait_status(client, lambda s: s.watchdog_trips == 1).state == msg.BridgeStatus.STATE_HOLDING
+    client.sim_step(0.02)  # 310 ms: latched
+    status = _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_FAULT)
+    assert "command_timeout" in status.active_faults
+    latched_at = _position(client)
+    state = client.joints.latest()
+    assert state is not None and state.motion == msg.JointState.MOTION_STOPPED
+    # No automatic resume: a new command is refused and nothing moves.
+    seq = client.send_joint_command(target)
+    client.sim_step(0.1, after_command_seq=seq)
+    assert np.array_equal(_position(client), latched_at)
+    assert _wait_status(client, lambda s: s.rejected_estop == 1).state == msg.BridgeStatus.STATE_FAULT
+    client.acknowledge_faults("command_timeout", operator="test")
+    status = _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_HOLDING)
+    assert "command_timeout" not in status.active_faults
+    deadline = time.monotonic() + 2.0
+    while not (cleared := [f for f in client.faults if f.code == "command_timeout" and not f.active]):
+        assert time.monotonic() < deadline, "no fault event cleared command_timeout"
+        time.sleep(0.01)
+    assert "test" in cleared[-1].message
+    client.sim_step(0.1)
+    assert np.array_equal(_position(client), latched_at), "an acknowledgement alone moves nothing"
+    seq = client.send_joint_command(target)
+    client.sim_step(0.02, after_command_seq=seq)
+    assert _position(client)[2] > latched_at[2]
+
+
+def test_a_hold_ends_commanding_without_a_fault_or_a_latch(lockstep) -> None:  # type: ignore[no-untyped-def]
+    _, client = lockstep
+    x0 = _position(client)
+    target = x0 + np.array([0.0, 0.0, 20.0, 0.0, 0.0])
+    seq = client.send_joint_command(target, velocity_limit=np.array([0, 0, 10.0, 0, 0]))
+    client.sim_step(0.02, after_command_seq=seq)
+    client.hold("scan done")
+    _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_HOLDING)
+    held = _position(client)
+    client.sim_step(1.0)  # far beyond the watchdog and the latch
+    status = _wait_status(client, lambda s: s.sim_time_ns >= 1_000_000_000)
+    assert status.state == msg.BridgeStatus.STATE_HOLDING
+    assert status.watchdog_trips == 0 and not status.active_faults
+    assert np.abs(_position(client) - held).max() < 0.05  # stopped at once (speed-limited decel)
+    seq = client.send_joint_command(target)
+    client.sim_step(0.02, after_command_seq=seq)
+    assert _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_OK)
 
 
 def test_estop_stops_and_refuses_motion_until_reset(lockstep) -> None:  # type: ignore[no-untyped-def]
@@ -281,7 +334,13 @@ def test_losing_the_client_mid_scan_holds_the_twin_within_100_ms(twin_config, ho
         delay_s = moving_until - t_kill
         print(f"last motion {delay_s * 1e3:.1f} ms after the kill")  # shown with pytest -s
         assert delay_s <= bound_s, f"still moving {delay_s:.3f} s after the kill"
-        assert after[-1][2] == msg.JointState.MOTION_HOLDING
+        # Held first (watchdog or backend lost), then latched 300 ms after the last command:
+        # the backend that comes back finds a command_timeout to acknowledge.
+        stopped = [m for _, _, m in after if m != msg.JointState.MOTION_FOLLOWING]
+        assert stopped[0] == msg.JointState.MOTION_HOLDING
+        assert after[-1][2] == msg.JointState.MOTION_STOPPED
+        latched_at = next(t for t, _, m in after if m == msg.JointState.MOTION_STOPPED)
+        assert 0.2 <= latched_at - t_kill <= 0.45
     finally:
         commander.kill()  # SIGKILL also ends a stopped process
         commander.wait()

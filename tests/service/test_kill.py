@@ -19,7 +19,7 @@ import pytest
 from octscan.bridge import keys
 from octscan.bridge import messages as msg
 from octscan.bridge.transport import SessionSettings, StreamCache, open_session
-from octscan.client import OctscanClient
+from octscan.client import ApiError, OctscanClient
 from octscan.config import load_config
 from octscan.service.access import Role, TokenStore
 from octscan.service.recording import read_recording
@@ -89,6 +89,43 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
         assert lost_s <= 1.0
         topics = {m.topic for m in messages}
         assert {"/camera/frame", "/oct/bscan", "/state/joints", "/telemetry"} <= topics
+        # 300 ms after the last command the twin latched: a service that comes back finds the
+        # robot stopped, and no scan starts until an operator acknowledges.
+        latches = [t for t, f in faults if f.active and f.code == "command_timeout"]
+        assert latches, [f.code for _, f in faults]
+        latch_after_s = latches[0] - killed_at_ns / 1e9
+        print(f"the twin latched command_timeout {latch_after_s * 1e3:.0f} ms after the kill")
+        assert 0.25 <= latch_after_s <= 0.45
+        assert joints.latest().motion == msg.JointState.MOTION_STOPPED
+        service = subprocess.Popen(service.args, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.PIPE, text=True)  # fmt: skip
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                api.wait_for_bridge(timeout_s=1.0)
+                break
+            except Exception:
+                if time.monotonic() > deadline or service.poll() is not None:
+                    pytest.fail("the service did not come back")
+        api.take_control()
+        api.set_path(preset="circle")
+        with pytest.raises(ApiError) as refused:
+            api.start()
+        assert refused.value.status_code == 409 and "command_timeout" in str(refused.value)
+        latched = api.status()["fault_latched"]
+        assert latched is not None and latched["bridge"] == ["command_timeout"], latched
+        assert api.acknowledge_faults()["cleared"] == ["command_timeout"]
+        deadline = time.monotonic() + 5
+        while api.status()["fault_latched"] is not None:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert joints.latest().motion == msg.JointState.MOTION_HOLDING  # acknowledged, not moving
+        scan_id = api.start()["id"]
+        deadline = time.monotonic() + 20
+        while api.scan(scan_id)["steps"] < 5:
+            assert time.monotonic() < deadline, api.scan(scan_id)
+            time.sleep(0.05)
+        api.abort()
     finally:
         fault_stream.close()
         joints.close()

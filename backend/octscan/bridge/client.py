@@ -24,8 +24,10 @@ from octscan.bridge.messages import (
     EndoscopeFrame,
     EStop,
     Fault,
+    FaultAck,
     GroundTruth,
     Heartbeat,
+    Hold,
     JointCommand,
     JointState,
     SimStepReply,
@@ -83,6 +85,8 @@ class BridgeClient:
         self._cmd = TypedPublisher[JointCommand](s, robot, keys.CMD_JOINTS)
         self._estop = TypedPublisher[EStop](s, robot, keys.CMD_ESTOP)
         self._heartbeat = TypedPublisher[Heartbeat](s, robot, keys.HEARTBEAT_BACKEND)
+        self._hold = TypedPublisher[Hold](s, robot, keys.CMD_HOLD)
+        self._ack = TypedPublisher[FaultAck](s, robot, keys.CMD_ACK)
 
         def raw(suffix: str) -> Callable[[Any, bytes], None] | None:
             if tap is None:
@@ -161,6 +165,14 @@ class BridgeClient:
 
     def estop(self, engage: bool = True, reason: str = "") -> int:
         return self._estop.publish(EStop(engage=engage, reason=reason))
+
+    def hold(self, reason: str = "") -> int:
+        """Stop commanding on purpose (protocol minor 1): the bridge holds, latches nothing."""
+        return self._hold.publish(Hold(reason=reason))
+
+    def acknowledge_faults(self, code: str = "", operator: str = "") -> int:
+        """Clear the bridge's latched faults (``code`` "": all of them; protocol minor 1)."""
+        return self._ack.publish(FaultAck(code=code, operator=operator))
 
     def _heartbeat_loop(self) -> None:
         period = self._heartbeat_period_s

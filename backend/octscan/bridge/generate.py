@@ -100,6 +100,11 @@ def example_messages() -> dict[str, list[Any]]:
             m.EStop(env(0, 5_000_000), True, "operator pressed E-stop"),
             m.EStop(env(1, 9_000_000), False, ""),
         ],
+        "Hold": [m.Hold(env(0, 12_000_000), "scan 20261214-101500-ab12cd done")],
+        "FaultAck": [
+            m.FaultAck(env(0, 14_000_000), "command_timeout", "alice"),
+            m.FaultAck(env(1, 15_000_000), "", ""),
+        ],
         "BridgeStatus": [
             m.BridgeStatus(
                 env(11, 1_100_000_000), "twin", "lockstep", m.BridgeStatus.STATE_HOLDING, True,

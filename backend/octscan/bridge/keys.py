@@ -44,6 +44,10 @@ STREAMS: tuple[Stream, ...] = (
            "position targets in joint space x"),
     Stream("cmd/estop", "EStop", "any->bridge", True, "real_time", False, 0.0,
            "engage or reset the emergency stop"),
+    Stream("cmd/hold", "Hold", "backend->bridge", True, "real_time", False, 0.0,
+           "minor 1: stop following on purpose; hold without a fault"),
+    Stream("cmd/ack", "FaultAck", "backend->bridge", True, "real_time", False, 0.0,
+           "minor 1: an operator acknowledges latched faults"),
     Stream("state/joints", "JointState", "bridge->backend", True, "interactive_high", True, 100.0,
            "measured joints"),
     Stream("camera/frame", "EndoscopeFrame", "bridge->backend", True, "data_high", True, 30.0,
@@ -100,6 +104,8 @@ def version_of_key(key_expr: str) -> int | None:
 STREAM_BY_SUFFIX = {s.suffix: s for s in STREAMS}
 CMD_JOINTS = "cmd/joints"
 CMD_ESTOP = "cmd/estop"
+CMD_HOLD = "cmd/hold"
+CMD_ACK = "cmd/ack"
 STATE_JOINTS = "state/joints"
 CAMERA_FRAME = "camera/frame"
 OCT_BSCAN = "oct/bscan"

@@ -18,7 +18,7 @@ from octscan.types import FloatArray
 
 PROTOCOL_VERSION = 1
 """The major version spoken here (``Envelope.PROTOCOL_VERSION``; the ``v1`` of the keys)."""
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1
 
 
 def _zeros(n: int) -> FloatArray:
@@ -108,6 +108,25 @@ class EStop:
     header: Envelope = field(default_factory=Envelope)
     engage: bool = True
     reason: str = ""
+
+
+@dataclass(eq=False)
+class Hold:
+    """Stop following on purpose (minor 1): hold without a fault, no watchdog until a command."""
+
+    MSG: ClassVar[str] = "Hold"
+    header: Envelope = field(default_factory=Envelope)
+    reason: str = ""
+
+
+@dataclass(eq=False)
+class FaultAck:
+    """An operator's acknowledgement of latched faults (minor 1); ``code`` "" clears them all."""
+
+    MSG: ClassVar[str] = "FaultAck"
+    header: Envelope = field(default_factory=Envelope)
+    code: str = ""
+    operator: str = ""
 
 
 @dataclass(eq=False)
@@ -204,6 +223,8 @@ Message = (
     | BScan
     | Heartbeat
     | EStop
+    | Hold
+    | FaultAck
     | BridgeStatus
     | Fault
     | GroundTruth
@@ -221,6 +242,8 @@ MESSAGE_TYPES: dict[str, type] = {
         BScan,
         Heartbeat,
         EStop,
+        Hold,
+        FaultAck,
         BridgeStatus,
         Fault,
         GroundTruth,

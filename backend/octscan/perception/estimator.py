@@ -187,6 +187,8 @@ class ImageEstimator:
         self.tracker: MarkerTracker | None = None
         self.path: PlanePath | None = None
         self.contact_settings: ContactDetectorSettings | None = None
+        self.last_contact: ContactDetection | None = None
+        """The newest B-scan's contact detection."""
         self._latest: _Latest | None = None
         self.last_detections: MarkerDetections | None = None
 
@@ -196,7 +198,8 @@ class ImageEstimator:
             return None
         if self.contact_settings is None:
             self.contact_settings = contact_settings(self.config, scan)
-        return detect_contact(decode_bscan(scan), self.contact_settings)
+        self.last_contact = detect_contact(decode_bscan(scan), self.contact_settings)
+        return self.last_contact
 
     def _board(
         self, image: np.ndarray | None, camera_at_frame_mm: FloatArray

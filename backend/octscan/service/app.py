@@ -154,6 +154,12 @@ class BridgeInfo(BaseModel):
     state: int | None
     active_faults: list[str]
     time_mode: str | None
+    heartbeat_silence_s: float | None = None
+    """Since the newest heartbeat was sent, by the service's heartbeat watchdog."""
+    losses: int = 0
+    """Times the watchdog declared the bridge lost since the service started."""
+    max_silence_s: float = 0.0
+    """The longest heartbeat silence seen while the bridge counted as alive."""
 
 
 class ServiceStatus(BaseModel):
@@ -166,6 +172,10 @@ class ServiceStatus(BaseModel):
     telemetry: dict[str, Any] | None
     events: list[dict[str, Any]]
     estop_engaged: bool
+    fault_latched: dict[str, Any] | None = None
+    """What an operator must acknowledge (POST /api/fault/ack) before the next scan:
+    ``service`` (the service's own latch, e.g. the bridge lost mid-scan) and ``bridge`` (the
+    bridge's latched faults, e.g. command_timeout); None when nothing is latched."""
     camera_rate_hz: float
     oct_rate_hz: float
     frame_size_px: list[int]
@@ -372,6 +382,7 @@ def create_app(
             telemetry=runtime.telemetry.get()[1],
             events=runtime.events[-20:],
             estop_engaged=runtime.estop_engaged(),
+            fault_latched=runtime.latched(),
             camera_rate_hz=config.twin.camera_rate_hz,
             oct_rate_hz=config.twin.oct_rate_hz,
             frame_size_px=[config.camera.width_px, config.camera.height_px],
@@ -389,6 +400,14 @@ def create_app(
         """Release the E-stop; nothing moves until a new scan starts."""
         runtime.estop_reset()
         return {"estop_engaged": runtime.estop_engaged()}
+
+    @app.post("/api/fault/ack")
+    def fault_ack(who: Principal = control) -> dict[str, Any]:
+        """Acknowledge latched faults (the service's and the bridge's).
+
+        Nothing moves after it until a new scan starts.
+        """
+        return runtime.acknowledge(who.name)
 
     @app.get("/api/streams")
     def streams(_: Principal = viewer) -> dict[str, Any]:

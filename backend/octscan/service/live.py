@@ -29,7 +29,7 @@ from octscan.control.contact_state import ContactState
 from octscan.errors import OctscanError
 from octscan.perception.estimator import contact_settings, decode_bscan
 from octscan.perception.joint_history import JointHistory
-from octscan.perception.oct_contact import ContactDetectorSettings, detect_contact
+from octscan.perception.oct_contact import ContactDetection, ContactDetectorSettings, detect_contact
 from octscan.sim.bridge_plant import probe_from_truth
 from octscan.sim.runner import Measurement
 from octscan.sim.scenario import Scenario
@@ -45,6 +45,10 @@ OCT_STALE_PERIODS = 2
 
 class SensorStale(OctscanError):
     """A sensor stopped sending: the loop holds the robot."""
+
+
+class BridgeLost(SensorStale):
+    """The bridge's heartbeat stopped (the service's watchdog said so) while a step waited."""
 
 
 class LiveBridge:
@@ -72,6 +76,8 @@ class LiveBridge:
         self.on_gap: list[Callable[[float], None]] = []
         """Callbacks (seconds without a B-scan so far) at each ``stale_after_s`` of silence."""
         self.fault_after_s = max(FAULT_AFTER_S, stale_after_s)
+        self.bridge_lost: Callable[[], bool] = lambda: False
+        """The service's heartbeat watchdog: a wait for a B-scan ends when it fires."""
         self._lock = threading.Lock()
 
     def new_frame(self) -> msg.EndoscopeFrame | None:
@@ -98,6 +104,8 @@ class LiveBridge:
         period_s = 1.0 / self.scenario.config.twin.oct_rate_hz
         waited_s, since_gap_s, reported = 0.0, 0.0, False
         while bscans.wait_for_seq(self._bscans.last_seq + 1, period_s) is None:
+            if self.bridge_lost():
+                raise BridgeLost("the robot bridge was lost")
             waited_s += period_s
             since_gap_s += period_s
             if waited_s >= self.fault_after_s:
@@ -132,6 +140,8 @@ class LiveModelPlant(LiveBridge):
         super().__init__(client, joints, scenario, stale_after_s)
         self._contact = ContactState.NO_OBJECT
         self._contact_settings: ContactDetectorSettings | None = None
+        self.last_contact: ContactDetection | None = None
+        """The newest B-scan's contact detection (the service reads its contact arc)."""
         self._snapshot: tuple[int, FloatArray] | None = None
         self.reads: dict[str, int | None] = {}
         """What the last measurement read: the joint state's stamp and the B-scan taken."""
@@ -158,7 +168,8 @@ class LiveModelPlant(LiveBridge):
             return self._contact
         if self._contact_settings is None:
             self._contact_settings = contact_settings(self.scenario.config, scan)
-        self._contact = detect_contact(decode_bscan(scan), self._contact_settings).state
+        self.last_contact = detect_contact(decode_bscan(scan), self._contact_settings)
+        self._contact = self.last_contact.state
         return self._contact
 
     def measure(self) -> Measurement:

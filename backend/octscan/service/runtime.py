@@ -37,8 +37,10 @@ from octscan.control.algorithm1 import Mode
 from octscan.errors import OctscanError
 from octscan.perception.estimator import decode_bscan, decode_frame
 from octscan.perception.joint_history import JointHistory
+from octscan.perception.oct_contact import ContactDetection
 from octscan.service.access import ControlLease
-from octscan.service.live import LiveBridge, LiveModelPlant, SensorStale
+from octscan.service.bridge_watch import BridgeWatch
+from octscan.service.live import BridgeLost, LiveBridge, LiveModelPlant, SensorStale
 from octscan.service.recording import RecordingError, ScanRecorder
 from octscan.service.scan_path import ScanPath, build_path, preset_points, scan_scenario
 from octscan.service.stillness import why_still
@@ -66,8 +68,6 @@ class ScanState(StrEnum):
 
 FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT})
 
-LOST_AFTER_HEARTBEAT_TIMEOUTS = 5
-"""The service calls the bridge lost after this many ``bridge.heartbeat_timeout_s`` of silence."""
 
 FIRST_FRAME_TIMEOUT_S = 5.0
 """How long a scan's start waits for the bridge's first endoscope frame."""
@@ -107,7 +107,14 @@ class Scan:
     travelled: list[list[float]] = field(default_factory=list)
     """The lens after each step, F_c0 [mm] (the 3D view's travelled path)."""
     first_frame: msg.EndoscopeFrame | None = None
+    camera_stale_since_s: float | None = None
+    """Monotonic time the camera went stale (images mode: the robot holds), None while fresh."""
+    penetration_mm: float = 0.0
+    """The newest B-scan's penetration estimate (its contact arc)."""
+    retractions: int = 0
     pause_requested: bool = False
+    pause_reason: str = ""
+    """Why the scan holds, in words, when the service paused it (not the operator)."""
     abort_requested: bool = False
 
     @property
@@ -184,6 +191,15 @@ def _direction_tip_px(
     return np.asarray(s_px) + (b[:2] / b[2] - a[:2] / a[2])
 
 
+def _last_contact(sensing: Sensing | None) -> ContactDetection | None:
+    """The contact detection of the newest B-scan the scan's sensing processed."""
+    for owner in (getattr(sensing, "plant", None), getattr(sensing, "estimator", None)):
+        detection = getattr(owner, "last_contact", None)
+        if isinstance(detection, ContactDetection):
+            return detection
+    return None
+
+
 def _reads(sensing: Sensing | None) -> dict[str, Any]:
     """What a step's sensing read (joint state stamp, frame and B-scan seq), for the recording."""
     owner = sensing if hasattr(sensing, "reads") else getattr(sensing, "plant", None)
@@ -234,6 +250,13 @@ class ServiceRuntime:
             on_joint_state=lambda s: self.joints.add(s.header.stamp_ns, s.position),
             tap=self._tap,
         )
+        self._latched: dict[str, Any] | None = None
+        """The service's own latched fault (the bridge lost mid-scan): no scan starts until an
+        operator acknowledges it (POST /api/fault/ack)."""
+        self.watch = BridgeWatch(
+            self.client.session, config.bridge.robot_id,
+            config.service.bridge_lost_after_s, self._on_bridge_watch,
+        )  # fmt: skip
         self._load_finished_scans()
         self._thread = threading.Thread(target=self._loop, name="octscan-control", daemon=True)
         self._thread.start()
@@ -243,10 +266,8 @@ class ServiceRuntime:
         presence = self.client.presence()
         hb = self.client.bridge_heartbeat.stats()
         status = self.client.status.latest()
-        # A heartbeat is 20 ms apart; a few late ones (a busy machine: the GIL, a GC pass) are
-        # not a lost bridge. The bridge's own watchdog holds the robot within 100 ms anyway.
-        timeout = LOST_AFTER_HEARTBEAT_TIMEOUTS * self.config.bridge.heartbeat_timeout_s
-        alive = presence.alive and hb.age_s is not None and hb.age_s < timeout
+        # The heartbeat watchdog (service/bridge_watch.py) decides, on its own thread.
+        alive = presence.alive and self.watch.alive()
         return {
             "robot": self.config.bridge.robot_id,
             "alive": bool(alive),
@@ -255,7 +276,48 @@ class ServiceRuntime:
             "state": None if status is None else int(status.state),
             "active_faults": [] if status is None else list(status.active_faults),
             "time_mode": None if status is None else status.time_mode,
+            "heartbeat_silence_s": self.watch.silence_s(),
+            "losses": self.watch.losses,
+            "max_silence_s": self.watch.max_silence_s,
         }
+
+    def _on_bridge_watch(self, alive: bool, silence_s: float) -> None:
+        """The watchdog thread saw the bridge come or go: say so at once (the recording too)."""
+        if not alive:
+            self.event("bridge", f"bridge lost: no heartbeat for {silence_s * 1e3:.0f} ms")
+
+    def bridge_lost(self) -> bool:
+        return not self.watch.alive()
+
+    def bridge_latched(self) -> list[str]:
+        """The bridge's latched faults (STATE_FAULT), from its latest status."""
+        status = self.client.status.latest()
+        if status is None or int(status.state) != msg.BridgeStatus.STATE_FAULT:
+            return []
+        return [str(code) for code in status.active_faults if code != "watchdog_hold"]
+
+    def latched(self) -> dict[str, Any] | None:
+        """What must be acknowledged before the next scan: the service's latch, the bridge's."""
+        with self._lock:
+            own = None if self._latched is None else dict(self._latched)
+        bridge = self.bridge_latched()
+        if own is None and not bridge:
+            return None
+        return {"service": own, "bridge": bridge}
+
+    def acknowledge(self, operator: str) -> dict[str, Any]:
+        """An operator acknowledges every latched fault: the service's and the bridge's."""
+        with self._lock:
+            scan = self._active
+            if scan is not None and scan.state not in FINAL_STATES:
+                raise RequestRefused(f"scan {scan.id} is running: nothing is latched")
+            own, self._latched = self._latched, None
+        bridge = self.bridge_latched()
+        self.client.acknowledge_faults("", operator)
+        cleared = ([own["code"]] if own is not None else []) + bridge
+        what = ", ".join(cleared) or "nothing latched"
+        self.event("fault", f"acknowledged by {operator}: {what}")
+        return {"cleared": cleared}
 
     def _tap(self, suffix: str, message: Any, payload: bytes) -> None:
         """Every message from the bridge: kept for the report, written to the recording.
@@ -383,6 +445,16 @@ class ServiceRuntime:
                 raise RequestRefused(f"scan {self._active.id} is running")
             if self.estop_engaged():
                 raise RequestRefused("the E-stop is engaged: reset it first (/api/estop/reset)")
+            if self._latched is not None:
+                raise RequestRefused(
+                    f"a fault is latched ({self._latched['code']}: {self._latched['reason']}): "
+                    "an operator must acknowledge it first (POST /api/fault/ack)"
+                )
+            if bridge_faults := self.bridge_latched():
+                raise RequestRefused(
+                    f"the bridge has a latched fault ({', '.join(bridge_faults)}): an operator "
+                    "must acknowledge it first (POST /api/fault/ack)"
+                )
             if self._path is None:
                 raise RequestRefused("no path: POST /api/path first")
             if not self.bridge_state()["alive"]:
@@ -408,6 +480,7 @@ class ServiceRuntime:
             if scan.state is not ScanState.PAUSED and not scan.pause_requested:
                 raise RequestRefused(f"scan {scan.id} is not paused")
             scan.pause_requested = False
+            scan.pause_reason = ""
         return scan
 
     def abort(self) -> Scan:
@@ -423,6 +496,7 @@ class ServiceRuntime:
             running = scan is not None and scan.state not in FINAL_STATES
             if running and scan is not None and not scan.pause_requested:
                 scan.pause_requested = True
+                scan.pause_reason = f"paused: {reason}"
             else:
                 running = False
         if running:
@@ -526,13 +600,20 @@ class ServiceRuntime:
         alive = self.bridge_state()["alive"]
         if alive != self._bridge_alive:
             self._bridge_alive = alive
-            self.event("bridge", "bridge connected" if alive else "bridge lost")
+            if alive:
+                self.event("bridge", "bridge connected")
+            elif self.watch.alive():  # a lost heartbeat is told by the watchdog, at once
+                self.event("bridge", "bridge lost: its liveliness token vanished")
         scan = self._active
         if scan is None or scan.state in FINAL_STATES:
             self._idle_tick(alive)
             return
         if not alive:
-            self._fail_active("the robot bridge was lost")
+            self._bridge_lost_mid_scan(scan)
+            return
+        if bridge_faults := self.bridge_latched():
+            self._finish(scan, ScanState.FAULT,
+                         f"the bridge latched a fault: {', '.join(bridge_faults)}")  # fmt: skip
             return
         if self.estop_engaged():
             self._finish(scan, ScanState.FAULT, "E-stop engaged")
@@ -551,6 +632,8 @@ class ServiceRuntime:
                 self.lease_lost(f"the console's enable signal stopped for over {timeout:g} s")
         if scan.pause_requested:
             self._hold_tick(scan)
+            return
+        if self._camera_stale(scan):
             return
         self._step(scan)
 
@@ -600,7 +683,72 @@ class ServiceRuntime:
             scan.state = ScanState.PAUSED
             self.event("scan", f"scan {scan.id} paused")
         self._wait_period()
-        self._publish(scan, None)
+        self._publish(scan, None, still=scan.pause_reason or None)
+
+    def _camera_stale(self, scan: Scan) -> bool:
+        """Images mode: no endoscope frame for ``service.camera_stale_frames`` periods: hold.
+
+        The probe's pose comes from the images; without them the controller would move on the
+        model alone. The robot holds where it was sent (the last target re-sent each period),
+        a ``gap`` event says so, and the scan goes on by itself when frames come again.
+        """
+        frames_n = self.config.service.camera_stale_frames
+        frames = self.client.frames
+        if frames_n <= 0 or frames is None or scan.scenario.config.perception.mode != "images":
+            return False
+        age = frames.stats().age_s
+        limit_s = (frames_n + 0.5) / self.config.twin.camera_rate_hz
+        now = time.monotonic()
+        if age is not None and age <= limit_s:
+            if scan.camera_stale_since_s is not None:
+                held_ms = (now - scan.camera_stale_since_s) * 1e3
+                scan.camera_stale_since_s = None
+                self.event("gap", f"endoscope frames again after holding {held_ms:.0f} ms")
+            return False
+        if scan.camera_stale_since_s is None:
+            scan.camera_stale_since_s = now
+            silent = "never" if age is None else f"{age * 1e3:.0f} ms"
+            self.event("gap", f"no endoscope frame for {silent} ({frames_n} frames): holding")
+        stepper = scan.stepper
+        if stepper is not None:
+            self.client.send_joint_command(scan.scenario.mapping.to_joints(stepper.q_cmd))
+        self._wait_period()
+        self._publish(scan, None, still="holding: the endoscope camera is stale")
+        return True
+
+    def _retract_if_pressing(self, scan: Scan) -> None:
+        """Retract when the contact arc says the sheath presses in too deep.
+
+        Beyond ``service.penetration_limit_mm`` the lens moves ``service.retract_mm`` along the
+        tissue normal and the scan holds (paused) until the operator resumes.
+        """
+        from octscan.perception.oct_penetration import penetration_mm
+
+        stepper = scan.stepper
+        detection = _last_contact(scan.sensing)
+        if stepper is None or detection is None:
+            return
+        sc = scan.scenario
+        scan.penetration_mm = penetration_mm(detection, sc.config.robot.sheath_radius_mm)
+        limit = self.config.service.penetration_limit_mm
+        if scan.penetration_mm <= limit or scan.pause_requested:
+            return
+        m = np.asarray(stepper.sensing.normal(), dtype=float)
+        probe = sc.model.probe(stepper.q_cmd)
+        # The instrument's joints only (the camera stays): the least-squares motion of the lens
+        # by retract_mm along m, within the joint limits.
+        dq_ins = np.linalg.lstsq(probe.J_ins, m * self.config.service.retract_mm, rcond=None)[0]
+        limits = sc.controller.limits
+        q_new = stepper.q_cmd.copy()
+        q_new[:3] += dq_ins
+        stepper.q_cmd = np.clip(q_new, limits.q_min, limits.q_max)
+        self.client.send_joint_command(sc.mapping.to_joints(stepper.q_cmd))
+        scan.retractions += 1
+        scan.pause_requested = True
+        scan.pause_reason = f"retracted: pressing in {scan.penetration_mm:.2f} mm (limit {limit:g})"
+        self.event("penetration", f"penetration {scan.penetration_mm:.2f} mm over the limit "
+                                  f"{limit:g} mm: retracted {self.config.service.retract_mm:g} mm "
+                                  "along the tissue normal; resume when ready")  # fmt: skip
 
     def _begin(self, scan: Scan) -> None:
         sc = scan.scenario
@@ -641,6 +789,7 @@ class ServiceRuntime:
             self.client, self.joints, sc, stale
         )
         plant.on_command.append(lambda seq, x, q: self._record_command(scan, seq, x, q))
+        plant.bridge_lost = self.bridge_lost
         plant.on_gap.append(lambda s: self.event("gap", f"no B-scan for {s * 1e3:.0f} ms: holding"))
         if isinstance(plant, LiveModelPlant):
             sensing = ModelSensing(sc, plant)
@@ -670,6 +819,9 @@ class ServiceRuntime:
             return
         try:
             row = stepper.step()
+        except BridgeLost:
+            self._bridge_lost_mid_scan(scan)
+            return
         except SensorStale as exc:
             self._finish(scan, ScanState.FAULT, f"sensor stale: {exc}")
             return
@@ -695,6 +847,7 @@ class ServiceRuntime:
         self._publish(scan, row)
         if row is not None:
             self._hold_if_markers_lost(scan, row)
+            self._retract_if_pressing(scan)
         out = stepper.last
         if row is not None and out is not None and out.solution.source == "hold":
             # The verified QP gave no solution (osqp failed or its answer did not verify, and
@@ -722,6 +875,7 @@ class ServiceRuntime:
         if limit <= 0 or not math.isfinite(lost) or lost <= limit or scan.pause_requested:
             return
         scan.pause_requested = True
+        scan.pause_reason = f"held: a marker lost for {lost:.0f} frames"
         self.event("markers", f"scan held: a marker lost for {lost:.0f} frames (over {limit}); "
                               "resume when the markers are in view again")  # fmt: skip
 
@@ -735,7 +889,7 @@ class ServiceRuntime:
         self.event("alarm", reason)
         self._finish(scan, ScanState.FAULT, reason)
 
-    def _publish(self, scan: Scan, row: dict[str, Any] | None) -> None:
+    def _publish(self, scan: Scan, row: dict[str, Any] | None, still: str | None = None) -> None:
         stepper = scan.stepper
         if stepper is None:
             return
@@ -764,7 +918,9 @@ class ServiceRuntime:
             "loop_hz": self.loop_rate_hz(), "q": stepper.q_cmd.tolist(),
             "thresholds": {"orientation": thresholds.orientation,
                            "image_px": thresholds.image_px},
-            "why_still": "paused by the operator" if row is None else None,
+            "why_still": (still or "paused by the operator") if row is None else None,
+            "penetration_mm": scan.penetration_mm,
+            "fault_latched": self._latched is not None,
         }  # fmt: skip
         if row is not None:
             telemetry.update({name: row[name] for name in TIMELINE_COLUMNS})
@@ -807,6 +963,21 @@ class ServiceRuntime:
                 ).tolist(),
             }))  # fmt: skip
 
+    def _bridge_lost_mid_scan(self, scan: Scan) -> None:
+        """The bridge's heartbeat stopped during a scan: fault, latched until acknowledged.
+
+        A bridge that comes back (restarted, link restored) finds the scan ended and the
+        service refusing to start until an operator has looked.
+        """
+        silence = self.watch.silence_s()
+        reason = "the robot bridge was lost" + (
+            f" (no heartbeat for {silence * 1e3:.0f} ms)" if silence is not None else ""
+        )
+        with self._lock:
+            self._latched = {"code": "bridge_lost", "reason": reason, "scan_id": scan.id,
+                             "time_s": self.watch.lost_at_s or time.time()}  # fmt: skip
+        self._finish(scan, ScanState.FAULT, reason)
+
     def _fail_active(self, reason: str) -> None:
         scan = self._active
         if scan is not None and scan.state not in FINAL_STATES:
@@ -819,6 +990,10 @@ class ServiceRuntime:
         """
         scan.reason = reason
         scan.ended_at_s = time.time()
+        if state is not ScanState.FAULT or self.watch.alive():
+            # Done commanding on purpose: the bridge holds without latching (protocol minor 1).
+            # After a fault too, unless the bridge is gone: its latch is then what it should do.
+            self.client.hold(f"scan {scan.id} {state.value}")
         try:
             recorder, scan.recorder = scan.recorder, None
             if recorder is not None:
@@ -950,4 +1125,5 @@ class ServiceRuntime:
         scan = self._active
         if scan is not None and scan.state not in FINAL_STATES:
             self._finish(scan, ScanState.ABORTED, "the service stopped")
+        self.watch.close()
         self.client.close()

@@ -95,6 +95,8 @@ class BridgeSim:
         self._subs = [
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_ESTOP), self._on_estop),
+            s.declare_subscriber(keys.any_version_key(r, keys.CMD_HOLD), self._on_hold),
+            s.declare_subscriber(keys.any_version_key(r, keys.CMD_ACK), self._on_ack),
             s.declare_subscriber(
                 keys.any_version_key(r, keys.HEARTBEAT_BACKEND), self._on_backend_heartbeat
             ),
@@ -128,6 +130,24 @@ class BridgeSim:
             self.sim.receive_estop(
                 keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
             )
+        self._flush_faults()
+        self._publish_status()
+
+    def _on_hold(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.sim.receive_hold(
+                keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
+            )
+        self._flush_faults()
+        self._publish_status()
+
+    def _on_ack(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            cleared = self.sim.receive_ack(
+                keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
+            )
+        if cleared:
+            self._log(f"latched faults acknowledged: {', '.join(cleared)}")
         self._flush_faults()
         self._publish_status()
 

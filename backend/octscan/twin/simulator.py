@@ -5,7 +5,10 @@ model errors (backlash on the tendon-driven joints, errors on the instrument's l
 on the camera intrinsics) — behind a rate-limited joint position controller, and produces the
 protocol's messages: joint states, endoscope frames, B-scans, status, faults and ground truth.
 Robot-side safety as a real controller has it: joint limits enforced, a command watchdog (no
-valid command for ``twin.watchdog_s`` -> hold), E-stop -> stop and refuse motion until reset.
+valid command for ``twin.watchdog_s`` -> hold), E-stop -> stop and refuse motion until reset,
+and the command-loss latch of protocol minor 1 (commanded, then no command for
+``twin.command_latch_s`` -> ``command_timeout``, refusing motion until a ``FaultAck``; a ``Hold``
+ends commanding on purpose).
 
 The bridge process (:mod:`octscan.twin.bridge_sim`) only schedules it (real time or lock-step)
 and moves its messages over zenoh.
@@ -17,6 +20,7 @@ import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import cv2
 import numpy as np
@@ -214,6 +218,11 @@ class TwinSimulator:
         self.backend_alive = False
         self.holding = True
         """No command yet, watchdog, or the backend gone: the joints hold."""
+        self.commanded = False
+        """A command was accepted and no Hold, E-stop or latch has ended it: the command-loss
+        latch runs (shared/PROTOCOL.md section 6)."""
+        self.latched: dict[str, str] = {}
+        """Latched faults (STATE_FAULT): code -> message; commands refused until a FaultAck."""
         self.last_command_seq = -1
         self.last_command_stamp_ns = -(2**62)
         self._last_command_time_ns: int | None = None
@@ -310,8 +319,12 @@ class TwinSimulator:
         if np.any(speed < 0):
             self.reject_malformed("negative velocity_limit")
             return False
-        if self.estop_engaged:
+        if self.estop_engaged or self.latched:
             c.rejected_estop += 1
+            if self.latched and not self.estop_engaged:
+                codes = ", ".join(sorted(self.latched))
+                self._raise("command_rejected", msg.Fault.SEVERITY_WARNING, False,
+                            f"latched {codes}: acknowledge first")  # fmt: skip
             return False
         # seq 0 with a newer stamp starts a new sequence: a restarted backend whose first
         # commands arrive before its liveliness token does (shared/PROTOCOL.md section 4).
@@ -331,11 +344,67 @@ class TwinSimulator:
         if self.holding and "watchdog_hold" in self.active_faults:
             self._raise("watchdog_hold", msg.Fault.SEVERITY_WARNING, False, "commands resumed")
         self.holding = False
+        self.commanded = True
         return True
+
+    def _decoded(self, kind: type[Any], key_version: int | None, payload: bytes) -> Any:
+        """Checks 1-3 of shared/PROTOCOL.md section 4: the message, or None (counted)."""
+        if key_version != msg.PROTOCOL_VERSION:
+            self.reject_version(f"{kind.MSG} on a v{key_version} key")
+            return None
+        try:
+            m = cdr.decode(kind, payload)
+        except cdr.ProtocolError as exc:
+            self.reject_malformed(f"{kind.MSG}: {exc}")
+            return None
+        if m.header.protocol_version != msg.PROTOCOL_VERSION:
+            self.reject_version(f"{kind.MSG} protocol_version {m.header.protocol_version}")
+            return None
+        return m
+
+    def receive_hold(self, key_version: int | None, payload: bytes) -> None:
+        """A Hold payload (minor 1): stop following on purpose; no watchdog, no latch."""
+        hold = self._decoded(msg.Hold, key_version, payload)
+        if hold is None:
+            return
+        if not self.holding:
+            self.servo.hold()
+        self.holding = True
+        self.commanded = False
+        self._last_command_time_ns = None
+        if "watchdog_hold" in self.active_faults:
+            self._raise("watchdog_hold", msg.Fault.SEVERITY_INFO, False,
+                        f"hold requested: {hold.reason}".strip())  # fmt: skip
+
+    def receive_ack(self, key_version: int | None, payload: bytes) -> list[str]:
+        """A FaultAck payload (minor 1): clear latched faults; returns the codes cleared."""
+        ack = self._decoded(msg.FaultAck, key_version, payload)
+        if ack is None:
+            return []
+        codes = [code for code in sorted(self.latched) if ack.code in ("", code)]
+        who = ack.operator or "the operator"
+        for code in codes:
+            del self.latched[code]
+            self._raise(code, msg.Fault.SEVERITY_INFO, False, f"acknowledged by {who}")
+        if codes:
+            # As after an E-stop reset: nothing moves until a fresh command arrives.
+            self.holding = True
+            self.commanded = False
+            self._last_command_time_ns = None
+        return codes
+
+    def latch(self, code: str, text: str) -> None:
+        """A latched fault: stop, refuse commands until acknowledged (STATE_FAULT)."""
+        self.servo.hold()
+        self.holding = True
+        self.commanded = False
+        self.latched[code] = text
+        self._raise(code, msg.Fault.SEVERITY_ERROR, True, text)
 
     def estop(self, engage: bool, reason: str = "") -> None:
         if engage and not self.estop_engaged:
             self.estop_engaged = True
+            self.commanded = False
             self.servo.hold()
             self._raise(
                 "estop", msg.Fault.SEVERITY_ERROR, True, f"E-stop engaged: {reason}".strip()
@@ -379,6 +448,18 @@ class TwinSimulator:
             self._hold(
                 "watchdog_hold",
                 f"no valid command for {self.config.twin.watchdog_s * 1e3:g} ms: holding",
+            )
+        latch_ns = round(self.config.twin.command_latch_s * NS)
+        if (
+            self.commanded
+            and not self.estop_engaged
+            and last is not None
+            and self.sim_time_ns - last > latch_ns
+        ):
+            self.latch(
+                "command_timeout",
+                f"no command for {self.config.twin.command_latch_s * 1e3:g} ms while commanded:"
+                " latched; acknowledge (FaultAck) before moving",
             )
         if self.estop_engaged or self.holding:
             self.servo.hold()
@@ -436,7 +517,7 @@ class TwinSimulator:
 
     # -- messages -----------------------------------------------------------------------------
     def motion(self) -> int:
-        if self.estop_engaged:
+        if self.estop_engaged or self.latched:
             return msg.JointState.MOTION_STOPPED
         return msg.JointState.MOTION_HOLDING if self.holding else msg.JointState.MOTION_FOLLOWING
 
@@ -452,6 +533,8 @@ class TwinSimulator:
     def state_code(self) -> int:
         if self.estop_engaged:
             return msg.BridgeStatus.STATE_ESTOP
+        if self.latched:
+            return msg.BridgeStatus.STATE_FAULT
         if self.holding:
             return msg.BridgeStatus.STATE_HOLDING
         return msg.BridgeStatus.STATE_OK

@@ -3,7 +3,7 @@
 uint8 STATE_OK=0          # following commands
 uint8 STATE_HOLDING=1     # holding position: no command yet, watchdog, or backend lost
 uint8 STATE_ESTOP=2       # E-stop engaged
-uint8 STATE_FAULT=3       # a bridge's own latched fault, e.g. a drive error (the twin has none)
+uint8 STATE_FAULT=3       # a latched fault (command_timeout, a drive error): refuses commands until a FaultAck
 
 Envelope header
 string bridge_name
@@ -15,7 +15,7 @@ uint64 commands_accepted
 uint64 rejected_malformed # undecodable payload, wrong length, wrong message type
 uint64 rejected_version   # protocol_version (or key version) not this bridge's
 uint64 rejected_nonfinite # NaN or infinity in a command
-uint64 rejected_estop     # commands while the E-stop is engaged
+uint64 rejected_estop     # commands while the E-stop is engaged or a fault is latched
 uint64 rejected_stale     # seq not increasing, or stamp older than the last accepted one
 uint64 clamped_to_limits  # commands whose target was clamped to the joint limits
 uint64 watchdog_trips     # times the command watchdog put the robot on hold

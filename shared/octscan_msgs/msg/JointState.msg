@@ -2,7 +2,7 @@
 
 uint8 MOTION_FOLLOWING=0  # tracking the last accepted command
 uint8 MOTION_HOLDING=1    # holding position: no command yet, watchdog, or backend lost
-uint8 MOTION_STOPPED=2    # E-stop engaged: stopped, commands refused until reset
+uint8 MOTION_STOPPED=2    # E-stop engaged or a fault latched: stopped, commands refused until reset
 
 Envelope header
 float64[5] position       # measured x [rad, mm, mm, mm, mm]
