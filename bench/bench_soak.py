@@ -42,9 +42,11 @@ clock. A recording missing, unreadable or without B-scans is *lost*.
 
 **Targets**, exit status 1 if one is missed: memory growth (service + twin) < 50 MB; no
 ``oct/bscan`` gap at the service over the soak; no recording lost; the last window's loop
-median >= 0.95 x the first window's. Reported as well: scans done / failed, scan durations per
-window, the CPU of the service and the twin, the load average (other jobs on the machine are
-noise in every figure), the service's events (gaps, errors).
+median >= 0.95 x the first window's. Exit status 1 as well if the soak stopped early (the service
+refused ``MAX_CONSECUTIVE_ERRORS`` scans in a row, each after a wait for its bridge). Reported
+as well: scans done / failed and why, faults acknowledged, scan durations per window, the CPU
+of the service and the twin, the load average (other jobs on the machine are noise in every
+figure), the service's events (gaps, errors). A line a minute on stderr shows the progress.
 """
 
 from __future__ import annotations
@@ -90,8 +92,10 @@ BSCAN_TOPIC = f"/{BSCAN_STREAM}"
 MEMORY_PERIOD_S = 10.0
 PROGRESS_PERIOD_S = 60.0
 MAX_CONSECUTIVE_ERRORS = 5
-"""Scans in a row refused by the API (not a scan that failed: a request that did): the soak
-stops, the service being unusable."""
+"""Scans in a row refused by the API (not a scan that failed: a request that did), each
+followed by a wait for the bridge of up to ``BRIDGE_WAIT_S``: the soak stops, the service being
+unusable."""
+BRIDGE_WAIT_S = 60.0
 KB_PER_MB = 1024.0
 ALPHA_SPLIT_RAD = 0.0
 """A scan goes forward below this alpha, reversed above (:class:`SoakDriver`)."""
@@ -579,22 +583,30 @@ def _scan_or_error(driver: SoakDriver) -> dict[str, Any] | str:
 
 def soak(
     driver: SoakDriver, meter: TelemetryMeter, memory: MemorySampler, seconds: float
-) -> tuple[list[dict[str, Any]], list[str]]:
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Scans back to back for ``seconds`` (the last one to its end); a line a minute on stderr."""
     scans: list[dict[str, Any]] = []
-    errors: list[str] = []
+    errors: list[dict[str, Any]] = []
     t0 = time.monotonic()
     deadline, next_note, in_a_row = t0 + seconds, t0 + PROGRESS_PERIOD_S, 0
     while time.monotonic() < deadline:
         result = _scan_or_error(driver)
         if isinstance(result, str):
-            errors.append(result)
+            t_min = round((time.monotonic() - t0) / 60, 2)
             in_a_row += 1
             if in_a_row >= MAX_CONSECUTIVE_ERRORS:
+                errors.append({"t_min": t_min, "error": result, "bridge_wait_s": None})
                 print(f"bench_soak: {in_a_row} scans refused in a row, stopping: {result}",
                       file=sys.stderr, flush=True)  # fmt: skip
                 break
             time.sleep(1.0)
+            waited = time.monotonic()
+            try:  # a bridge lost for a while (a busy machine): wait for it, as an operator would
+                driver.api.wait_for_bridge(timeout_s=BRIDGE_WAIT_S)
+            except ApiError:
+                pass
+            wait_s = round(time.monotonic() - waited, 1)
+            errors.append({"t_min": t_min, "error": result, "bridge_wait_s": wait_s})
             continue
         in_a_row = 0
         scans.append(result)
@@ -683,6 +695,8 @@ def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> 
         "bscan_stream_gaps": bscan_gaps == 0,
         "recordings_lost": recordings["lost"] == 0,
         "loop_steady": ratio is not None and ratio >= LOOP_LAST_OVER_FIRST_MIN,
+        # Not a target: a soak that stopped early (the service refusing scans) did not soak.
+        "ran_to_the_end": elapsed_s >= minutes * 60.0,
     }
     return {
         "minutes": minutes,

@@ -37,6 +37,10 @@ export interface Telemetry {
   /** The last scan's state and reason (idle: how the last scan ended). */
   scan_state?: string | null;
   scan_reason?: string | null;
+  /** Latched faults to acknowledge before the next scan (null: none). */
+  fault_latched?: FaultLatched | null;
+  /** The newest B-scan's penetration estimate from its contact arc [mm]. */
+  penetration_mm?: number | null;
   [key: string]: unknown;
 }
 
@@ -97,6 +101,17 @@ export interface ServiceEvent {
   text: string;
 }
 
+/** What an operator must acknowledge before the next scan (POST /api/fault/ack). */
+export interface FaultLatched {
+  service: { code: string; reason: string; scan_id?: string; time_s?: number } | null;
+  bridge: string[];
+}
+
+export function latchedCodes(f: FaultLatched | null | undefined): string[] {
+  if (!f) return [];
+  return [...(f.service ? [f.service.code] : []), ...f.bridge];
+}
+
 export interface ServiceStatus {
   api_version: string;
   perception_mode: string;
@@ -107,6 +122,7 @@ export interface ServiceStatus {
   telemetry: Telemetry | null;
   events: ServiceEvent[];
   estop_engaged: boolean;
+  fault_latched: FaultLatched | null;
   camera_rate_hz: number;
   oct_rate_hz: number;
   frame_size_px: [number, number];
@@ -206,6 +222,7 @@ export const api = {
   abort: () => request<ScanSummary>("POST", "api/scan/abort"),
   estop: () => request<unknown>("POST", "api/estop"),
   estopReset: () => request<unknown>("POST", "api/estop/reset"),
+  ackFaults: () => request<{ cleared: string[] }>("POST", "api/fault/ack"),
   scans: () => request<ScanSummary[]>("GET", "api/scans"),
   metrics: (id: string) => request<Record<string, unknown>>("GET", `api/scans/${id}/metrics`),
   viewer: () => request<{ url: string | null }>("GET", "api/viewer"),

@@ -6,6 +6,7 @@ import {
   ApiError,
   CONTACT_NAMES,
   EnableSignal,
+  latchedCodes,
   Stream,
   unpack,
   type BScanHeader,
@@ -275,6 +276,7 @@ async function main(): Promise<void> {
     api.estop().catch((e) => banner(`E-STOP FAILED: ${errorText(e)} — use the robot's own stop`));
   });
   $("btn-estop-reset").addEventListener("click", () => act("reset E-stop", api.estopReset));
+  $("btn-ack").addEventListener("click", () => act("acknowledge the fault", api.ackFaults));
 
   // -- tabs -----------------------------------------------------------------------------------
   const showTab = (name: "operate" | "engineer") => {
@@ -422,13 +424,19 @@ async function main(): Promise<void> {
     const running = RUNNING.has(mode);
     const alive = t?.bridge_alive ?? false;
     const estop = state.estop || Boolean(t?.estop_engaged);
+    const latched = latchedCodes(t?.fault_latched);
     const set = (id: string, enabled: boolean) => (($(id) as HTMLButtonElement).disabled = !enabled || state.busy);
     const operator = me.role !== "viewer";
-    set("btn-start", operator && !running && alive && !estop && editor.points.length >= 2);
+    set("btn-start", operator && !running && alive && !estop && !latched.length && editor.points.length >= 2);
     set("btn-pause", running && mode !== "paused");
     set("btn-resume", operator && mode === "paused");
     set("btn-abort", operator && running);
     $("btn-estop-reset").hidden = !estop;
+    const ack = $("btn-ack") as HTMLButtonElement;
+    ack.hidden = !latched.length || running;
+    ack.disabled = !operator || state.busy;
+    ack.textContent = latched.length ? `Acknowledge ${latched.join(", ")}` : "Acknowledge fault";
+    document.body.dataset.latched = latched.join(",");
     document.body.dataset.estop = String(estop);
     for (const id of ["btn-undo", "btn-clear", ...tools.map((b) => b.id)]) ($(id) as HTMLButtonElement).disabled = running;
   };

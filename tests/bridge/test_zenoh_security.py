@@ -1,4 +1,4 @@
-"""Multi-host security: the router of configs/zenoh/secure/ (TLS, client certificates, deny all).
+"""Multi-host security: the router of configs/zenoh/secure/ (TLS, mTLS, deny by default).
 
 Certificates come from scripts/zenoh_certs.sh into a temporary directory, plus a rogue certificate
 (CN ``octscan-rogue``) signed by the same CA and a second CA's set (its ``octscan-service`` is an
@@ -404,8 +404,16 @@ def test_a_rogue_cannot_pose_as_the_bridge(net: Net) -> None:
         token = net.bridge.liveliness().declare_token(k(keys.LIVELINESS_BRIDGE))
         step = net.bridge.declare_queryable(k(keys.SIM_STEP), lambda q: q.reply(q.key_expr, b"ok"))
         assert _until(lambda: seen == [zenoh.SampleKind.PUT], ARRIVAL_S, lambda: None)
-        replies = list(net.service.get(k(keys.SIM_STEP), timeout=ARRIVAL_S))
-        assert [r.ok.payload.to_bytes() for r in replies if r.ok is not None] == [b"ok"]
+        answers: list[list[bytes]] = []
+
+        def step_answered() -> bool:
+            replies = net.service.get(k(keys.SIM_STEP), timeout=ARRIVAL_S)
+            answers.append([r.ok.payload.to_bytes() for r in replies if r.ok is not None])
+            return bool(answers[-1])
+
+        # (the queryable may reach the router a moment after the token)
+        assert _until(step_answered, ARRIVAL_S, lambda: None)
+        assert answers[-1] == [b"ok"]
     finally:
         for entity in (step, token, fake_step, fake_token, watch):
             if entity is not None:
@@ -489,7 +497,7 @@ def test_the_service_cannot_forge_the_bridge_state(net: Net) -> None:
 
 # -- clients the TLS layer turns away -------------------------------------------------------------
 def test_a_client_without_a_certificate_cannot_connect(files: Files) -> None:
-    assert zenoh.open(_refusable(files.service)).close() is None  # the same client, with one
+    zenoh.open(_refusable(files.service)).close()  # control: the same client with its certificate
     no_cert = _refusable(files.service, transport__link__tls__enable_mtls=False,
                          transport__link__tls__connect_certificate=None,
                          transport__link__tls__connect_private_key=None)  # fmt: skip

@@ -305,3 +305,51 @@ def test_a_viewer_sees_the_scan_but_cannot_start_it(console: ConsolePage) -> Non
     )
     assert not page.locator("#btn-start").is_enabled()
     assert page.locator("#btn-estop").is_enabled()  # anyone may stop the robot
+
+
+def test_a_latched_bridge_fault_blocks_start_until_an_operator_acknowledges(
+    console: ConsolePage,
+) -> None:
+    """Commands that stop while the robot is commanded latch the bridge (protocol minor 1).
+
+    A stray command from another session (this test's) commands the twin, then nothing does:
+    300 ms later the twin latches command_timeout, and the console offers the acknowledgement.
+    """
+    import re
+
+    import numpy as np
+
+    from octscan.bridge import keys
+    from octscan.bridge import messages as msg
+    from octscan.bridge.transport import SessionSettings, StreamCache, TypedPublisher, open_session
+
+    console.open()
+    page = console.page
+    endpoint = re.search(r"the digital twin on (\S+)", console.demo.log.read_text())
+    assert endpoint, "the demo's log names no twin endpoint"
+    session = open_session(SessionSettings(connect=(endpoint.group(1),)))
+    try:
+        joints = StreamCache(session, "twin", keys.STATE_JOINTS, msg.JointState)
+        state = joints.wait_for_next(5.0)
+        assert state is not None
+        TypedPublisher[msg.JointCommand](session, "twin", keys.CMD_JOINTS).publish(
+            msg.JointCommand(position=np.asarray(state.position), velocity_limit=np.zeros(5))
+        )
+        page.wait_for_function("() => document.body.dataset.latched === 'command_timeout'",
+                               timeout=5000)  # fmt: skip
+        ack = page.locator("#btn-ack")
+        assert ack.is_visible() and ack.text_content() == "Acknowledge command_timeout"
+        assert "fault latched" in (page.locator("#why").text_content() or "")
+        draw_polyline(console)
+        wait_check(console)
+        assert not page.locator("#btn-start").is_enabled()
+        console.screenshot("fault_latched")
+        ack.click()
+        page.wait_for_function("() => document.body.dataset.latched === ''", timeout=5000)
+        page.wait_for_function("() => !document.querySelector('#btn-start').disabled",
+                               timeout=5000)  # fmt: skip
+        assert not ack.is_visible()
+        events = [e["text"] for e in console.demo.api("api/events")]
+        assert any(t.startswith("acknowledged by") and "command_timeout" in t for t in events)
+    finally:
+        session.close()

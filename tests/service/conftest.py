@@ -34,6 +34,7 @@ def service_on_twin(
     config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}", *overrides])
     bridge = BridgeProcess(config.model_dump(mode="json"))
     runtime = ServiceRuntime(config, recordings)
+    runtime.test_bridge = bridge  # type: ignore[attr-defined]  # for the fault-injection tests
     tokens = TokenStore(recordings / "tokens.json")
     token = tokens.add("test operator", Role.OPERATOR)
     try:

@@ -65,6 +65,8 @@ class BridgeWatch:
         """The longest silence seen while alive (how close the watchdog came to firing)."""
         self.lost_at_s: float | None = None
         """time.time() when the bridge was last declared lost."""
+        self.lost_silence_s: float | None = None
+        """The silence when it was: how long after its newest heartbeat the loss was seen."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="octscan-bridge-watch", daemon=True)
         self._thread.start()
@@ -116,6 +118,7 @@ class BridgeWatch:
             if not alive and silence is not None:
                 self.losses += 1
                 self.lost_at_s = now
+                self.lost_silence_s = silence
             if self._on_change is not None:
                 self._on_change(alive, silence if silence is not None else float("inf"))
         return alive

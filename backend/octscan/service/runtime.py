@@ -653,8 +653,12 @@ class ServiceRuntime:
         q = None if x is None else self.base.mapping.to_configuration(x)
         last = self._active
         estop = self.estop_engaged()
+        latched = self.latched()
         if estop:
             still = "E-stop engaged: reset it to scan again"
+        elif latched is not None:
+            codes = ([latched["service"]["code"]] if latched["service"] else []) + latched["bridge"]
+            still = f"fault latched ({', '.join(codes)}): an operator must acknowledge it"
         elif not alive:
             still = "the robot bridge is not connected"
         elif last is not None and last.state is ScanState.FAULT:
@@ -667,7 +671,7 @@ class ServiceRuntime:
             "scan_state": None if last is None else last.state.value,
             "scan_reason": None if last is None else last.reason,
             "last_scan_id": None if last is None else last.id,
-            "estop_engaged": estop, "why_still": still,
+            "estop_engaged": estop, "why_still": still, "fault_latched": latched,
         }))  # fmt: skip
         path = self._path
         if path is not None and q is not None:
@@ -920,7 +924,7 @@ class ServiceRuntime:
                            "image_px": thresholds.image_px},
             "why_still": (still or "paused by the operator") if row is None else None,
             "penetration_mm": scan.penetration_mm,
-            "fault_latched": self._latched is not None,
+            "fault_latched": self.latched(),
         }  # fmt: skip
         if row is not None:
             telemetry.update({name: row[name] for name in TIMELINE_COLUMNS})
