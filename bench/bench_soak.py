@@ -627,6 +627,14 @@ def soak(
     return scans, errors
 
 
+def _get_json(port: int, path: str) -> Any:
+    import httpx
+
+    response = httpx.get(f"http://127.0.0.1:{port}{path}", headers=_auth(), timeout=10.0)
+    response.raise_for_status()
+    return response.json()
+
+
 def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> dict[str, Any]:
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="octscan-bench-soak-"))
@@ -635,6 +643,7 @@ def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> 
     meter: TelemetryMeter | None = None
     viewers: SoakViewers | None = None
     memory: MemorySampler | None = None
+    finished = False
     try:
         api.take_control()
         meter = TelemetryMeter(base_ws)
@@ -659,8 +668,9 @@ def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> 
         viewer_data = viewers.stop() if viewers is not None else None
         viewers = None
         listed = api.scans()
-        events = api._call("GET", "/api/events")
+        events = _get_json(port, "/api/events")  # no client method for it
         samples = meter.take()
+        finished = True
     finally:
         if memory is not None:
             memory.stop()
@@ -675,6 +685,8 @@ def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> 
         api.close()
         stop_demo(demo)
         log.close()
+        if not finished and not keep:
+            shutil.rmtree(tmp, ignore_errors=True)
     try:
         all_scans = [*warm_ups, *scans]
         recordings = recordings_summary(all_scans, listed, tmp / "scans")

@@ -136,7 +136,7 @@ service:                           # octscan serve
   markers_lost_hold_frames: 5      # images mode: a marker lost longer holds until resumed (0: never)
   bridge_lost_after_s: 0.08        # no bridge heartbeat this long: bridge lost, scan fault (latched)
   camera_stale_frames: 3           # images mode: no frame for this many periods holds the robot (0: never)
-  penetration_limit_mm: 0.5        # contact arc says the sheath is pressed in deeper: retract, hold
+  penetration_limit_mm: 0.35       # contact arc says the sheath is pressed in deeper: retract, hold
   retract_mm: 1.0                  # how far a retraction moves the lens off the tissue
   console_dir: null                # the built console served at / (null: frontend/dist)
   max_body_bytes: 4000000          # larger request bodies: 413

@@ -476,7 +476,7 @@ class ServiceConfig(_Model):
     camera_stale_frames: int = Field(3, ge=0, le=1000)
     """perception.mode images: no endoscope frame for this many camera periods holds the robot
     (a gap event) until frames come again; 0: never."""
-    penetration_limit_mm: float = Field(0.5, gt=0, le=10)
+    penetration_limit_mm: float = Field(0.35, gt=0, le=10)
     """The sheath pressed into the tissue deeper than this, as the B-scan's contact arc tells:
     the probe retracts by ``retract_mm`` along the tissue normal and the scan holds (paused)."""
     retract_mm: float = Field(1.0, gt=0, le=10)

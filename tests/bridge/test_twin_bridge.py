@@ -89,14 +89,15 @@ def test_watchdog_holds_within_100_ms_of_the_last_command(lockstep) -> None:  # 
     assert any(f.code == "watchdog_hold" and f.active for f in client.faults)
 
 
-def test_commands_lost_for_300_ms_latch_a_fault_that_only_an_acknowledgement_clears(lockstep) -> None:  # type: ignore[no-untyped-def]
+def test_commands_lost_for_300_ms_latch_a_fault_only_an_ack_clears(lockstep) -> None:  # type: ignore[no-untyped-def]
     _, client = lockstep
     x0 = _position(client)
     target = x0 + np.array([0.0, 0.0, 20.0, 0.0, 0.0])
     seq = client.send_joint_command(target, velocity_limit=np.array([0, 0, 10.0, 0, 0]))
     client.sim_step(0.02, after_command_seq=seq)
     client.sim_step(0.27)  # 290 ms without a command: held by the watchdog only
-    assert _wait_status(client, lambda s: s.watchdog_trips == 1).state == msg.BridgeStatus.STATE_HOLDING
+    status = _wait_status(client, lambda s: s.watchdog_trips == 1)
+    assert status.state == msg.BridgeStatus.STATE_HOLDING
     client.sim_step(0.02)  # 310 ms: latched
     status = _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_FAULT)
     assert "command_timeout" in status.active_faults
@@ -107,12 +108,15 @@ def test_commands_lost_for_300_ms_latch_a_fault_that_only_an_acknowledgement_cle
     seq = client.send_joint_command(target)
     client.sim_step(0.1, after_command_seq=seq)
     assert np.array_equal(_position(client), latched_at)
-    assert _wait_status(client, lambda s: s.rejected_estop == 1).state == msg.BridgeStatus.STATE_FAULT
+    status = _wait_status(client, lambda s: s.rejected_estop == 1)
+    assert status.state == msg.BridgeStatus.STATE_FAULT
     client.acknowledge_faults("command_timeout", operator="test")
     status = _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_HOLDING)
     assert "command_timeout" not in status.active_faults
     deadline = time.monotonic() + 2.0
-    while not (cleared := [f for f in client.faults if f.code == "command_timeout" and not f.active]):
+    while not (
+        cleared := [f for f in client.faults if f.code == "command_timeout" and not f.active]
+    ):
         assert time.monotonic() < deadline, "no fault event cleared command_timeout"
         time.sleep(0.01)
     assert "test" in cleared[-1].message

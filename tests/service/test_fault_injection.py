@@ -286,7 +286,8 @@ def test_a_stale_camera_holds_the_robot_in_images_mode_with_gap_events(
         finally:
             frames.stats = real
             runtime.client.send_joint_command = send
-        texts = [e["text"] for e in client.get("/api/events").json()[n_events:] if e["kind"] == "gap"]
+        new_events = client.get("/api/events").json()[n_events:]
+        texts = [e["text"] for e in new_events if e["kind"] == "gap"]
         assert any(t.startswith("no endoscope frame for 500 ms (3 frames): holding") for t in texts)
         assert any(t.startswith("endoscope frames again after holding") for t in texts), texts
         assert held_steps <= steps + 1, "the controller stepped without images"
@@ -298,7 +299,8 @@ def test_a_stale_camera_holds_the_robot_in_images_mode_with_gap_events(
             time.sleep(0.02)
         client.post("/api/scan/abort")
         assert _final(client, scan_id)["state"] == "aborted"
-        recorded_gaps = [m.json() for m in read_recording(runtime.scan(scan_id).directory / "scan.mcap")
+        recording = runtime.scan(scan_id).directory / "scan.mcap"
+        recorded_gaps = [m.json() for m in read_recording(recording)
                          if m.topic == "/events" and m.json().get("kind") == "gap"]  # fmt: skip
         assert any("endoscope" in e["text"] for e in recorded_gaps)
 
@@ -306,12 +308,14 @@ def test_a_stale_camera_holds_the_robot_in_images_mode_with_gap_events(
 def test_pressing_in_beyond_the_limit_retracts_along_the_normal_and_holds(
     tmp_path: Path, twin_service: Any
 ) -> None:
-    with twin_service(tmp_path / "scans", "sim.tissue=compliant",
-                      "service.penetration_limit_mm=0.05") as (client, runtime, config):  # fmt: skip
+    overrides = ("sim.tissue=compliant", "service.penetration_limit_mm=0.05")
+    with twin_service(tmp_path / "scans", *overrides) as (client, runtime, config):
         assert client.post("/api/path", json={"preset": "circle"}).status_code == 200
         scan_id = client.post("/api/scan/start").json()["id"]
         deadline = time.monotonic() + 30
-        while not (ev := [e for e in client.get("/api/events").json() if e["kind"] == "penetration"]):
+        while not (
+            ev := [e for e in client.get("/api/events").json() if e["kind"] == "penetration"]
+        ):
             s = client.get(f"/api/scans/{scan_id}").json()
             assert s["state"] not in ("done", "fault", "aborted") and time.monotonic() < deadline, s
             time.sleep(0.02)
