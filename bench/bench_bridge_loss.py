@@ -6,13 +6,13 @@ healthy bridge comes to tripping it.
 A real-time ``octscan bridge-sim`` process and a service runtime in this process (its control
 loop, its recorder, its heartbeat watchdog: ``octscan.service.bridge_watch``), no HTTP.
 
-1. **Healthy bridge** (``--scans`` circle scans back to back): a sampler thread reads the
-   watchdog's heartbeat silence (now minus the newest heartbeat's send time, on this clock) every
-   5 ms while a scan runs. Its distribution is the margin to ``service.bridge_lost_after_s``;
-   any loss declared during these scans is a false alarm. The **baseline**, sampled by the same
-   thread at the same moments, is what the service used before the watchdog: the age of the
-   newest heartbeat by its arrival in the client's own subscription (a callback that needs
-   Python's lock, read by whichever thread asks).
+1. **Healthy bridge** (``--scans`` circle scans back to back): at each of the watchdog's checks
+   (every 5 ms) while a scan runs, the heartbeat silence it decided on (now minus the newest
+   heartbeat's send time, on this clock, after draining its queue). Its distribution is the
+   margin to ``service.bridge_lost_after_s``; any loss declared during these scans is a false
+   alarm. The **baseline**, read at the same moments, is what the service used before the
+   watchdog: the age of the newest heartbeat by its arrival in the client's own subscription (a
+   callback that needs Python's lock).
 2. **Bridge lost** (``--trials``, alternately SIGKILL and SIGSTOP of the bridge, 1 s into a
    scan): from the signal to the watchdog declaring the bridge lost, and from the newest
    heartbeat's send time to that moment (what the issue bounds: "within 100 ms of its heartbeat
@@ -83,7 +83,10 @@ class Bench:
         )
 
     def scan(self) -> Any:
-        self.runtime.set_path(preset="circle")
+        """The paper's circle, forward below alpha 0 and reversed above (it winds alpha 2 pi)."""
+        path = self.runtime.set_path(preset="circle")
+        if self.runtime.q_measured()[0] >= 0.0:
+            self.runtime.set_path(image_points_px=path.drawn_px[::-1].tolist())
         scan = self.runtime.start()
         _wait(
             lambda: scan.stepper is not None or scan.state in FINAL_STATES, 20, "the scan's start"
@@ -94,32 +97,35 @@ class Bench:
         watch, hb = self.runtime.watch, self.runtime.client.bridge_heartbeat
         silences: list[float] = []
         ages: list[float] = []
-        stop = threading.Event()
         sampling = threading.Event()
+        check = watch.check
 
-        def sample() -> None:
-            while not stop.wait(0.005):
-                if not sampling.is_set():
-                    continue
+        def recorded_check() -> bool:
+            """The watchdog's own decision, with the silence it decided on (after its drain)."""
+            alive = check()
+            if sampling.is_set():
                 s, a = watch.silence_s(), hb.stats().age_s
                 if s is not None and a is not None:
                     silences.append(s)
                     ages.append(a)
+            return alive
 
-        sampler = threading.Thread(target=sample, daemon=True)
-        sampler.start()
+        watch.check = recorded_check  # type: ignore[method-assign]  # its thread calls self.check
         losses_before = watch.losses
         states = []
         try:
             for _ in range(scans):
                 scan = self.scan()
                 sampling.set()
-                _wait(lambda scan=scan: scan.state in FINAL_STATES, 60, "the scan's end")
+                try:
+                    _wait(lambda scan=scan: scan.state in FINAL_STATES, 30, "the scan's end")
+                except RuntimeError:
+                    self.runtime.abort()
+                    _wait(lambda scan=scan: scan.state in FINAL_STATES, 30, "the abort")
                 sampling.clear()
                 states.append(f"{scan.state.value}: {scan.reason}")
         finally:
-            stop.set()
-            sampler.join()
+            watch.check = check  # type: ignore[method-assign]
         return {
             "scans": states,
             "false_alarms": watch.losses - losses_before,

@@ -119,7 +119,9 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
         while api.status()["fault_latched"] is not None:
             assert time.monotonic() < deadline
             time.sleep(0.05)
-        assert joints.latest().motion == msg.JointState.MOTION_HOLDING  # acknowledged, not moving
+        while joints.latest().motion != msg.JointState.MOTION_HOLDING:  # acknowledged: holding
+            assert time.monotonic() < deadline, joints.latest()
+            time.sleep(0.01)
         scan_id = api.start()["id"]
         deadline = time.monotonic() + 20
         while api.scan(scan_id)["steps"] < 5:

@@ -112,6 +112,11 @@ class Scan:
     penetration_mm: float = 0.0
     """The newest B-scan's penetration estimate (its contact arc)."""
     retractions: int = 0
+    final_steps: int = 0
+    final_k: int = 0
+    released: bool = False
+    """The scan ended and its working data (B-scans, stepper, sensing) was let go: its files
+    are its record, like a scan of an earlier run's."""
     pause_requested: bool = False
     pause_reason: str = ""
     """Why the scan holds, in words, when the service paused it (not the operator)."""
@@ -135,8 +140,9 @@ class Scan:
             "ended_at_s": self.ended_at_s,
             "path_points": int(len(self.path.axis_c0_mm)) if self.path is not None
             else int(metrics.get("path_points", 0)),
-            "steps": stepper.steps if stepper is not None else int(metrics.get("steps", 0)),
-            "k": 0 if stepper is None else int(stepper.progress.k),
+            "steps": stepper.steps if stepper is not None
+            else self.final_steps or int(metrics.get("steps", 0)),
+            "k": int(stepper.progress.k) if stepper is not None else self.final_k,
         }  # fmt: skip
 
 
@@ -547,7 +553,7 @@ class ServiceRuntime:
         from octscan.service.report import along_path_image
 
         scan = self.scan(scan_id)
-        if scan.path is None:
+        if scan.path is None or scan.released:
             image_file = scan.directory / "report" / "along_path.png"
             if image_file.is_file():
                 return image_file.read_bytes()
@@ -1010,8 +1016,28 @@ class ServiceRuntime:
         except Exception as exc:  # the scan's own files are what matters: say it, go on
             self.event("error", f"scan {scan.id}: writing its outputs failed: {exc!r}")
         finally:
+            self._release(scan)
             scan.state = state
             self.event("scan", f"scan {scan.id} {state.value}: {reason}")
+
+    def _release(self, scan: Scan) -> None:
+        """Let an ended scan's working data go (tens of MB each): its files hold the record.
+
+        Without this a service that runs scans all day grows by its B-scans, decoded copies,
+        timeline and estimator, scan after scan (the soak benchmark's memory figure).
+        """
+        stepper = scan.stepper
+        if stepper is not None:
+            scan.final_steps = int(stepper.steps)
+            scan.final_k = int(stepper.progress.k)
+        with self._along_lock:
+            scan.tracked = []
+            scan.along_path_cache = []
+        scan.travelled = []
+        scan.first_frame = None
+        scan.stepper = None
+        scan.sensing = None
+        scan.released = True
 
     def _write_outputs(self, scan: Scan, state: ScanState) -> None:
         """metrics.json, timeline.csv and scan.json, then the report.
