@@ -324,7 +324,11 @@ def test_pressing_in_beyond_the_limit_retracts_along_the_normal_and_holds(
         s = client.get(f"/api/scans/{scan_id}").json()
         assert s["state"] == "paused", s
         truth = runtime.client.truth.latest()
-        assert truth is not None and truth.penetration_mm == 0.0 and truth.gap_mm > 0.3, truth
+        assert truth is not None
+        # Off the tissue (the estimate saturates at the sheath's radius, so a probe pressed in
+        # deeper than that may end closer than retract_mm).
+        off = (truth.gap_mm, truth.penetration_mm)
+        assert truth.penetration_mm == 0.0 and truth.gap_mm > 0.1, off
         telemetry = client.get("/api/status").json()["telemetry"]
         assert telemetry["why_still"].startswith("retracted: pressing in"), telemetry
         client.post("/api/scan/abort")
