@@ -441,3 +441,37 @@ def test_a_flood_of_garbage_in_real_time_is_counted_and_moves_nothing(twin_confi
     finally:
         client.close()
         bridge.stop()
+
+
+def test_out_of_order_measurements_on_the_bus_are_rejected_and_counted(lockstep) -> None:  # type: ignore[no-untyped-def]
+    """A replayed, duplicated or back-dated joint state never becomes the latest measurement."""
+    bridge, client = lockstep
+    client.sim_step(0.02)
+    real = client.joints.latest()
+    assert real is not None
+    # Put on the client's own session (its subscriber gets local puts): peers do not forward
+    # between two other peers without a router.
+    forger = client.session
+    key = keys.key(ROBOT, keys.STATE_JOINTS)
+
+    def forge(seq: int, stamp_ns: int) -> None:
+        fake = msg.JointState(position=np.full(5, 7.0), velocity=np.zeros(5), target=np.zeros(5))
+        fake.header = msg.Envelope(seq=seq, stamp_ns=stamp_ns)
+        forger.put(key, cdr.encode(fake))
+
+    h = real.header
+    forge(h.seq + 100, h.stamp_ns - 1)  # a newer seq, an older time
+    forge(h.seq, h.stamp_ns + 10**9)  # a duplicate seq
+    forge(max(h.seq - 1, 1), h.stamp_ns + 10**9)  # an older seq
+    deadline = time.monotonic() + 3
+    while client.joints.stats().rejected_stale < 3:
+        assert time.monotonic() < deadline, client.joints.stats()
+        time.sleep(0.01)
+    latest = client.joints.latest()
+    assert latest is not None and not np.any(latest.position == 7.0)
+    forge(h.seq + 100, h.stamp_ns + 1)  # in order: accepted (the check can tell)
+    deadline = time.monotonic() + 3
+    while (latest := client.joints.latest()) is None or latest.position[0] != 7.0:
+        assert time.monotonic() < deadline, "an in-order message was not taken"
+        time.sleep(0.01)
+    assert client.joints.stats().rejected_stale == 3

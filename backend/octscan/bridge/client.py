@@ -93,8 +93,9 @@ class BridgeClient:
                 return None
             return lambda message, payload: tap(suffix, message, payload)
 
+        # Measurements are ordered: an old or replayed sample never becomes the latest.
         self.joints = StreamCache(s, robot, keys.STATE_JOINTS, JointState, on_joint_state,
-                                  on_raw=raw(keys.STATE_JOINTS))  # fmt: skip
+                                  on_raw=raw(keys.STATE_JOINTS), ordered=True)  # fmt: skip
         self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus, on_raw=raw(keys.STATUS))
         self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth,
                                  on_raw=raw(keys.SIM_TRUTH))  # fmt: skip
@@ -106,8 +107,9 @@ class BridgeClient:
         self.bscans: StreamCache[BScan] | None = None
         if subscribe_images:
             self.frames = StreamCache(s, robot, keys.CAMERA_FRAME, EndoscopeFrame,
-                                      on_raw=raw(keys.CAMERA_FRAME))  # fmt: skip
-            self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan, on_raw=raw(keys.OCT_BSCAN))
+                                      on_raw=raw(keys.CAMERA_FRAME), ordered=True)  # fmt: skip
+            self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan, on_raw=raw(keys.OCT_BSCAN),
+                                      ordered=True)  # fmt: skip
         self._step_seq = 0
         self._presence_lock = threading.Lock()
         self._alive = False

@@ -147,6 +147,8 @@ class StreamStats:
     age_s: float
     """Seconds since the last accepted message; inf before the first."""
     last_seq: int
+    rejected_stale: int = 0
+    """Out of order: seq not above the last one's, or stamp_ns older (``ordered`` streams)."""
 
 
 class StreamCache(Generic[M]):
@@ -163,8 +165,18 @@ class StreamCache(Generic[M]):
         on_message: Callable[[M], None] | None = None,
         any_version: bool = False,
         on_raw: Callable[[M, bytes], None] | None = None,
+        ordered: bool = False,
     ) -> None:
-        """``on_raw(message, payload)`` also gets the bytes as they came (a recorder's)."""
+        """``on_raw(message, payload)`` also gets the bytes as they came (a recorder's).
+
+        ``ordered``: a message whose seq is not above the last accepted one's, or whose stamp is
+        older, is rejected and counted (``rejected_stale``), except seq 0 (a source that
+        restarted numbers from 0): a replayed, duplicated or reordered sample never becomes the
+        latest measurement.
+        """
+        self.ordered = ordered
+        self.rejected_stale = 0
+        self._last_stamp_ns = -(2**63)
         self.key = keys.key(robot, suffix)
         self.suffix = suffix
         self.message_type = message_type
@@ -205,6 +217,16 @@ class StreamCache(Generic[M]):
             return
         t = time.monotonic()
         with self._cond:
+            if self.ordered and header.seq != 0 and (
+                header.seq <= self.last_seq or header.stamp_ns < self._last_stamp_ns
+            ):
+                self.rejected_stale += 1
+                self.last_error = (
+                    f"out of order: seq {header.seq} stamp {header.stamp_ns} after seq "
+                    f"{self.last_seq} stamp {self._last_stamp_ns}"
+                )
+                return
+            self._last_stamp_ns = header.stamp_ns
             self._latest = msg
             self.received += 1
             self.last_seq = header.seq
@@ -258,6 +280,7 @@ class StreamCache(Generic[M]):
                 rate_hz=len(self._times) / self.RATE_WINDOW_S,
                 age_s=t - self._last_time if self._last_time >= 0 else float("inf"),
                 last_seq=self.last_seq,
+                rejected_stale=self.rejected_stale,
             )
 
     def close(self) -> None:
