@@ -124,6 +124,9 @@ def _parser() -> argparse.ArgumentParser:
                            "stored in ~/.config/octscan/token)")
     scan.add_argument("--takeover", action="store_true",
                       help="take the control lease from whoever holds it")
+    scan.add_argument("--acknowledge", action="store_true",
+                      help="acknowledge latched faults (a lost bridge, a command timeout) before "
+                           "starting: only once you know why the robot stopped")
     scan.add_argument("--wait", action="store_true",
                       help="wait for the end and print the metrics JSON last")  # fmt: skip
 
@@ -452,6 +455,9 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     with OctscanClient(args.server, token=args.token) as api:
         api.wait_for_bridge(timeout_s=30.0)
         api.take_control(takeover=args.takeover)
+        if args.acknowledge and api.status().get("fault_latched"):
+            cleared = api.acknowledge_faults()["cleared"]
+            print(f"octscan scan: acknowledged {', '.join(cleared)}", file=sys.stderr, flush=True)
         api.set_path(image_points=points, visibility_rect_px=rect)
         scan = api.start()
         print(f"octscan scan: {scan['id']} started", file=sys.stderr, flush=True)

@@ -100,3 +100,47 @@ def test_octscan_drives_a_bridge_written_from_the_protocol(example_bridge) -> No
     _wait(lambda: (s := client.status.latest()) and s.state != msg.BridgeStatus.STATE_ESTOP)
     assert client.presence().alive
     assert client.stream_stats()["heartbeat/bridge"].rate_hz > 30
+
+
+def test_the_example_bridge_latches_lost_commands_and_obeys_hold_and_ack() -> None:
+    """Protocol minor 1 in the example, on its own clock: hold on purpose, latch, acknowledge."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("minimal_bridge", EXAMPLE)
+    assert spec is not None and spec.loader is not None
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+
+    def command(seq: int, stamp_ns: int, x: list[float]) -> bytes:
+        c = msg.JointCommand(position=np.array(x), velocity_limit=np.zeros(5))
+        c.header = msg.Envelope(seq=seq, stamp_ns=stamp_ns)
+        return cdr.encode(c)
+
+    beat = cdr.encode(msg.Heartbeat(sender="backend", period_s=0.02))
+    core = example.BridgeCore()
+    core.on_backend_token(True)
+    x = list(core.joints.position)
+    now, dt = 0.0, 0.005
+
+    def run(seconds: float) -> None:
+        nonlocal now
+        for _ in range(round(seconds / dt)):
+            now += dt
+            core.handle("heartbeat/backend", 1, beat, now)
+            core.tick(now, dt)
+
+    assert core.handle("cmd/joints", 1, command(0, 1, x), now) == ["commands_accepted"]
+    run(0.29)
+    assert core.state() == example.STATE_HOLDING  # held by the watchdog, not yet latched
+    run(0.02)
+    assert core.state() == example.STATE_FAULT and "command_timeout" in core.latched
+    assert core.handle("cmd/joints", 1, command(1, 2, x), now) == ["rejected_estop"]
+    core.handle("cmd/ack", 1, cdr.encode(msg.FaultAck(code="", operator="test")), now)
+    assert core.state() == example.STATE_HOLDING and not core.latched
+    # A Hold after commands: neither the watchdog nor the latch fires.
+    assert core.handle("cmd/joints", 1, command(2, 3, x), now) == ["commands_accepted"]
+    core.handle("cmd/hold", 1, cdr.encode(msg.Hold(reason="scan done")), now)
+    trips = core.counters["watchdog_trips"]
+    run(1.0)
+    assert core.state() == example.STATE_HOLDING and not core.latched
+    assert core.counters["watchdog_trips"] == trips
