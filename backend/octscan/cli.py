@@ -311,6 +311,7 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
                   "one is made (`octscan token add NAME --role operator`)",
                   file=sys.stderr, flush=True)  # fmt: skip
     runtime = ServiceRuntime(config, Path(s.recordings_dir))
+    _freeze_heap()  # the scenario, the models, the modules: out of the collector's passes
     scene = updater = None
     try:
         viser_url = None

@@ -20,8 +20,10 @@ Streams (a slow client skips frames; the loop never waits on it):
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import struct
+from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -39,6 +41,7 @@ from fastapi import (
 )
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -254,6 +257,7 @@ def create_app(
     disabled every request is an admin's.
     """
     app = FastAPI(title="octscan", version=API_VERSION)
+    app.router.route_class = _Route
     config = runtime.config
     auth = config.service.auth
     store = tokens
@@ -638,6 +642,38 @@ def _mount_console(app: FastAPI, directory: Path) -> None:
             'The API is at <a href="docs">/docs</a>.</p>',
             status_code=503,
         )
+
+
+class _Request(Request):
+    """A request whose JSON body is parsed with the garbage collector paused.
+
+    A large body (a path of 100 000 points: 200 000 small objects) would otherwise trigger full
+    collections over the service's whole heap while it is parsed: 300 ms and more on the
+    running service, against 17 ms without (bench/bench_bad_input.py). Parsing makes no cycles,
+    so nothing is left for the collector to find.
+    """
+
+    async def json(self) -> Any:
+        if not hasattr(self, "_json"):
+            body = await self.body()
+            enabled = gc.isenabled()
+            gc.disable()
+            try:
+                self._json = json.loads(body)
+            finally:
+                if enabled:
+                    gc.enable()
+        return self._json
+
+
+class _Route(APIRoute):
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def route_handler(request: Request) -> Response:
+            return await handler(_Request(request.scope, request.receive))
+
+        return route_handler
 
 
 class BodyLimit:
