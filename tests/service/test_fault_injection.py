@@ -333,3 +333,6 @@ def test_pressing_in_beyond_the_limit_retracts_along_the_normal_and_holds(
         assert telemetry["why_still"].startswith("retracted: pressing in"), telemetry
         client.post("/api/scan/abort")
         assert _final(client, scan_id)["state"] == "aborted"
+        recording = runtime.scan(scan_id).directory / "scan.mcap"
+        kinds = [m.json().get("kind") for m in read_recording(recording) if m.topic == "/events"]
+        assert "penetration" in kinds and kinds[-1] == "end"

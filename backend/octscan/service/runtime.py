@@ -259,6 +259,9 @@ class ServiceRuntime:
         self._latched: dict[str, Any] | None = None
         """The service's own latched fault (the bridge lost mid-scan): no scan starts until an
         operator acknowledges it (POST /api/fault/ack)."""
+        self._lost_since_start = threading.Event()
+        """The watchdog declared the bridge lost since the running scan started: however brief,
+        the scan ends in fault (what the event log says and what the scan does agree)."""
         self.watch = BridgeWatch(
             self.client.session, config.bridge.robot_id,
             config.service.bridge_lost_after_s, self._on_bridge_watch,
@@ -290,10 +293,12 @@ class ServiceRuntime:
     def _on_bridge_watch(self, alive: bool, silence_s: float) -> None:
         """The watchdog thread saw the bridge come or go: say so at once (the recording too)."""
         if not alive:
+            self._lost_since_start.set()
             self.event("bridge", f"bridge lost: no heartbeat for {silence_s * 1e3:.0f} ms")
 
     def bridge_lost(self) -> bool:
-        return not self.watch.alive()
+        """The bridge was declared lost since the running scan started (or is lost now)."""
+        return self._lost_since_start.is_set() or not self.watch.alive()
 
     def bridge_latched(self) -> list[str]:
         """The bridge's latched faults (STATE_FAULT), from its latest status."""
@@ -469,6 +474,7 @@ class ServiceRuntime:
             directory = self.recordings_dir / scan_id
             directory.mkdir(parents=True)
             scan = Scan(scan_id, directory, self._path, scan_scenario(self._path_base, self._path))
+            self._lost_since_start.clear()
             self._scans[scan_id] = scan
             self._active = scan
         self.event("scan", f"scan {scan_id} requested")
@@ -614,7 +620,7 @@ class ServiceRuntime:
         if scan is None or scan.state in FINAL_STATES:
             self._idle_tick(alive)
             return
-        if not alive:
+        if not alive or self._lost_since_start.is_set():
             self._bridge_lost_mid_scan(scan)
             return
         if bridge_faults := self.bridge_latched():
