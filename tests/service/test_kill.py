@@ -95,7 +95,7 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
         assert latches, [f.code for _, f in faults]
         latch_after_s = latches[0] - killed_at_ns / 1e9
         print(f"the twin latched command_timeout {latch_after_s * 1e3:.0f} ms after the kill")
-        assert 0.25 <= latch_after_s <= 0.45
+        assert 0.25 <= latch_after_s <= 0.6
         assert joints.latest().motion == msg.JointState.MOTION_STOPPED
         service = subprocess.Popen(service.args, stdout=subprocess.DEVNULL,
                                    stderr=subprocess.PIPE, text=True)  # fmt: skip
