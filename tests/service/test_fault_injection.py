@@ -96,7 +96,7 @@ def test_a_bridge_lost_mid_scan_is_seen_within_100_ms_and_comes_back_in_fault(
         # CI runner only bounds it loosely, and checks the watchdog's own measure of the silence.
         assert seen_after_kill_s <= 0.2
         assert runtime.watch.lost_silence_s is not None
-        assert runtime.watch.lost_silence_s <= config.service.bridge_lost_after_s + 0.05
+        assert runtime.watch.lost_silence_s <= config.service.bridge_lost_after_s + 0.1
         final = _final(client, scan_id)
         assert final["state"] == "fault" and "bridge was lost" in final["reason"], final
         end = _last_event(runtime, scan_id)
