@@ -91,6 +91,10 @@ export interface BridgeInfo {
   state: number | null;
   active_faults: string[];
   time_mode: string | null;
+  /** The service's heartbeat watchdog: silence now, losses declared, longest silence alive. */
+  heartbeat_silence_s?: number | null;
+  losses?: number;
+  max_silence_s?: number;
 }
 
 export interface ServiceEvent {

@@ -1,7 +1,7 @@
 // The engineer's tab: the bridge's health, the service's input streams, its event log and the
 // scans it knows, from the REST API, polled once a second while the tab is visible.
 
-import { api, ApiError, type ScanSummary, type ServiceEvent, type ServiceStatus, type StreamInfo } from "./api";
+import { api, ApiError, latchedCodes, type ScanSummary, type ServiceEvent, type ServiceStatus, type StreamInfo } from "./api";
 import "./panels.css";
 
 const POLL_MS = 1000;
@@ -106,10 +106,12 @@ export class EngineerTab {
       ["alive", "alive"],
       ["since", "connected since"],
       ["heartbeat", "heartbeat age"],
+      ["watchdog", "heartbeat watchdog"],
       ["state", "bridge state"],
       ["time-mode", "time mode"],
       ["faults", "active faults"],
       ["estop", "E-stop"],
+      ["latched", "latched faults"],
       ["perception", "perception mode"],
       ["loop", "loop rate"],
     ];
@@ -246,6 +248,15 @@ export class EngineerTab {
     }
     const hb_ms = b?.heartbeat_age_s == null ? null : b.heartbeat_age_s * 1000;
     this.setField("heartbeat", hb_ms === null ? "—" : `${fixed(hb_ms, 0)} ms`, hb_ms !== null && hb_ms > 100 ? "bad" : "");
+    const silence_ms = b?.heartbeat_silence_s == null ? null : b.heartbeat_silence_s * 1000;
+    const longest_ms = (b?.max_silence_s ?? 0) * 1000;
+    this.setField(
+      "watchdog",
+      silence_ms === null ? "—" : `silence ${fixed(silence_ms, 0)} ms, longest ${fixed(longest_ms, 0)} ms, losses ${b?.losses ?? 0}`,
+      (b?.losses ?? 0) > 0 ? "warn" : "",
+    );
+    const latched = latchedCodes(s.fault_latched);
+    this.setField("latched", latched.length ? latched.join(", ") : "none", latched.length ? "bad" : "");
     const state = b?.state;
     const word = state == null ? "—" : (BRIDGE_STATES[state] ?? `unknown (${state})`);
     this.setField("state", word, state === 0 ? "good" : state === 1 ? "warn" : state == null ? "" : "bad");
