@@ -321,7 +321,7 @@ class ServiceRuntime:
         with self._lock:
             scan = self._active
             if scan is not None and scan.state not in FINAL_STATES:
-                raise RequestRefused(f"scan {scan.id} is running: nothing is latched")
+                raise RequestRefused(f"scan {scan.id} is still running: acknowledge once it ended")
             own, self._latched = self._latched, None
         bridge = self.bridge_latched()
         self.client.acknowledge_faults("", operator)
