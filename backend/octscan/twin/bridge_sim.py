@@ -91,6 +91,9 @@ class BridgeSim:
         self._last_seen_command_seq = -1
         self._backend_token = False
         self._stop = threading.Event()
+        self._changed = threading.Event()
+        """The joint loop saw the state change: the events thread sends the faults and status
+        (a fault is sent reliably and may block on a congested link: never in the joint loop)."""
         self._threads: list[threading.Thread] = []
         self._subs = [
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
@@ -366,10 +369,16 @@ class BridgeSim:
                 self._publish_state()
             if state != last_state[0]:  # status on every change, not only at 10 Hz
                 last_state[0] = state
+                self._changed.set()
+
+        def send_changes() -> None:
+            if self._changed.wait(0.05):
+                self._changed.clear()
                 self._flush_faults()
                 self._publish_status()
 
         self._periodic("joints", joint_dt, joint_tick)
+        self._periodic("events", 0.0, send_changes)
         self._periodic("camera", 1.0 / tw.camera_rate_hz, self._acquire_frame)
         self._periodic("oct", 1.0 / tw.oct_rate_hz, self._acquire_bscan)
 
