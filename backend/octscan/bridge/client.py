@@ -130,6 +130,11 @@ class BridgeClient:
     # -- presence ---------------------------------------------------------------------------
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
+        if alive:
+            # A (re)started bridge numbers its messages from 0 again.
+            for cache in (self.joints, self.frames, self.bscans):
+                if cache is not None:
+                    cache.source_restarted()
         with self._presence_lock:
             if alive != self._alive:
                 self._alive = alive

@@ -244,6 +244,12 @@ class StreamCache(Generic[M]):
         with self._cond:
             return self._latest
 
+    def source_restarted(self) -> None:
+        """The source (re)appeared: it numbers from 0 again and its order starts over."""
+        with self._cond:
+            self.last_seq = -1
+            self._last_stamp_ns = -(2**63)
+
     def wait_for_seq(self, seq: int, timeout_s: float) -> M | None:
         """Block until a message with header.seq >= seq arrived; the latest one, or None."""
         deadline = time.monotonic() + timeout_s

@@ -163,6 +163,8 @@ class BridgeInfo(BaseModel):
     """Times the watchdog declared the bridge lost since the service started."""
     max_silence_s: float = 0.0
     """The longest heartbeat silence seen while the bridge counted as alive."""
+    watchdog_priority: str = "normal"
+    """The watchdog thread's scheduling (SCHED_FIFO where allowed: octscan.realtime)."""
 
 
 class ServiceStatus(BaseModel):

@@ -26,6 +26,7 @@ import zenoh
 
 from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
+from octscan.realtime import raise_thread_priority
 
 CHECK_PERIOD_S = 0.005
 """How often the watchdog thread drains the queue and decides."""
@@ -67,6 +68,8 @@ class BridgeWatch:
         """time.time() when the bridge was last declared lost."""
         self.lost_silence_s: float | None = None
         """The silence when it was: how long after its newest heartbeat the loss was seen."""
+        self.priority = "normal"
+        """What the watchdog thread's scheduling got (octscan.realtime)."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="octscan-bridge-watch", daemon=True)
         self._thread.start()
@@ -127,6 +130,7 @@ class BridgeWatch:
         return self._alive
 
     def _run(self) -> None:
+        self.priority = raise_thread_priority()
         while not self._stop.wait(CHECK_PERIOD_S):
             try:
                 self.check()

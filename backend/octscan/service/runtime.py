@@ -197,6 +197,27 @@ def _direction_tip_px(
     return np.asarray(s_px) + (b[:2] / b[2] - a[:2] / a[2])
 
 
+def _return_freed_memory() -> None:
+    """Give the heap's freed pages back to the system (glibc's malloc_trim; elsewhere nothing).
+
+    A scan frees tens of MB of arrays; glibc keeps freed memory in its arenas, and over hundreds
+    of scans that shows as a slowly growing RSS although Python holds no more objects
+    (tracemalloc: +0.1 MB per scan) - the soak benchmark's memory figure.
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return
+    try:
+        trim = ctypes.CDLL(name).malloc_trim
+    except (OSError, AttributeError):
+        return
+    trim.argtypes = [ctypes.c_size_t]
+    trim(0)
+
+
 def _last_contact(sensing: Sensing | None) -> ContactDetection | None:
     """The contact detection of the newest B-scan the scan's sensing processed."""
     for owner in (getattr(sensing, "plant", None), getattr(sensing, "estimator", None)):
@@ -288,6 +309,7 @@ class ServiceRuntime:
             "heartbeat_silence_s": self.watch.silence_s(),
             "losses": self.watch.losses,
             "max_silence_s": self.watch.max_silence_s,
+            "watchdog_priority": self.watch.priority,
         }
 
     def _on_bridge_watch(self, alive: bool, silence_s: float) -> None:
@@ -1044,6 +1066,7 @@ class ServiceRuntime:
         scan.stepper = None
         scan.sensing = None
         scan.released = True
+        _return_freed_memory()
 
     def _write_outputs(self, scan: Scan, state: ScanState) -> None:
         """metrics.json, timeline.csv and scan.json, then the report.

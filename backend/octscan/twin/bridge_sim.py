@@ -26,6 +26,7 @@ from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.transport import SessionSettings, TypedPublisher, open_session
 from octscan.config import Config
+from octscan.realtime import raise_thread_priority
 from octscan.twin.simulator import NS, TruthSnapshot, TwinSimulator, lockstep_ticks
 
 RATE_WINDOW_S = 1.0
@@ -95,6 +96,8 @@ class BridgeSim:
         """The joint loop saw the state change: the events thread sends the faults and status
         (a fault is sent reliably and may block on a congested link: never in the joint loop)."""
         self._threads: list[threading.Thread] = []
+        self.heartbeat_priority = "normal"
+        """What the heartbeat thread's scheduling got (octscan.realtime)."""
         self._subs = [
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_ESTOP), self._on_estop),
@@ -319,8 +322,12 @@ class BridgeSim:
             )
 
     # -- real time ----------------------------------------------------------------------------
-    def _periodic(self, name: str, period_s: float, body: Callable[[], object]) -> threading.Thread:
+    def _periodic(
+        self, name: str, period_s: float, body: Callable[[], object], urgent: bool = False
+    ) -> threading.Thread:
         def run() -> None:
+            if urgent:
+                self.heartbeat_priority = raise_thread_priority()
             next_t = time.monotonic()
             while not self._stop.is_set():
                 body()
@@ -347,6 +354,7 @@ class BridgeSim:
             lambda: self.pub_heartbeat.publish(
                 msg.Heartbeat(sender="bridge", period_s=b.heartbeat_period_s)
             ),
+            urgent=True,
         )
         self._periodic("status", 0.1, self._status_tick)
         if self.time_mode == "lockstep":

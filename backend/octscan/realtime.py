@@ -1,0 +1,35 @@
+"""Scheduling priority for the few threads whose timing is a safety signal.
+
+The bridge's heartbeat thread and the service's heartbeat watchdog sleep almost all the time and
+run for microseconds every few milliseconds. On a busy machine (the twin, the service, a browser
+and test runners on two cores) the scheduler may still keep such a thread waiting for tens of
+milliseconds, and a heartbeat that is late by 80 ms reads as a lost bridge. Robot controllers run
+these threads at a real-time priority (SCHED_FIFO); this does the same where the process is
+allowed to (root or CAP_SYS_NICE), else asks for a better nice value, else leaves it.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+FIFO_PRIORITY = 10
+"""Low among real-time priorities (1-99): above every normal thread, below the kernel's own."""
+
+
+def raise_thread_priority() -> str:
+    """Raise the calling thread's priority as far as allowed; returns what it got, in words."""
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO"):
+        try:
+            # pid 0 is the calling thread on Linux.
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+            return f"SCHED_FIFO {FIFO_PRIORITY}"
+        except (PermissionError, OSError):
+            pass
+    if hasattr(os, "setpriority") and hasattr(threading, "get_native_id"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -10)
+            return "nice -10"
+        except (PermissionError, OSError):
+            pass
+    return "normal"
