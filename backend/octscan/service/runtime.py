@@ -1007,7 +1007,9 @@ class ServiceRuntime:
         A bridge that comes back (restarted, link restored) finds the scan ended and the
         service refusing to start until an operator has looked.
         """
-        silence = self.watch.silence_s()
+        # The silence the watchdog declared the loss on (a brief one may be over by now).
+        silence = self.watch.lost_silence_s if self._lost_since_start.is_set() else None
+        silence = self.watch.silence_s() if silence is None else silence
         reason = "the robot bridge was lost" + (
             f" (no heartbeat for {silence * 1e3:.0f} ms)" if silence is not None else ""
         )
