@@ -26,6 +26,18 @@ from octscan.service.recording import read_recording
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 
 
+def _wait_for_service(api: OctscanClient, service: subprocess.Popen, failure: str) -> None:
+    """Until the service answers and sees its bridge (30 s), or it exits."""
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            api.wait_for_bridge(timeout_s=1.0)
+            return
+        except Exception:
+            if time.monotonic() > deadline or service.poll() is not None:
+                pytest.fail(f"{failure}: {service.stderr}")
+
+
 def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}"])
@@ -49,14 +61,7 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
     joints = StreamCache(listener, "twin", keys.STATE_JOINTS, msg.JointState)
     try:
         api = OctscanClient(f"http://127.0.0.1:{port}", token=token)
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                api.wait_for_bridge(timeout_s=1.0)
-                break
-            except Exception:
-                if time.monotonic() > deadline or service.poll() is not None:
-                    pytest.fail(f"the service did not come up: {service.stderr}")
+        _wait_for_service(api, service, "the service did not come up")
         api.take_control()
         api.set_path(preset="circle")
         scan_id = api.start()["id"]
@@ -99,14 +104,7 @@ def test_a_killed_service_leaves_a_holding_robot_and_a_readable_recording(tmp_pa
         assert joints.latest().motion == msg.JointState.MOTION_STOPPED
         service = subprocess.Popen(service.args, stdout=subprocess.DEVNULL,
                                    stderr=subprocess.PIPE, text=True)  # fmt: skip
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                api.wait_for_bridge(timeout_s=1.0)
-                break
-            except Exception:
-                if time.monotonic() > deadline or service.poll() is not None:
-                    pytest.fail("the service did not come back")
+        _wait_for_service(api, service, "the service did not come back")
         api.take_control()
         api.set_path(preset="circle")
         with pytest.raises(ApiError) as refused:
