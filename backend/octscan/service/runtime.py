@@ -111,7 +111,6 @@ class Scan:
     """Monotonic time the camera went stale (images mode: the robot holds), None while fresh."""
     penetration_mm: float = 0.0
     """The newest B-scan's penetration estimate (its contact arc)."""
-    retractions: int = 0
     final_steps: int = 0
     final_k: int = 0
     released: bool = False
@@ -781,7 +780,6 @@ class ServiceRuntime:
         q_new[:3] += dq_ins
         stepper.q_cmd = np.clip(q_new, limits.q_min, limits.q_max)
         self.client.send_joint_command(sc.mapping.to_joints(stepper.q_cmd))
-        scan.retractions += 1
         scan.pause_requested = True
         scan.pause_reason = f"retracted: pressing in {scan.penetration_mm:.2f} mm (limit {limit:g})"
         self.event("penetration", f"penetration {scan.penetration_mm:.2f} mm over the limit "

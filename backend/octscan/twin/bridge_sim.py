@@ -96,8 +96,6 @@ class BridgeSim:
         """The joint loop saw the state change: the events thread sends the faults and status
         (a fault is sent reliably and may block on a congested link: never in the joint loop)."""
         self._threads: list[threading.Thread] = []
-        self.heartbeat_priority = "normal"
-        """What the heartbeat thread's scheduling got (octscan.realtime)."""
         self._subs = [
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_ESTOP), self._on_estop),
@@ -327,7 +325,7 @@ class BridgeSim:
     ) -> threading.Thread:
         def run() -> None:
             if urgent:
-                self.heartbeat_priority = raise_thread_priority()
+                raise_thread_priority()
             next_t = time.monotonic()
             while not self._stop.is_set():
                 body()
