@@ -134,7 +134,9 @@ service:                           # octscan serve
   recordings_dir: out/scans        # one folder per scan: scan.mcap, metrics, timeline, report
   sensor_timeout_s: 0.2            # no B-scan this long during a scan: fault, hold
   markers_lost_hold_frames: 5      # images mode: a marker lost longer holds until resumed (0: never)
-  bridge_lost_after_s: 0.08        # no bridge heartbeat this long: bridge lost, scan fault (latched)
+  bridge_lost_after_s: 0.25        # no bridge heartbeat this long: bridge lost, scan fault (latched); the bridge itself holds at 0.1 s
+  path_check_budget_s: 1.5         # a path check decides what it can in this long (a worker); the rest: "not checked"
+  report_timeout_s: 120.0          # a scan report rendered in a worker past this long is given up
   camera_stale_frames: 3           # images mode: no frame for this many periods holds the robot (0: never)
   penetration_limit_mm: 0.35       # contact arc says the sheath is pressed in deeper: retract, hold
   retract_mm: 1.0                  # how far a retraction moves the lens off the tissue

@@ -469,10 +469,19 @@ class ServiceConfig(_Model):
     markers_lost_hold_frames: int = Field(5, ge=0, le=1000)
     """perception.mode images: a marker lost for more frames than this holds the scan (paused)
     until the operator resumes it; 0: never."""
-    bridge_lost_after_s: float = Field(0.08, gt=0, le=10)
+    bridge_lost_after_s: float = Field(0.25, gt=0, le=10)
     """No bridge heartbeat for this long: the bridge is lost and a running scan ends in fault,
     latched until acknowledged. The service's own watchdog thread checks every 5 ms, so the loss
-    is seen within this + 5 ms of the last heartbeat."""
+    is seen within this + 5 ms of the last heartbeat. Not the robot's safety (the bridge holds
+    by itself within ``twin.watchdog_s``, 100 ms, of the last command): an alarm that must never
+    be false, so well above the longest silence of a healthy bridge on a busy 2-core machine
+    (docs/service.md, bench/bench_bridge_loss.py)."""
+    path_check_budget_s: float = Field(1.5, gt=0, le=600)
+    """A path check (a dry run in a worker process) decides what it can within this long; the
+    points it has not reached by then come back "not checked"."""
+    report_timeout_s: float = Field(120.0, gt=0, le=3600)
+    """A scan's report (rendered in a worker process after the scan's end is said) is given up
+    past this long, its worker killed; the scan's other files are written before it."""
     camera_stale_frames: int = Field(3, ge=0, le=1000)
     """perception.mode images: no endoscope frame for this many camera periods holds the robot
     (a gap event) until frames come again; 0: never."""

@@ -81,6 +81,8 @@ export interface ScanSummary {
   path_points: number;
   steps: number;
   k: number;
+  /** pending (an ended scan's report being written), written, failed, none. */
+  report: "pending" | "written" | "failed" | "none";
 }
 
 export interface BridgeInfo {

@@ -319,8 +319,8 @@ export class EngineerTab {
     if (!Array.isArray(scans)) return;
     const sorted = [...scans].sort((a, b) => (b.started_at_s ?? 0) - (a.started_at_s ?? 0));
     // Rebuild only when something changed (a running scan changes every poll).
-    const signature = JSON.stringify(sorted.map((s) => [s.id, s.state, s.reason, s.steps, s.path_points, s.ended_at_s]));
-    const running = sorted.some((s) => s.ended_at_s == null);
+    const signature = JSON.stringify(sorted.map((s) => [s.id, s.state, s.reason, s.steps, s.path_points, s.ended_at_s, s.report]));
+    const running = sorted.some((s) => s.ended_at_s == null || s.report === "pending");
     if (signature === this.shownScans && !running) return;
     this.shownScans = signature;
     const rows = sorted.map((s) => {
@@ -340,9 +340,11 @@ export class EngineerTab {
       for (const a of [report, recording]) a.addEventListener("click", (ev) => ev.stopPropagation());
       const cells = [s.id, s.state, s.reason, String(s.steps), String(s.path_points), duration(s)].map((text) => el("td", "", text ?? ""));
       const rc = el("td");
-      // A scan's report exists once it ended with at least one step.
-      if (s.ended_at_s != null && s.steps > 0) rc.append(report);
-      else rc.textContent = s.ended_at_s == null ? "running" : "no steps";
+      // A scan's report is written just after it ended (with at least one step).
+      if (s.report === "written") rc.append(report);
+      else if (s.ended_at_s == null) rc.textContent = "running";
+      else if (s.report === "pending") rc.textContent = "report pending";
+      else rc.textContent = s.report === "failed" ? "report failed" : "no steps";
       const mc = el("td");
       mc.append(recording);
       row.append(...cells, rc, mc);

@@ -45,7 +45,10 @@ def service_on_twin(
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             status = client.get("/api/status").json()
-            if status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None:
+            # Alive, its joint state turned into telemetry, and its status (published on change)
+            # received: the tests read all three.
+            if (status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None
+                    and runtime.client.status.latest() is not None):
                 break
             time.sleep(0.1)
         else:
@@ -56,12 +59,15 @@ def service_on_twin(
         bridge.close()
 
 
-def wait_final(client: TestClient, scan_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
-    """The scan's summary once it is done, aborted or in fault."""
+def wait_final(
+    client: TestClient, scan_id: str, timeout_s: float = 60.0, files: bool = True
+) -> dict[str, Any]:
+    """The scan's summary once it is done, aborted or in fault (and, with ``files``, once its
+    files are written: they come just after the final state, the report last)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         s = client.get(f"/api/scans/{scan_id}").json()
-        if s["state"] in ("done", "aborted", "fault"):
+        if s["state"] in ("done", "aborted", "fault") and not (files and s["report"] == "pending"):
             return dict(s)
         time.sleep(0.1)
     raise AssertionError(f"scan {scan_id} did not end")

@@ -1,8 +1,9 @@
 """Fault injection against the service on a real-time twin: each fault, its defined reaction.
 
-- the bridge killed (or hung) mid-scan: the service's heartbeat watchdog sees it within 100 ms of
-  the last heartbeat, the scan ends in fault and the fault stays latched; the restarted bridge
-  finds the service refusing to scan, and does not move, until an operator acknowledges;
+- the bridge killed (or hung) mid-scan: the service's heartbeat watchdog sees it once the last
+  heartbeat is ``service.bridge_lost_after_s`` old, the scan ends in fault and the fault stays
+  latched; the restarted bridge finds the service refusing to scan, and does not move, until an
+  operator acknowledges;
 - commands dropped on their way to the bridge: it holds within 100 ms and latches
   ``command_timeout`` at 300 ms; the service ends the scan, shows the latch and starts nothing
   until it is acknowledged;
@@ -54,6 +55,7 @@ def _start(client: Any, steps: int = 20) -> str:
 
 
 def _final(client: Any, scan_id: str, timeout_s: float = 20.0) -> dict[str, Any]:
+    """The summary once the scan ended (its files are written just after)."""
     deadline = time.monotonic() + timeout_s
     while (s := client.get(f"/api/scans/{scan_id}").json())["state"] not in (
         "done", "aborted", "fault"
@@ -63,8 +65,15 @@ def _final(client: Any, scan_id: str, timeout_s: float = 20.0) -> dict[str, Any]
     return dict(s)
 
 
+def _recording(runtime: Any, scan_id: str) -> Path:
+    """An ended scan's recording, once closed (just after the scan's end is said)."""
+    scan = runtime.scan(scan_id)
+    assert scan.files_ready is not None and scan.files_ready.wait(60), "recording never closed"
+    return Path(scan.directory / "scan.mcap")
+
+
 def _last_event(runtime: Any, scan_id: str) -> dict[str, Any]:
-    path = runtime.scan(scan_id).directory / "scan.mcap"
+    path = _recording(runtime, scan_id)
     events = [m.json() for m in read_recording(path) if m.topic == "/events"]
     return dict(events[-1])
 
@@ -92,9 +101,9 @@ def test_a_bridge_lost_mid_scan_is_seen_within_100_ms_and_comes_back_in_fault(
         print(f"\nbridge {how.name}: seen lost {seen_after_kill_s * 1e3:.0f} ms after the signal "
               f"(silence before it {newest_before * 1e3:.0f} ms, longest silence while alive "
               f"{silence_at_loss * 1e3:.0f} ms)")  # fmt: skip
-        # The 100 ms figure is bench/bench_bridge_loss.py's (quiet machine); a test on a busy
+        # The exact figure is bench/bench_bridge_loss.py's (quiet machine); a test on a busy
         # CI runner only bounds it loosely, and checks the watchdog's own measure of the silence.
-        assert seen_after_kill_s <= 0.2
+        assert seen_after_kill_s <= config.service.bridge_lost_after_s + 0.12
         assert runtime.watch.lost_silence_s is not None
         assert runtime.watch.lost_silence_s <= config.service.bridge_lost_after_s + 0.1
         final = _final(client, scan_id)
@@ -303,7 +312,7 @@ def test_a_stale_camera_holds_the_robot_in_images_mode_with_gap_events(
             time.sleep(0.02)
         client.post("/api/scan/abort")
         assert _final(client, scan_id)["state"] == "aborted"
-        recording = runtime.scan(scan_id).directory / "scan.mcap"
+        recording = _recording(runtime, scan_id)
         recorded_gaps = [m.json() for m in read_recording(recording)
                          if m.topic == "/events" and m.json().get("kind") == "gap"]  # fmt: skip
         assert any("endoscope" in e["text"] for e in recorded_gaps)
@@ -337,6 +346,6 @@ def test_pressing_in_beyond_the_limit_retracts_along_the_normal_and_holds(
         assert telemetry["why_still"].startswith("retracted: pressing in"), telemetry
         client.post("/api/scan/abort")
         assert _final(client, scan_id)["state"] == "aborted"
-        recording = runtime.scan(scan_id).directory / "scan.mcap"
+        recording = _recording(runtime, scan_id)
         kinds = [m.json().get("kind") for m in read_recording(recording) if m.topic == "/events"]
         assert "penetration" in kinds and kinds[-1] == "end"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,8 +29,15 @@ def _running_stepper(service: dict[str, Any], steps: int = 20) -> tuple[str, Any
     return scan_id, runtime.scan(scan_id).stepper
 
 
+def _recording(service: dict[str, Any], scan_id: str) -> Path:
+    """An ended scan's recording, once closed (just after the scan's end is said)."""
+    scan = service["runtime"].scan(scan_id)
+    assert scan.files_ready is not None and scan.files_ready.wait(60), "recording never closed"
+    return Path(scan.directory / "scan.mcap")
+
+
 def _end_event(service: dict[str, Any], scan_id: str) -> dict[str, Any]:
-    path = service["runtime"].scan(scan_id).directory / "scan.mcap"
+    path = _recording(service, scan_id)
     events = [m.json() for m in read_recording(path) if m.topic == "/events"]
     return dict(events[-1])
 
@@ -144,7 +152,7 @@ def test_a_full_disk_stops_the_scan_holds_and_raises_an_alarm(service, monkeypat
         time.sleep(0.02)
     monkeypatch.undo()
     # What was synced before the failure reads back; the service takes the next scan.
-    path = service["runtime"].scan(scan_id).directory / "scan.mcap"
+    path = _recording(service, scan_id)
     assert any(m.topic == "/telemetry" for m in read_recording(path))
     assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
     next_id = client.post("/api/scan/start").json()["id"]

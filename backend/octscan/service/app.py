@@ -147,6 +147,9 @@ class ScanSummary(BaseModel):
     path_points: int
     steps: int
     k: int
+    report: str = "none"
+    """The report: ``pending`` (an ended scan's report being written), ``written``, ``failed``,
+    ``none`` (a running scan, or one that took no step)."""
 
 
 class BridgeInfo(BaseModel):
@@ -207,6 +210,10 @@ class LoginRequest(_Body):
 TOKEN_COOKIE = "octscan_token"
 WS_POLICY_VIOLATION = 1008
 WS_TOO_BIG = 1009
+
+
+FILES_WAIT_S = 30.0
+"""How long a download of an ended scan's file waits for the recording to be closed."""
 
 
 def tokens_path(configured: str | None) -> Path:
@@ -490,7 +497,12 @@ def create_app(
         return s.metrics
 
     def _file(scan_id: str, *parts: str) -> Path:
-        path = runtime.scan(scan_id).directory.joinpath(*parts)
+        scan = runtime.scan(scan_id)
+        # An ended scan's recording is closed and its files written just after its end is said:
+        # wait for that (a moment) rather than serve half a file.
+        if scan.files_ready is not None and not scan.files_ready.wait(FILES_WAIT_S):
+            raise HTTPException(503, f"scan {scan_id}'s files are still being written")
+        path = scan.directory.joinpath(*parts)
         if not path.is_file():
             raise HTTPException(404, f"scan {scan_id} has no {'/'.join(parts)} (yet)")
         return path

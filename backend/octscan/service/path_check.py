@@ -148,7 +148,10 @@ class _PointSteps:
 
 
 def check_path(
-    scenario: Scenario, max_steps_per_point: int = 40, max_total_steps: int | None = None
+    scenario: Scenario,
+    max_steps_per_point: int = 40,
+    max_total_steps: int | None = None,
+    time_budget_s: float | None = None,
 ) -> PathCheck:
     """Predict which stretches of ``scenario``'s path are reachable (see the module docstring).
 
@@ -158,6 +161,8 @@ def check_path(
             is declared unreachable and skipped.
         max_total_steps: stop the dry run after this many steps; the points not decided by then
             come back unreachable, "not checked". None: no limit besides the per-point one.
+        time_budget_s: stop the dry run after this long on the wall clock, the same way (a
+            check that must answer in time). None: no limit.
 
     Raises:
         ConfigError: for a step budget below 1.
@@ -208,6 +213,9 @@ def check_path(
                 break  # resume past it, from where the robot is stuck
             if steps >= budget:
                 stopped = f"not checked (the step budget of {budget} steps ran out)"
+            elif (time_budget_s is not None
+                  and time.perf_counter() - start_time >= time_budget_s):  # fmt: skip
+                stopped = f"not checked (the check's time budget of {time_budget_s:g} s ran out)"
     open_k = len(verdicts)  # the point the dry run was at when it stopped, if it did
     for k in range(open_k, n_points):
         verdicts.append(_unchecked(k, stopped, seen.steps if k == open_k else 0))
@@ -221,6 +229,38 @@ def check_path(
         real_time_s=steps * scenario.config.twin.control_period_s,
         per_point=verdicts,
     )
+
+
+def not_checked(n_points: int, reason: str, wall_time_s: float) -> PathCheck:
+    """A check that decided no point (it could not run, or gave no answer in time)."""
+    verdicts = [_unchecked(k, reason, 0) for k in range(n_points)]
+    return PathCheck(stretches=stretches_of(verdicts), reachable_fraction=0.0, steps=0,
+                     wall_time_s=wall_time_s, real_time_s=0.0, per_point=verdicts)  # fmt: skip
+
+
+_scenarios: dict[str, Scenario] = {}
+"""The service's scenario by its config, in a path-check worker (built once per config)."""
+
+
+def check_in_worker(
+    config: dict[str, Any], path: Any, time_budget_s: float
+) -> dict[str, Any]:
+    """The path check of ``path`` (a ScanPath) on the scenario of ``config``, as JSON.
+
+    ``config`` is the service's config as JSON; this runs in the service's path-check worker
+    process (octscan.service.workers), which keeps the scenario built for it.
+    """
+    import json
+
+    from octscan.service.scan_path import scan_scenario
+    from octscan.sim.scenario import build_scenario
+
+    key = json.dumps(config, sort_keys=True)
+    base = _scenarios.get(key)
+    if base is None:
+        _scenarios.clear()
+        base = _scenarios[key] = build_scenario(Config.model_validate(config))
+    return check_path(scan_scenario(base, path), time_budget_s=time_budget_s).to_json()
 
 
 def stretches_of(points: list[PointCheck]) -> list[Stretch]:

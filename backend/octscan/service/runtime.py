@@ -13,7 +13,6 @@ status, fails a running scan (the bridge's own watchdog holds the robot) and goe
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import threading
@@ -35,16 +34,26 @@ from octscan.bridge.client import BridgeClient
 from octscan.config import Config, apply_override, config_error
 from octscan.control.algorithm1 import Mode
 from octscan.errors import OctscanError
-from octscan.perception.estimator import decode_bscan, decode_frame
+from octscan.perception.estimator import decode_bscan
 from octscan.perception.joint_history import JointHistory
 from octscan.perception.oct_contact import ContactDetection
 from octscan.service.access import ControlLease
 from octscan.service.bridge_watch import BridgeWatch
 from octscan.service.live import BridgeLost, LiveBridge, LiveModelPlant, SensorStale
 from octscan.service.recording import RecordingError, ScanRecorder
+from octscan.service.scan_outputs import (
+    REPORT_NONE,
+    REPORT_PENDING,
+    REPORT_WRITTEN,
+    OutputWriter,
+    ReportInputs,
+    ScanOutput,
+    tracked_bscan,
+)
 from octscan.service.scan_path import ScanPath, build_path, preset_points, scan_scenario
 from octscan.service.stillness import why_still
 from octscan.service.streams import Latest
+from octscan.service.workers import Job, WorkerError, WorkerProcess
 from octscan.sim.image_sensing import ImageSensing
 from octscan.sim.metrics import scan_metrics
 from octscan.sim.runner import TIMELINE_COLUMNS, ModelSensing, ScanStepper, Sensing
@@ -68,6 +77,10 @@ class ScanState(StrEnum):
 
 FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT})
 
+
+PATH_CHECK_SLACK_S = 1.0
+"""The path-check worker's answer may come this long after the check's own budget (its
+pickling, a loaded machine) before the worker is given up on and killed."""
 
 FIRST_FRAME_TIMEOUT_S = 5.0
 """How long a scan's start waits for the bridge's first endoscope frame."""
@@ -120,6 +133,10 @@ class Scan:
     pause_reason: str = ""
     """Why the scan holds, in words, when the service paused it (not the operator)."""
     abort_requested: bool = False
+    report: str = REPORT_NONE
+    """The report's state: pending (being written), written, failed, none (no step)."""
+    files_ready: threading.Event | None = None
+    """Set once the ended scan's recording is closed and its small files are written."""
 
     @property
     def live_path(self) -> ScanPath:
@@ -142,6 +159,7 @@ class Scan:
             "steps": stepper.steps if stepper is not None
             else self.final_steps or int(metrics.get("steps", 0)),
             "k": int(stepper.progress.k) if stepper is not None else self.final_k,
+            "report": self.report,
         }  # fmt: skip
 
 
@@ -286,6 +304,17 @@ class ServiceRuntime:
             self.client.session, config.bridge.robot_id,
             config.service.bridge_lost_after_s, self._on_bridge_watch,
         )  # fmt: skip
+        self.outputs = OutputWriter(
+            config.service.report_timeout_s, self.event, on_freed=_return_freed_memory
+        )
+        """Writes ended scans' files; their reports in a worker process (never on the loop)."""
+        self._base_config_json = config.model_dump(mode="json")
+        self.path_checker = WorkerProcess(
+            "octscan-path-check", warm_modules=("octscan.service.path_check",
+                                                "octscan.sim.scenario")
+        )  # fmt: skip
+        """Runs the path checks' dry runs (seconds of CPU) in a process of its own."""
+        self.path_checker.start()
         self._load_finished_scans()
         self._thread = threading.Thread(target=self._loop, name="octscan-control", daemon=True)
         self._thread.start()
@@ -458,10 +487,27 @@ class ServiceRuntime:
         return build_path(self.base, points if points is not None else [], q, visibility_rect_px)
 
     def check(self, path: ScanPath) -> dict[str, Any]:
-        """The path check (:func:`octscan.service.path_check.check_path`) as JSON."""
-        from octscan.service.path_check import check_path
+        """The path check (:func:`octscan.service.path_check.check_path`) as JSON.
 
-        result = _jsonable(check_path(scan_scenario(self.base, path)).to_json())
+        It runs in the path-check worker process, within ``service.path_check_budget_s``: the
+        points not decided by then come back "not checked" (never the loop's GIL, never more
+        than the budget and the worker's round trip).
+        """
+        from octscan.service.path_check import not_checked
+
+        budget_s = self.config.service.path_check_budget_s
+        t0 = time.perf_counter()
+        try:
+            checked = self.path_checker.run(
+                Job("octscan.service.path_check", "check_in_worker",
+                    {"config": self._base_config_json, "path": path, "time_budget_s": budget_s}),
+                budget_s + PATH_CHECK_SLACK_S,
+            )  # fmt: skip
+        except WorkerError as exc:
+            checked = not_checked(
+                len(path.axis_c0_mm), f"not checked ({exc})", time.perf_counter() - t0
+            ).to_json()
+        result = _jsonable(checked)
         result["points_px"] = path_in_image(
             self.base.camera, path.axis_c0_mm, self.q_measured()
         ).tolist()
@@ -1022,9 +1068,13 @@ class ServiceRuntime:
             self._finish(scan, ScanState.FAULT, reason)
 
     def _finish(self, scan: Scan, state: ScanState, reason: str) -> None:
-        """End a scan: close its recording, write its files, then say it ended.
+        """End a scan: its final state and metrics at once, its files right after (elsewhere).
 
-        A client that sees the final state finds every file.
+        The loop only takes from the scan what its files need; the output writer
+        (:mod:`octscan.service.scan_outputs`) closes the recording, writes the files and has the
+        report rendered in a worker process. A client that sees the final state reads the
+        metrics at once; the recording once it is closed (the download waits for it); the
+        report once the summary's ``report`` says ``written``.
         """
         scan.reason = reason
         scan.ended_at_s = time.time()
@@ -1032,27 +1082,34 @@ class ServiceRuntime:
             # Done commanding on purpose: the bridge holds without latching (protocol minor 1).
             # After a fault too, unless the bridge is gone: its latch is then what it should do.
             self.client.hold(f"scan {scan.id} {state.value}")
+        output: ScanOutput | None = None
+        recorder, scan.recorder = scan.recorder, None
         try:
-            recorder, scan.recorder = scan.recorder, None
             if recorder is not None:
                 recorder.put_json("/events", {"kind": "end", "state": state.value,
                                               "reason": reason}, time.time_ns())  # fmt: skip
-                recorder.close()
-            if scan.sensing is not None:
-                scan.sensing.close()
-            self._write_outputs(scan, state)
-        except Exception as exc:  # the scan's own files are what matters: say it, go on
-            self.event("error", f"scan {scan.id}: writing its outputs failed: {exc!r}")
+        except RecordingError:
+            pass  # a recording that failed (its fault is what ended the scan) is closed as it is
+        try:
+            output = self._output_of(scan, state, recorder)
+        except Exception as exc:  # the scan's end must be said whatever its files do
+            self.event("error", f"scan {scan.id}: preparing its outputs failed: {exc!r}")
         finally:
             self._release(scan)
+            if output is not None:
+                scan.report = REPORT_PENDING
+                scan.files_ready = output.files_ready
             scan.state = state
             self.event("scan", f"scan {scan.id} {state.value}: {reason}")
+        if output is not None:
+            self.outputs.submit(output, lambda report: setattr(scan, "report", report))
 
     def _release(self, scan: Scan) -> None:
         """Let an ended scan's working data go (tens of MB each): its files hold the record.
 
         Without this a service that runs scans all day grows by its B-scans, decoded copies,
-        timeline and estimator, scan after scan (the soak benchmark's memory figure).
+        timeline and estimator, scan after scan (the soak benchmark's memory figure). The freed
+        heap goes back to the system on the output writer's thread, once the files are written.
         """
         stepper = scan.stepper
         if stepper is not None:
@@ -1066,64 +1123,49 @@ class ServiceRuntime:
         scan.stepper = None
         scan.sensing = None
         scan.released = True
-        _return_freed_memory()
 
-    def _write_outputs(self, scan: Scan, state: ScanState) -> None:
-        """metrics.json, timeline.csv and scan.json, then the report.
-
-        The small files that scripts read come first; the report may fail on its own without
-        costing the rest.
-        """
+    def _output_of(self, scan: Scan, state: ScanState, recorder: Any) -> ScanOutput:
+        """What the scan's files are written from (its metrics computed now: a few ms)."""
         stepper = scan.stepper
-        if stepper is not None and stepper.steps > 0:
+        stepped = stepper is not None and stepper.steps > 0
+        timeline = None
+        if stepper is not None and stepped:
             result = stepper.result
             metrics = scan_metrics(result)
             metrics.update({"scan_id": scan.id, "state": state.value, "reason": scan.reason})
             metrics["transport"] = "service"
             scan.metrics = _jsonable(metrics)
-            with (scan.directory / "timeline.csv").open("w", newline="") as f:
-                writer = csv.writer(f)
-                writer.writerow(TIMELINE_COLUMNS)
-                for values in zip(*(result.timeline[c] for c in TIMELINE_COLUMNS), strict=True):
-                    writer.writerow(values)
-        (scan.directory / "metrics.json").write_text(json.dumps(scan.metrics or {}, indent=2))
-        summary = scan.summary() | {"state": state.value}
-        (scan.directory / "scan.json").write_text(json.dumps(_jsonable(summary), indent=2))
-        if stepper is not None and stepper.steps > 0:
-            self._write_report(scan, state)
-
-    def _write_report(self, scan: Scan, state: ScanState) -> None:
-        from octscan.service.report import write_report
-
-        stepper = scan.stepper
-        if stepper is None or scan.first_frame is None:
-            return
-        result = stepper.result
-        axis = scan.live_path.axis_c0_mm
-        bscans = self._converted(scan)
-        covered = np.zeros(len(axis), dtype=bool)
-        metrics_k = np.asarray(result.timeline["k"], dtype=int)
-        ok = (
-            (np.asarray(result.timeline["contact_state"]) == 3)
-            & (np.asarray(result.timeline["orientation_err"], dtype=float)
-               < scan.scenario.thresholds.orientation)
-            & (np.asarray(result.timeline["image_err_px"], dtype=float)
-               < scan.scenario.thresholds.image_px)
-        )  # fmt: skip
-        covered[metrics_k[ok]] = True
-        write_report(
-            scan.directory / "report",
-            title=f"octscan scan {scan.id}",
-            frame_bgr=decode_frame(scan.first_frame),
-            drawn_px=scan.live_path.drawn_px,
-            covered=covered,
-            timeline=result.timeline,
-            bscans=bscans,
-            visibility_rect_px=scan.live_path.visibility_rect_px,
-            thresholds=(scan.scenario.thresholds.orientation, scan.scenario.thresholds.image_px),
-            # One B-scan per control step and a point per path.spacing_mm: fill between them.
-            max_gap_mm=1.5 * scan.scenario.config.path.spacing_mm,
-            metadata={"scan_id": scan.id, "state": state.value, "reason": scan.reason},
+            timeline = result.timeline
+        report = None
+        if stepper is not None and stepped and scan.first_frame is not None:
+            path = scan.live_path
+            sc = scan.scenario
+            with self._along_lock:
+                tracked = list(scan.tracked)
+            report = ReportInputs(
+                title=f"octscan scan {scan.id}",
+                first_frame=scan.first_frame,
+                drawn_px=path.drawn_px,
+                axis_c0_mm=path.axis_c0_mm,
+                visibility_rect_px=path.visibility_rect_px,
+                timeline=stepper.result.timeline,
+                tracked=tracked,
+                thresholds=(sc.thresholds.orientation, sc.thresholds.image_px),
+                spacing_mm=sc.config.path.spacing_mm,
+                control_period_s=sc.config.twin.control_period_s,
+                metadata={"scan_id": scan.id, "state": state.value, "reason": scan.reason},
+            )
+        summary = scan.summary() | {"state": state.value, "report": REPORT_PENDING}
+        return ScanOutput(
+            scan_id=scan.id,
+            directory=scan.directory,
+            summary=_jsonable(summary),
+            metrics=scan.metrics,
+            timeline_columns=TIMELINE_COLUMNS,
+            timeline=timeline,
+            recorder=recorder,
+            sensing=scan.sensing,
+            report=report,
         )
 
     def _converted(self, scan: Scan) -> list[Any]:
@@ -1132,30 +1174,9 @@ class ServiceRuntime:
             tracked = list(scan.tracked)
             cache = scan.along_path_cache
             for message, row in tracked[len(cache) :]:
-                cache.append(self._tracked_bscan(scan, message, row))
+                cache.append(tracked_bscan(message, row, scan.live_path.axis_c0_mm,
+                                           scan.scenario.config.twin.control_period_s))
             return list(cache)
-
-    @staticmethod
-    def _tracked_bscan(scan: Scan, message: msg.BScan, row: dict[str, Any]) -> Any:
-        from octscan.service.report import TrackedBScan
-
-        axis = scan.live_path.axis_c0_mm
-        k = int(row["k"])
-        s_mm = float(np.sum(np.linalg.norm(np.diff(axis[: k + 1], axis=0), axis=1)))
-        q = np.array([row["alpha_rad"], row["beta_rad"], row["d_mm"], row["qx_mm"],
-                      row["qy_mm"]], dtype=float)  # fmt: skip
-        return TrackedBScan(
-            polar=decode_bscan(message),
-            start_radius_mm=message.start_radius_mm,
-            depth_pixel_mm=message.depth_pixel_mm,
-            k=k,
-            s_mm=s_mm,
-            q=q,
-            lens_c0_mm=np.array([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]], dtype=float),
-            n=np.array([row["n_x"], row["n_y"], row["n_z"]], dtype=float),
-            time_s=float(row["step"]) * scan.scenario.config.twin.control_period_s,
-            contact_state=int(row["contact_state"]),
-        )
 
     def _load_finished_scans(self) -> None:
         """Scans of earlier runs of the service, from their folders (their files are the record)."""
@@ -1175,7 +1196,10 @@ class ServiceRuntime:
                 started_at_s=float(data.get("started_at_s", 0.0)),
                 ended_at_s=data.get("ended_at_s"),
                 metrics=json.loads(metrics_file.read_text()) if metrics_file.is_file() else None,
-            )
+                # Its report was written, or never will be (the service stopped before).
+                report=REPORT_WRITTEN if (summary_file.parent / "report" / "report.json").is_file()
+                else REPORT_NONE,
+            )  # fmt: skip
             self._scans[scan.id] = scan
 
     def close(self) -> None:
@@ -1184,5 +1208,7 @@ class ServiceRuntime:
         scan = self._active
         if scan is not None and scan.state not in FINAL_STATES:
             self._finish(scan, ScanState.ABORTED, "the service stopped")
+        self.outputs.close()
+        self.path_checker.close()
         self.watch.close()
         self.client.close()

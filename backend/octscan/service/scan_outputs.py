@@ -1,0 +1,204 @@
+"""What an ended scan leaves behind, written after its end is said, never on the control loop.
+
+When a scan ends the control loop takes from it what its files need (:class:`ScanOutput`),
+publishes the final state at once and hands the output to :class:`OutputWriter`. The writer's
+thread closes the recording, writes ``metrics.json``, ``timeline.csv`` and ``scan.json``, then has
+the report (matplotlib, PNGs: seconds of CPU) rendered by a worker process within a time budget.
+Meanwhile the scan's summary says ``report: "pending"``; then ``"written"``, ``"failed"`` or
+``"none"`` (a scan with no step has no report). The metrics are computed before the end is
+said (a few ms), so a client that sees the final state can read them at once.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from octscan.service.workers import Job, WorkerError, WorkerProcess
+
+REPORT_PENDING = "pending"
+REPORT_WRITTEN = "written"
+REPORT_FAILED = "failed"
+REPORT_NONE = "none"
+
+
+@dataclass
+class ReportInputs:
+    """Everything the report of one scan is drawn from (picklable: it goes to a worker)."""
+
+    title: str
+    first_frame: Any
+    """The scan's first EndoscopeFrame message (the report's background)."""
+    drawn_px: Any
+    axis_c0_mm: Any
+    visibility_rect_px: Any
+    timeline: dict[str, list[Any]]
+    tracked: list[tuple[Any, dict[str, Any]]]
+    """(BScan message, timeline row) of every tracking step."""
+    thresholds: tuple[float, float]
+    spacing_mm: float
+    control_period_s: float
+    metadata: dict[str, Any]
+
+
+@dataclass
+class ScanOutput:
+    """One ended scan's files to write."""
+
+    scan_id: str
+    directory: Path
+    summary: dict[str, Any]
+    metrics: dict[str, Any] | None
+    timeline_columns: Sequence[str]
+    timeline: dict[str, list[Any]] | None
+    recorder: Any = None
+    sensing: Any = None
+    """The scan's sensing, closed here (a board worker's join is no work for the loop)."""
+    report: ReportInputs | None = None
+    files_ready: threading.Event = field(default_factory=threading.Event)
+    """Set once the recording is closed and the small files are written."""
+
+
+def tracked_bscan(
+    message: Any, row: dict[str, Any], axis_c0_mm: Any, control_period_s: float
+) -> Any:
+    """A tracking step's B-scan message and timeline row as a report's TrackedBScan."""
+    from octscan.perception.estimator import decode_bscan
+    from octscan.service.report import TrackedBScan
+
+    axis = np.asarray(axis_c0_mm, dtype=float)
+    k = int(row["k"])
+    return TrackedBScan(
+        polar=decode_bscan(message),
+        start_radius_mm=message.start_radius_mm,
+        depth_pixel_mm=message.depth_pixel_mm,
+        k=k,
+        s_mm=float(np.sum(np.linalg.norm(np.diff(axis[: k + 1], axis=0), axis=1))),
+        q=np.array([row["alpha_rad"], row["beta_rad"], row["d_mm"], row["qx_mm"],
+                    row["qy_mm"]], dtype=float),
+        lens_c0_mm=np.array([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]], dtype=float),
+        n=np.array([row["n_x"], row["n_y"], row["n_z"]], dtype=float),
+        time_s=float(row["step"]) * control_period_s,
+        contact_state=int(row["contact_state"]),
+    )  # fmt: skip
+
+
+def render_report(directory: str, inputs: ReportInputs) -> float:
+    """Write ``directory/report`` from ``inputs``; seconds it took. Runs in a worker process."""
+    from octscan.perception.estimator import decode_frame
+    from octscan.service.report import write_report
+
+    t0 = time.perf_counter()
+    axis = np.asarray(inputs.axis_c0_mm, dtype=float)
+    bscans = [tracked_bscan(message, row, axis, inputs.control_period_s)
+              for message, row in inputs.tracked]  # fmt: skip
+    timeline = inputs.timeline
+    orientation, image_px = inputs.thresholds
+    ok = (
+        (np.asarray(timeline["contact_state"]) == 3)
+        & (np.asarray(timeline["orientation_err"], dtype=float) < orientation)
+        & (np.asarray(timeline["image_err_px"], dtype=float) < image_px)
+    )
+    covered = np.zeros(len(axis), dtype=bool)
+    covered[np.asarray(timeline["k"], dtype=int)[ok]] = True
+    write_report(
+        Path(directory) / "report",
+        title=inputs.title,
+        frame_bgr=decode_frame(inputs.first_frame),
+        drawn_px=inputs.drawn_px,
+        covered=covered,
+        timeline=timeline,
+        bscans=bscans,
+        visibility_rect_px=inputs.visibility_rect_px,
+        thresholds=inputs.thresholds,
+        # One B-scan per control step and a point per path.spacing_mm: fill between them.
+        max_gap_mm=1.5 * inputs.spacing_mm,
+        metadata=inputs.metadata,
+    )
+    return time.perf_counter() - t0
+
+
+class OutputWriter:
+    """Writes ended scans' files on a thread of its own, their reports in a worker process."""
+
+    def __init__(
+        self,
+        report_timeout_s: float,
+        on_event: Callable[[str, str], None],
+        on_freed: Callable[[], None] | None = None,
+    ) -> None:
+        """``on_event(kind, text)`` tells the event log; ``on_freed()`` runs after each scan."""
+        self.report_timeout_s = report_timeout_s
+        self._on_event = on_event
+        self._on_freed = on_freed
+        self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.service.report",))
+        self._queue: queue.Queue[tuple[ScanOutput, Callable[[str], None]] | None] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="octscan-outputs", daemon=True)
+        self._thread.start()
+
+    def submit(self, output: ScanOutput, done: Callable[[str], None]) -> None:
+        """Write ``output``; ``done(report_state)`` once its report is written (or is not)."""
+        self._queue.put((output, done))
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            output, done = item
+            state = REPORT_FAILED
+            try:
+                state = self._write(output)
+            except Exception as exc:  # the scan's other files are what matters: say it, go on
+                self._on_event("error", f"scan {output.scan_id}: writing its outputs failed: "
+                                        f"{exc!r}")  # fmt: skip
+            finally:
+                output.files_ready.set()
+                done(state)
+                del output, item
+                if self._on_freed is not None:
+                    self._on_freed()
+
+    def _write(self, output: ScanOutput) -> str:
+        try:
+            if output.recorder is not None:
+                output.recorder.close()
+        finally:
+            if output.sensing is not None:
+                output.sensing.close()
+        directory = output.directory
+        if output.timeline is not None:
+            with (directory / "timeline.csv").open("w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(output.timeline_columns)
+                columns = (output.timeline[c] for c in output.timeline_columns)
+                for values in zip(*columns, strict=True):
+                    writer.writerow(values)
+        (directory / "metrics.json").write_text(json.dumps(output.metrics or {}, indent=2))
+        (directory / "scan.json").write_text(json.dumps(output.summary, indent=2))
+        output.files_ready.set()
+        if output.report is None:
+            return REPORT_NONE
+        try:
+            took_s = self.worker.run(
+                Job(__name__, "render_report",
+                    {"directory": str(directory), "inputs": output.report}),
+                self.report_timeout_s,
+            )  # fmt: skip
+        except WorkerError as exc:
+            self._on_event("error", f"scan {output.scan_id}: its report failed: {exc}")
+            return REPORT_FAILED
+        self._on_event("report", f"scan {output.scan_id}: report written ({took_s:.1f} s)")
+        return REPORT_WRITTEN
+
+    def close(self, timeout_s: float = 60.0) -> None:
+        """Write what is queued (within ``timeout_s``), then stop the thread and the worker."""
+        self._queue.put(None)
+        self._thread.join(timeout=timeout_s)
+        self.worker.close()

@@ -1,0 +1,179 @@
+"""Worker processes with time budgets: heavy work that must never share the control loop's GIL.
+
+A report (matplotlib, PNGs) or a path check's dry run takes from a fraction of a second to tens
+of seconds of pure Python and numpy. In a thread of the service it holds the GIL that the control
+loop and the heartbeat watchdog need; in a process of its own it only shares the machine's cores.
+:class:`WorkerProcess` keeps one such process (``spawn``: a fresh interpreter, never a fork of a
+process that runs zenoh's threads), sends it one job at a time and waits for the answer within a
+budget. A job over its budget is killed with its process, which the next job starts anew.
+
+A job is ``(module, function, kwargs)``, all picklable; the function runs in the worker and its
+return value comes back pickled.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing as mp
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any
+
+from octscan.errors import OctscanError
+
+
+class WorkerError(OctscanError):
+    """A job did not give its answer."""
+
+
+class WorkerTimeout(WorkerError):
+    """A job ran past its time budget; its worker process was killed."""
+
+
+class WorkerFailed(WorkerError):
+    """A job raised in the worker (its message and traceback are kept), or the worker died."""
+
+    def __init__(self, message: str, worker_traceback: str = "") -> None:
+        super().__init__(message)
+        self.worker_traceback = worker_traceback
+
+
+@dataclass(frozen=True)
+class Job:
+    """``module.function(**kwargs)``, run in a worker process."""
+
+    module: str
+    function: str
+    kwargs: dict[str, Any]
+
+
+def import_modules(names: list[str]) -> None:
+    """Import ``names`` (a worker's warm-up: its first real job then pays no import)."""
+    for name in names:
+        importlib.import_module(name)
+
+
+def _serve(conn: Connection) -> None:  # pragma: no cover - runs in the worker process
+    """The worker's loop: run each job it is sent, send back ("ok", value) or ("error", ...)."""
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        try:
+            function = getattr(importlib.import_module(job.module), job.function)
+            conn.send(("ok", function(**job.kwargs)))
+        except Exception as exc:
+            conn.send(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+
+
+class WorkerProcess:
+    """One spawned worker process; :meth:`run` sends it a job and waits within a budget.
+
+    Thread-safe: concurrent callers queue for the one worker (a report and a check do not run
+    at once in the same worker; give each kind of job a worker of its own).
+    """
+
+    def __init__(
+        self, name: str, warm_modules: tuple[str, ...] = (), start_timeout_s: float = 60.0
+    ) -> None:
+        """A worker that imports ``warm_modules`` as it starts, within ``start_timeout_s``.
+
+        That is no job's budget: start the worker early (:meth:`start`) to keep it off any
+        caller's clock.
+        """
+        self.name = name
+        self.warm_modules = warm_modules
+        self.start_timeout_s = start_timeout_s
+        self._lock = threading.Lock()
+        self._process: Any = None
+        self._conn: Connection | None = None
+        self._warming = False
+        """The warm-up job was sent and its answer not read yet."""
+        self.jobs = 0
+        self.timeouts = 0
+        self.restarts = 0
+
+    def _ensure(self) -> Connection:
+        if self._process is not None and self._process.is_alive() and self._conn is not None:
+            return self._conn
+        self._kill()
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe()
+        process = ctx.Process(target=_serve, args=(child,), name=self.name, daemon=True)
+        process.start()
+        child.close()
+        self._process, self._conn = process, parent
+        self.restarts += 1
+        if self.warm_modules:
+            parent.send(Job(__name__, "import_modules", {"names": list(self.warm_modules)}))
+            self._warming = True
+        return parent
+
+    def start(self) -> None:
+        """Start the worker now (and import its warm modules) rather than at the first job."""
+        with self._lock:
+            self._ensure()
+
+    def _drain_warm(self, conn: Connection) -> None:
+        if self._warming:
+            if not conn.poll(self.start_timeout_s):
+                self.timeouts += 1
+                self._kill()
+                raise WorkerTimeout(f"{self.name}: the worker did not start within its budget")
+            conn.recv()  # the warm-up's answer (an import that failed fails the job again)
+            self._warming = False
+
+    def run(self, job: Job, timeout_s: float) -> Any:
+        """Run ``job`` in the worker; its return value.
+
+        Raises:
+            WorkerTimeout: no answer within ``timeout_s`` (the worker is killed).
+            WorkerFailed: the job raised (message and traceback of the worker), or the worker
+                died.
+        """
+        with self._lock:
+            conn = self._ensure()
+            try:
+                self._drain_warm(conn)
+                deadline = time.monotonic() + timeout_s
+                conn.send(job)
+                self.jobs += 1
+                if not conn.poll(max(0.0, deadline - time.monotonic())):
+                    self.timeouts += 1
+                    self._kill()
+                    raise WorkerTimeout(
+                        f"{self.name}: {job.function} ran past its budget of {timeout_s:g} s"
+                    )
+                answer = conn.recv()
+            except (EOFError, OSError, BrokenPipeError) as exc:
+                self._kill()
+                raise WorkerFailed(f"{self.name}: the worker process died ({exc!r})") from exc
+            if answer[0] == "ok":
+                return answer[1]
+            raise WorkerFailed(f"{self.name}: {answer[1]}", answer[2])
+
+    def _kill(self) -> None:
+        process, self._process = self._process, None
+        conn, self._conn = self._conn, None
+        self._warming = False
+        if conn is not None:
+            conn.close()
+        if process is not None and process.is_alive():
+            process.kill()
+            process.join(timeout=5.0)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._conn is not None and self._process is not None and self._process.is_alive():
+                try:
+                    self._conn.send(None)
+                    self._process.join(timeout=2.0)
+                except (OSError, BrokenPipeError):
+                    pass
+            self._kill()
