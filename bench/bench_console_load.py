@@ -44,7 +44,8 @@ the CPU per phase of this run (this process, the demo and the twin, chromium) ag
 of the machine's (``/proc``) and the load average: other jobs on the machine are noise in every
 figure, and a warning says when they took more than a quarter of a core.
 
-Targets (exit status 1 if one is missed): with the console open every scan ends done, no
+Targets (exit status 1 if one is missed): with the console open every scan ends done with its
+path done (a scan that spent its step budget ends ``done`` too: counted apart, not done), no
 bridge-loss event, image error mean <= 1.5 x quiet + 0.5 px, step interval p99 <= 25 ms, QP
 solve p99 <= 2 x quiet; the E-stop to a final state p99 <= 100 ms in both phases. The bench
 measures; a target missed is a finding, not a bench failure. Every wait has a timeout and the
@@ -79,8 +80,9 @@ from octscan.client import FINAL_STATES, ApiError, OctscanClient  # noqa: E402
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 VIEWPORT = (1280, 800)
-SCAN_TIMEOUT_S = 90.0
-"""A polyline scan takes seconds; one still running after this is stuck: aborted."""
+SCAN_TIMEOUT_S = 180.0
+"""A polyline scan takes seconds, one that spends its step budget (3000) a minute or more on a
+loaded machine; one still running after this is stuck: aborted."""
 MOVING_STATES = ("positioning", "tracking")
 ESTOP_POLL_S = 0.005
 ESTOP_TIMEOUT_S = 5.0
@@ -381,7 +383,10 @@ def summarise(service: Service, p: dict[str, Any]) -> dict[str, Any]:
     interval = _stats_ms(pooled["interval_ms"])
     interval["over_25ms"] = int(sum(1 for x in pooled["interval_ms"] if x > 25.0))
     return {
-        "scans_done": sum(1 for s in p["scans"] if s["state"] == "done"),
+        "scans_done": sum(
+            1 for s in p["scans"] if s["state"] == "done" and s["reason"] == "path done"
+        ),  # fmt: skip
+        "scans_state_done": sum(1 for s in p["scans"] if s["state"] == "done"),
         "scans_total": len(p["scans"]),
         "bridge_lost_events": p["bridge_lost_scans"] + p["bridge_lost_estop"],
         "image_err_px_mean": _mean([s.get("image_err_px_mean") for s in p["scans"]]),
@@ -535,7 +540,8 @@ def targets(r: dict[str, Any]) -> list[tuple[str, bool]]:
     qs = q["qp_solve"]["p99_ms"]
     solve_max = None if qs is None else TARGET_SOLVE_FACTOR * qs
     out = [
-        ("console: every scan done", c["scans_total"] > 0 and c["scans_done"] == c["scans_total"]),
+        ("console: every scan done (path done)",
+         c["scans_total"] > 0 and c["scans_done"] == c["scans_total"]),
         ("console: 0 bridge-loss events", c["bridge_lost_events"] == 0),
         (f"console: image error mean <= {TARGET_IMAGE_ERR_FACTOR} x quiet + "
          f"{TARGET_IMAGE_ERR_PLUS_PX} px ({_r(img_max)})", le(c["image_err_px_mean"], img_max)),
@@ -559,7 +565,8 @@ def table(r: dict[str, Any]) -> str:
 
     rows = [("figure", "quiet", "console")]
     for label, get in (
-        ("scans done / total", lambda p: f"{p['scans_done']} / {p['scans_total']}"),
+        ("scans path done / total", lambda p: f"{p['scans_done']} / {p['scans_total']}"),
+        ("scans in state done (any reason)", lambda p: f(p["scans_state_done"])),
         ("bridge-loss events", lambda p: f(p["bridge_lost_events"])),
         ("image error mean [px]", lambda p: f(p["image_err_px_mean"])),
         ("path coverage (mean)", lambda p: f(p["path_coverage_mean"])),
