@@ -166,6 +166,7 @@ class Service:
         self.api = api
         self.recordings = recordings
         self.acknowledged: list[str] = []
+        self.scans_started = 0
         self._http = httpx.Client(base_url=api.base_url, timeout=10.0,
                                   headers={"authorization": f"Bearer {api.token}"})  # fmt: skip
 
@@ -194,7 +195,11 @@ class Service:
 
     def start(self) -> str:
         self.ready()
-        self.api.set_path(image_points=POLYLINE)
+        # The path is drawn in pixels of the current frame: after a scan the camera has moved,
+        # so the same pixels again would lie elsewhere on the tissue. Going back and forth keeps
+        # every scan on the same stretch of tissue (as bench_estop does).
+        self.scans_started += 1
+        self.api.set_path(image_points=POLYLINE if self.scans_started % 2 else POLYLINE[::-1])
         return str(self.api.start()["id"])
 
     def wait_final(self, scan_id: str) -> dict[str, Any]:

@@ -245,7 +245,11 @@ def test_a_flooded_api_answers_without_5xx_and_the_scan_and_the_estop_still_work
         t.start()
     try:
         steps = client.get(f"/api/scans/{scan_id}").json()["steps"]
-        time.sleep(2.0)
+        # At least 2 s and 250 requests of flood (a busy CI runner answers fewer per second).
+        t_flood = time.monotonic()
+        while time.monotonic() - t_flood < 2.0 or sum(codes.values()) < 250:
+            assert time.monotonic() - t_flood < 30.0, codes
+            time.sleep(0.05)
         during = client.get(f"/api/scans/{scan_id}").json()
         t0 = time.monotonic()
         assert client.post("/api/estop", json={"reason": "flood test"}).status_code == 200

@@ -260,7 +260,18 @@ def check_in_worker(
     if base is None:
         _scenarios.clear()
         base = _scenarios[key] = build_scenario(Config.model_validate(config))
+    if path is None:  # the worker's warm-up: the scenario, and a few steps of a dry run
+        path = scan_path_of(base)
+        return check_path(scan_scenario(base, path), max_total_steps=5).to_json()
     return check_path(scan_scenario(base, path), time_budget_s=time_budget_s).to_json()
+
+
+def scan_path_of(base: Scenario) -> Any:
+    """The preset circle drawn at the scenario's start (a path every config has)."""
+    from octscan.service.scan_path import build_path, preset_points
+
+    points = preset_points(base, "circle", base.q_initial)
+    return build_path(base, points, base.q_initial, None)
 
 
 def stretches_of(points: list[PointCheck]) -> list[Stretch]:

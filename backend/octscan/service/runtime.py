@@ -78,7 +78,7 @@ class ScanState(StrEnum):
 FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT})
 
 
-PATH_CHECK_SLACK_S = 1.0
+PATH_CHECK_SLACK_S = 5.0
 """The path-check worker's answer may come this long after the check's own budget (its
 pickling, a loaded machine) before the worker is given up on and killed."""
 
@@ -310,8 +310,11 @@ class ServiceRuntime:
         """Writes ended scans' files; their reports in a worker process (never on the loop)."""
         self._base_config_json = config.model_dump(mode="json")
         self.path_checker = WorkerProcess(
-            "octscan-path-check", warm_modules=("octscan.service.path_check",
-                                                "octscan.sim.scenario")
+            "octscan-path-check",
+            warm_modules=("octscan.service.path_check",),
+            # Its scenario built and a dry run's code paths run once before the first check.
+            warm_job=Job("octscan.service.path_check", "check_in_worker",
+                         {"config": self._base_config_json, "path": None, "time_budget_s": 1.0}),
         )  # fmt: skip
         """Runs the path checks' dry runs (seconds of CPU) in a process of its own."""
         self.path_checker.start()

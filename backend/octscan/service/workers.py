@@ -80,21 +80,27 @@ class WorkerProcess:
     """
 
     def __init__(
-        self, name: str, warm_modules: tuple[str, ...] = (), start_timeout_s: float = 60.0
+        self,
+        name: str,
+        warm_modules: tuple[str, ...] = (),
+        warm_job: Job | None = None,
+        start_timeout_s: float = 60.0,
     ) -> None:
-        """A worker that imports ``warm_modules`` as it starts, within ``start_timeout_s``.
+        """A worker that imports ``warm_modules``, then runs ``warm_job``, as it starts.
 
-        That is no job's budget: start the worker early (:meth:`start`) to keep it off any
-        caller's clock.
+        Both within ``start_timeout_s``, which is no job's budget: start the worker early
+        (:meth:`start`) to keep its start off any caller's clock. The warm job prepares what
+        every job needs (a path check's scenario, say); its answer is dropped.
         """
         self.name = name
+        self.warm_job = warm_job
         self.warm_modules = warm_modules
         self.start_timeout_s = start_timeout_s
         self._lock = threading.Lock()
         self._process: Any = None
         self._conn: Connection | None = None
-        self._warming = False
-        """The warm-up job was sent and its answer not read yet."""
+        self._warming = 0
+        """Warm-up jobs sent whose answers are not read yet."""
         self.jobs = 0
         self.timeouts = 0
         self.restarts = 0
@@ -110,9 +116,11 @@ class WorkerProcess:
         child.close()
         self._process, self._conn = process, parent
         self.restarts += 1
-        if self.warm_modules:
-            parent.send(Job(__name__, "import_modules", {"names": list(self.warm_modules)}))
-            self._warming = True
+        warm = [Job(__name__, "import_modules", {"names": list(self.warm_modules)})]
+        warm += [] if self.warm_job is None else [self.warm_job]
+        for job in warm:
+            parent.send(job)
+        self._warming = len(warm)
         return parent
 
     def start(self) -> None:
@@ -121,13 +129,15 @@ class WorkerProcess:
             self._ensure()
 
     def _drain_warm(self, conn: Connection) -> None:
-        if self._warming:
-            if not conn.poll(self.start_timeout_s):
+        deadline = time.monotonic() + self.start_timeout_s
+        while self._warming:
+            if not conn.poll(max(0.0, deadline - time.monotonic())):
                 self.timeouts += 1
                 self._kill()
-                raise WorkerTimeout(f"{self.name}: the worker did not start within its budget")
-            conn.recv()  # the warm-up's answer (an import that failed fails the job again)
-            self._warming = False
+                raise WorkerTimeout(f"{self.name}: the worker did not start within "
+                                    f"{self.start_timeout_s:g} s")  # fmt: skip
+            conn.recv()  # a warm-up's answer (one that failed fails the real job again)
+            self._warming -= 1
 
     def run(self, job: Job, timeout_s: float) -> Any:
         """Run ``job`` in the worker; its return value.
@@ -161,7 +171,7 @@ class WorkerProcess:
     def _kill(self) -> None:
         process, self._process = self._process, None
         conn, self._conn = self._conn, None
-        self._warming = False
+        self._warming = 0
         if conn is not None:
             conn.close()
         if process is not None and process.is_alive():
