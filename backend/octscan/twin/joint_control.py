@@ -51,8 +51,15 @@ class JointServo:
         self.target = self.x.copy()
         self.velocity = np.zeros(5)
 
-    def tick(self, dt_s: float) -> None:
-        """Advance the drives by ``dt_s``."""
+    def tick(self, dt_s: float) -> bool:
+        """Advance the drives by ``dt_s``; returns whether the joints moved."""
+        if np.array_equal(self.target, self.x):
+            # At rest (holding, most of the time): the same x and a zero velocity as the general
+            # step below gives, without its temporaries, 500 times a second.
+            if self.velocity.any():
+                self.velocity = np.zeros(5)
+            return False
         step = np.clip(self.target - self.x, -self._speed_cap * dt_s, self._speed_cap * dt_s)
         self.x = self.x + step
         self.velocity = step / dt_s
+        return True

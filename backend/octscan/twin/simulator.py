@@ -19,29 +19,40 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
-import cv2
 import numpy as np
 
 from octscan.bridge import cdr
 from octscan.bridge import messages as msg
 from octscan.config import Config, TwinConfig
-from octscan.control.contact_state import ContactState
 from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.instrument import InstrumentGeometry
-from octscan.kinematics.robot import ProbeKinematics, RobotModel
+from octscan.kinematics.robot import RobotModel
 from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
 from octscan.sim.model_errors import model_errors
 from octscan.sim.scenario import Scenario, build_scenario
 from octscan.sim.true_robot import TrueRobot, rotated_scaled_jc
-from octscan.twin.endoscope_render import EndoscopeScene, RenderSettings, render_endoscope
 from octscan.twin.joint_control import JointServo
-from octscan.twin.oct_bscan import BScanSettings, synthesize_bscan
+from octscan.twin.sensor_cache import LastValue, array_key, render_is_deterministic
+from octscan.twin.sensors import (  # re-exported: imported from here by others
+    TruthSnapshot,
+    TwinSensors,
+    bscan_settings,
+    encode_image,
+    render_settings,
+)
 from octscan.types import FloatArray
 
 NS = 1_000_000_000
+
+__all__ = [
+    "NS", "Tick", "lockstep_ticks", "joint_limits", "true_camera", "Counters",
+    "MARKER_OFFSETS_FROM_LENS_MM", "TwinSimulator",
+    # Re-exported from octscan.twin.sensors.
+    "TruthSnapshot", "bscan_settings", "encode_image", "render_settings",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -111,40 +122,6 @@ def true_camera(config: Config) -> PinholeCamera:
     )
 
 
-def encode_image(image: np.ndarray, encoding: str, jpeg_quality: int = 90) -> bytes:
-    """The bytes of an image as the protocol's ``encoding`` names it (raw rows, JPEG or PNG)."""
-    if encoding in ("bgr8", "mono8"):
-        return image.tobytes()
-    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if encoding == "jpeg" else []
-    ok, buf = cv2.imencode(".jpg" if encoding == "jpeg" else ".png", image, params)
-    if not ok:
-        raise RuntimeError(f"OpenCV could not encode a {encoding} image")
-    return bytes(buf.tobytes())
-
-
-def bscan_settings(config: Config) -> BScanSettings:
-    """The twin's B-scan layout, for the configured sheath and perception depth.
-
-    Tissue is seen as far as ``oct.perception_depth_mm`` beyond the sheath, so that state II
-    (near) is exactly "tissue in the image".
-    """
-    return BScanSettings(
-        sheath_outer_radius_mm=config.robot.sheath_radius_mm,
-        range_mm=config.oct.perception_depth_mm,
-    )
-
-
-def render_settings(config: Config) -> RenderSettings:
-    """The renderer's settings from ``twin.render``."""
-    r = config.twin.render
-    base = RenderSettings(glints=r.glints, noise_sigma_dn=r.noise_sigma_dn)
-    if r.occluded_marker >= 0 and r.occluded_fraction > 0:
-        return replace(
-            base, occluder_marker=r.occluded_marker, occluded_fraction=r.occluded_fraction
-        )
-    return base
-
-
 @dataclass
 class Counters:
     """What the bridge status reports (shared/octscan_msgs/msg/BridgeStatus.msg)."""
@@ -159,26 +136,11 @@ class Counters:
     watchdog_trips: int = 0
 
 
-@dataclass
-class TruthSnapshot:
-    """The true state at one instant (what GroundTruth carries)."""
-
-    q_true: FloatArray
-    probe: ProbeKinematics
-    R_c0_oct: FloatArray
-    camera_position_c0_mm: FloatArray
-    gap_mm: float
-    penetration_mm: float
-    contact: ContactState
-    marker_uv_px: FloatArray
-    marker_visible_fraction: FloatArray = field(default_factory=lambda: np.ones(2))
-
-
 MARKER_OFFSETS_FROM_LENS_MM = (0.0, 25.0)
 """Marker 0 at the lens, marker 1 25 mm behind it on the probe (Section VI-A)."""
 
 
-class TwinSimulator:
+class TwinSimulator(TwinSensors):
     """True robot + joint servo + safety + sensors of the digital twin."""
 
     def __init__(self, config: Config, name: str = "twin") -> None:
@@ -239,6 +201,9 @@ class TwinSimulator:
         self.last_visible = np.ones(2)
         self.render_settings = render_settings(config)
         self._bscan_settings = bscan_settings(config)
+        # Unchanged true state, unchanged truth and image: reuse them (twin/sensor_cache.py).
+        self._truth_memo = LastValue()
+        self._frame_memo = LastValue() if render_is_deterministic(self.render_settings) else None
 
     # -- commands and safety ------------------------------------------------------------------
     def _raise(self, code: str, severity: int, active: bool, text: str) -> None:
@@ -463,11 +428,21 @@ class TwinSimulator:
             )
         if self.estop_engaged or self.holding:
             self.servo.hold()
-        self.servo.tick(dt_s)
-        self.robot.set_motors(self.servo.x)
+        if self.servo.tick(dt_s):  # joints still: the robot (and its backlash) is unchanged
+            self.robot.set_motors(self.servo.x)
 
     # -- ground truth -------------------------------------------------------------------------
     def truth(self) -> TruthSnapshot:
+        q = self.robot.q
+        key = array_key(q)
+        t = self._truth_memo.get(key)
+        if t is None:
+            t = self._compute_truth(q)
+            self._truth_memo.put(key, t)
+        # The geometry is shared with the memo (read only); q and the visibility are the caller's.
+        return replace(t, q_true=q.copy(), marker_visible_fraction=self.last_visible.copy())
+
+    def _compute_truth(self, q: FloatArray) -> TruthSnapshot:
         sc = self.scenario
         raw = self.robot.probe()
         sheath = self.config.robot.sheath_radius_mm
@@ -475,7 +450,6 @@ class TwinSimulator:
         probe = rest_on_surface(raw, sc.plane, sheath, self.true_camera)[0] if rigid else raw
         gap = oct_gap_mm(probe.t_c0_oct, probe.n, sc.plane, sheath)
         penetration = 0.0 if rigid else max(0.0, -gap)
-        q = self.robot.q
         camera = np.array([q[3], q[4], 0.0])
         lens_sigma = self.true_model.instrument.lens_sigma_mm
         R = self.true_model.frame_ck(q[:3], lens_sigma)
@@ -551,61 +525,4 @@ class TwinSimulator:
             camera_hz=rates_hz[1],
             oct_hz=rates_hz[2],
             active_faults=tuple(sorted(self.active_faults)),
-        )
-
-    def endoscope_frame(self, t: TruthSnapshot) -> msg.EndoscopeFrame:
-        """Render and encode the endoscope image of the true state ``t``.
-
-        Reads only ``t`` and fixed parameters, so a render thread may call it outside the lock
-        that guards the simulation; its random draws use their own generator.
-        """
-        sc = self.scenario
-        r = self.config.twin.render
-        seq = self.frame_seq + 1  # the sequence number this frame will be published with
-        hidden = r.hide_marker >= 0 and r.hide_from_frame <= seq < r.hide_from_frame + r.hide_frames
-        rendered = render_endoscope(
-            EndoscopeScene(
-                camera=self.true_camera,
-                camera_position_c0_mm=t.camera_position_c0_mm,
-                model=self.true_model,
-                q_ins=t.q_true[:3],
-                plane=sc.plane,
-                penetration_mm=t.penetration_mm,
-                hidden_markers=(r.hide_marker,) if hidden else (),
-            ),
-            self.render_settings,
-            self.render_rng,
-        )
-        self.last_visible = np.asarray(rendered.marker_visible_fraction, dtype=float)
-        image = rendered.image_bgr
-        tw = self.config.twin
-        data = encode_image(image, tw.frame_encoding, tw.jpeg_quality)
-        c = self.config.camera
-        return msg.EndoscopeFrame(
-            encoding=self.config.twin.frame_encoding,
-            width_px=image.shape[1],
-            height_px=image.shape[0],
-            fx_px=c.fx_px,
-            fy_px=c.fy_px,
-            cx_px=c.cx_px,
-            cy_px=c.cy_px,
-            distortion=np.zeros(5),
-            data=data,
-        )
-
-    def bscan(self, t: TruthSnapshot) -> msg.BScan:
-        """Acquire the radial B-scan of the true state ``t`` (thread-safe like endoscope_frame)."""
-        scan = synthesize_bscan(
-            t.probe.t_c0_oct, t.R_c0_oct, self.scenario.plane, self._bscan_settings, self.oct_rng
-        )
-        polar = scan.polar
-        s = self._bscan_settings
-        encoding = self.config.twin.bscan_encoding
-        return msg.BScan(
-            encoding=encoding,
-            a_lines=polar.shape[1],
-            depth_samples=polar.shape[0],
-            start_radius_mm=s.sheath_inner_radius_mm,
-            depth_pixel_mm=s.depth_pixel_mm,
-            data=encode_image(polar, encoding),
         )
