@@ -37,6 +37,7 @@ from octscan.errors import OctscanError
 from octscan.perception.estimator import decode_bscan
 from octscan.perception.joint_history import JointHistory
 from octscan.perception.oct_contact import ContactDetection
+from octscan.realtime import raise_nice_priority
 from octscan.service.access import ControlLease
 from octscan.service.bridge_watch import BridgeWatch
 from octscan.service.live import BridgeLost, LiveBridge, LiveModelPlant, SensorStale
@@ -319,6 +320,8 @@ class ServiceRuntime:
         """Runs the path checks' dry runs (seconds of CPU) in a process of its own."""
         self.path_checker.start()
         self._load_finished_scans()
+        self.loop_priority = "normal"
+        """What the control loop thread's scheduling got (octscan.realtime)."""
         self._thread = threading.Thread(target=self._loop, name="octscan-control", daemon=True)
         self._thread.start()
 
@@ -671,6 +674,7 @@ class ServiceRuntime:
 
     # -- the loop thread ------------------------------------------------------------------------
     def _loop(self) -> None:
+        self.loop_priority = raise_nice_priority()
         while not self._stop.is_set():
             try:
                 self._tick()
