@@ -25,8 +25,8 @@ from octscan.config import load_config
 from octscan.control.exact_solver import solve_exact
 from octscan.control.osqp_solver import OsqpQpSolver
 from octscan.control.verified_solver import VerifiedQpSolver
+from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = {"step_ms_p99": 1.0, "solve_us_p99": 150.0, "circle_scan_wall_s": 3.0}

@@ -33,8 +33,8 @@ import numpy as np
 
 from octscan.config import load_config
 from octscan.perception.estimator import ImageEstimator
+from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
 
 CONTROL_PATH_P99_MS = 5.0
 BOARD_P99_MS = 15.0
@@ -118,7 +118,7 @@ def replay(
 
 
 def start_drawn_px(scenario: Any) -> np.ndarray:
-    """The drawn path, as :class:`~octscan.sim.image_sensing.ImageSensing` draws it."""
+    """The drawn path, as :class:`~octscan.scan.image_sensing.ImageSensing` draws it."""
     q0 = scenario.q_initial
     camera0 = np.array([q0[3], q0[4], 0.0])
     return np.array([scenario.camera.project(p - camera0) for p in scenario.path_axis_mm])

@@ -30,13 +30,12 @@ import numpy as np
 
 from octscan.bridge import keys
 from octscan.bridge.messages import BridgeStatus, BScan, EndoscopeFrame, Heartbeat
-from octscan.bridge.transport import StreamCache, open_session
+from octscan.bridge.transport import StreamCache, open_session, session_settings
 from octscan.config import load_config
+from octscan.scan.metrics import scan_metrics
+from octscan.scan.scenario import build_scenario
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
-from octscan.sim.metrics import scan_metrics
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
-from octscan.twin.bridge_sim import session_settings
 
 
 def _stats_ms(values: list[float] | np.ndarray) -> dict[str, float]:

@@ -7,7 +7,7 @@ from collections.abc import Callable
 import pytest
 
 from octscan.config import Config, load_config
-from octscan.sim.scenario import Scenario, build_scenario
+from octscan.scan.scenario import Scenario, build_scenario
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import pytest
 
 from octscan.config import Config, apply_override, load_config
 from octscan.errors import ConfigError
-from octscan.sim.scenario import build_scenario
+from octscan.scan.scenario import build_scenario
 
 
 def test_the_models_defaults_are_configs_default_yaml():

@@ -173,9 +173,9 @@ def _print_json_last(data: dict[str, Any]) -> None:
 
 
 def _cmd_sim_run(args: argparse.Namespace) -> int:
-    from octscan.sim.metrics import scan_metrics
+    from octscan.scan.metrics import scan_metrics
+    from octscan.scan.scenario import build_scenario
     from octscan.sim.runner import run_scan
-    from octscan.sim.scenario import build_scenario
 
     config = load_config(args.config, args.overrides)
     scenario = build_scenario(config)
@@ -319,8 +319,8 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
             import cv2
 
             from octscan.twin.simulator import bscan_settings
-            from octscan.twin.tissue_texture import BoardSpec
             from octscan.viz.scene3d import Scene3D, SceneUpdater
+            from octscan.world.tissue_board import BoardSpec
 
             b = config.perception.board
             board = BoardSpec(b.squares_x, b.squares_y, b.square_mm, b.marker_mm,

@@ -212,7 +212,7 @@ class SimConfig(_Model):
     image_noise_px: float = Field(0.0, ge=0)
     """Standard deviation of the noise on the measured image positions."""
     # The model errors of the true robot. null: the mode's default, none in perception.mode
-    # model, the twin's (octscan.sim.model_errors.TWIN_MODEL_ERRORS) in perception.mode images.
+    # model, the twin's (octscan.world.model_errors.TWIN_MODEL_ERRORS) in perception.mode images.
     backlash_bending_tendon_mm: float | None = Field(None, ge=0)
     backlash_endoscope_tendon_mm: float | None = Field(None, ge=0)
     jc_scale_error: float | None = Field(None, gt=0)

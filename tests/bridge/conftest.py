@@ -8,9 +8,10 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from octscan.bridge.client import BridgeClient
+from octscan.bridge.transport import session_settings
 from octscan.config import Config, load_config
 from octscan.sim.bridge_plant import free_loopback_port
-from octscan.twin.bridge_sim import BridgeSim, session_settings
+from octscan.twin.bridge_sim import BridgeSim
 
 
 def make_twin_config(*overrides: str) -> Config:

@@ -20,8 +20,8 @@ import zenoh
 from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient
-from octscan.bridge.transport import SessionSettings, open_session
-from octscan.twin.bridge_sim import BridgeSim, session_settings
+from octscan.bridge.transport import SessionSettings, open_session, session_settings
+from octscan.twin.bridge_sim import BridgeSim
 
 ROBOT = "twin"
 

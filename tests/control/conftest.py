@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 import quadprog
 
-import octscan.sim.runner as runner
+import octscan.scan.stepper as stepper
 from octscan.config import load_config
 from octscan.control.controller import Controller, ControlStep, Observation
 from octscan.control.qp import QpProblem
-from octscan.sim.scenario import Scenario, build_scenario
+from octscan.scan.scenario import Scenario, build_scenario
+from octscan.sim.runner import run_scan
 
 _REPORT: list[str] = []
 
@@ -126,7 +127,7 @@ def record_run(overrides: tuple[str, ...], max_steps: int = MAX_STEPS) -> Record
     """Run a scan with a controller that also records its observations.
 
     The runner's own ``keep_problems`` list is used for the QPs; the observations come from a
-    :class:`Controller` subclass swapped into the runner for the duration of the run.
+    :class:`Controller` subclass swapped into the stepper for the duration of the run.
     """
     steps_obs: list[tuple[Observation, ControlStep]] = []
 
@@ -137,12 +138,12 @@ def record_run(overrides: tuple[str, ...], max_steps: int = MAX_STEPS) -> Record
             return out
 
     scenario = build_scenario(load_config(None, [*overrides, f"control.max_steps={max_steps}"]))
-    original = runner.Controller
-    runner.Controller = RecordingController  # type: ignore[misc]
+    original = stepper.Controller
+    stepper.Controller = RecordingController  # type: ignore[misc]
     try:
-        result = runner.run_scan(scenario, keep_problems=True)
+        result = run_scan(scenario, keep_problems=True)
     finally:
-        runner.Controller = original  # type: ignore[misc]
+        stepper.Controller = original  # type: ignore[misc]
     assert len(result.problems) == len(steps_obs)
     steps = []
     for problem, (obs, out) in zip(result.problems, steps_obs, strict=True):

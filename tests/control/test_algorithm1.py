@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 
 from octscan.config import load_config
 from octscan.control.algorithm1 import Mode, ScanProgress, Thresholds
+from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
 
 E_O, E_I = 0.1, 10.0
 WITH = Thresholds(E_O, E_I, True)

@@ -26,7 +26,7 @@ from octscan.control.osqp_solver import OsqpSettings
 from octscan.control.qp import N_VISIBILITY_ROWS, QpProblem
 from octscan.control.verified_solver import VerifiedQpSolver, VerifiedSolution
 from octscan.errors import SolverError
-from octscan.sim.scenario import build_scenario
+from octscan.scan.scenario import build_scenario
 
 STAT_REL = 1e-9
 ACTIVE_TOL = 1e-9

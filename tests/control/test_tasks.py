@@ -33,7 +33,7 @@ from octscan.control.tasks.contact import contact_term
 from octscan.control.tasks.image_position import image_position_term
 from octscan.control.tasks.orientation import orientation_term
 from octscan.control.tasks.regularization import regularization_term
-from octscan.sim.scenario import build_scenario
+from octscan.scan.scenario import build_scenario
 
 N_CASES = 40
 REL = 1e-10

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from octscan.config import load_config
-from octscan.sim.scenario import Scenario, build_scenario
+from octscan.scan.scenario import Scenario, build_scenario
 
 N_RANDOM = 256
 """Random configurations per Jacobian check (the brief asks for >= 200)."""

@@ -22,7 +22,7 @@ from octscan.twin.endoscope_render import (
     default_scene,
     render_endoscope,
 )
-from octscan.twin.tissue_texture import BoardSpec, board_pose_c0
+from octscan.world.tissue_board import BoardSpec, board_pose_c0
 
 # Instrument poses [alpha_rad, beta_rad, d_mm]: the default one (probe over the board's centre),
 # side views, and bends that lay the instrument across different parts of the board.

@@ -107,7 +107,7 @@ def test_the_perception_config_describes_the_twin_it_runs_on():
     from octscan.perception.estimator import charuco_board
     from octscan.twin.endoscope_render import DEFAULT_MARKERS, MARKER_HSV_RANGES
     from octscan.twin.simulator import MARKER_OFFSETS_FROM_LENS_MM
-    from octscan.twin.tissue_texture import BoardSpec
+    from octscan.world.tissue_board import BoardSpec
 
     cfg = load_config(None)
     p = cfg.perception

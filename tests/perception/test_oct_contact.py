@@ -16,9 +16,9 @@ from octscan.perception.oct_contact import (
     calibrate_band_rows,
     detect_contact,
 )
-from octscan.sim.scene import TissuePlane
 from octscan.twin.oct_bscan import BScan, BScanSettings, synthesize_bscan
 from octscan.twin.simulator import bscan_settings
+from octscan.world.scene import TissuePlane
 
 S = bscan_settings(load_config(None, []))
 """The twin's layout as the simulator uses it (3 mm range beyond a 0.5 mm sheath)."""

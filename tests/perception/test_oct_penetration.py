@@ -20,8 +20,8 @@ from octscan.perception.oct_penetration import (
     penetration_from_arc_mm,
     penetration_mm,
 )
-from octscan.sim.scene import TissuePlane
 from octscan.twin.oct_bscan import BScanSettings, synthesize_bscan
+from octscan.world.scene import TissuePlane
 
 S = BScanSettings()
 R_MM = S.sheath_outer_radius_mm

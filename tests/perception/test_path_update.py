@@ -17,7 +17,7 @@ from octscan.twin.endoscope_render import (
     default_scene,
     render_endoscope,
 )
-from octscan.twin.tissue_texture import board_pose_c0
+from octscan.world.tissue_board import board_pose_c0
 
 INSTRUMENT = (-3.14159, 0.9, 55.0)
 MOVES_MM = [(15, 0), (-15, 0), (0, 15), (0, -15), (15, 15), (-15, -15), (15, -15), (-15, 15)]

@@ -9,7 +9,7 @@ import pytest
 
 from octscan.config import load_config
 from octscan.perception.registration import Registrar, marker_sigmas_mm
-from octscan.sim.scenario import build_scenario
+from octscan.scan.scenario import build_scenario
 from octscan.twin.simulator import TwinSimulator
 
 POSES = [

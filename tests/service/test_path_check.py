@@ -10,6 +10,7 @@ import pytest
 
 from octscan.config import load_config
 from octscan.errors import ConfigError
+from octscan.scan.scenario import Scenario, build_scenario
 from octscan.service.path_check import (
     REASON_VISIBILITY,
     PathCheck,
@@ -17,7 +18,6 @@ from octscan.service.path_check import (
 )
 from octscan.service.runtime import CONSTRAINT_NAMES
 from octscan.service.scan_path import build_path, preset_points, scan_scenario
-from octscan.sim.scenario import Scenario, build_scenario
 
 POLYLINE_PX = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 OPEN_RECTANGLE_PX = [[180.0, 200.0], [460.0, 200.0], [460.0, 320.0], [180.0, 320.0]]

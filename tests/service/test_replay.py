@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from octscan.errors import ConfigError, OctscanError
+from octscan.scan.result import Q_COLUMNS
 from octscan.service.recording import ScanRecorder
 from octscan.service.replay import (
     ReplayError,
@@ -30,7 +31,6 @@ from octscan.service.replay import (
     replay_config,
     replay_recording,
 )
-from octscan.sim.runner import Q_COLUMNS
 
 STEPS = 60
 

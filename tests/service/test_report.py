@@ -13,6 +13,8 @@ import pytest
 from scipy.ndimage import gaussian_filter1d
 
 from octscan.config import load_config
+from octscan.scan.result import ScanResult
+from octscan.scan.scenario import build_scenario
 from octscan.service.report import (
     COVERED_BGR,
     UNCOVERED_BGR,
@@ -24,12 +26,11 @@ from octscan.service.report import (
     path_arc_length_mm,
     write_report,
 )
-from octscan.sim.runner import ScanResult, run_scan
-from octscan.sim.scenario import build_scenario
-from octscan.sim.scene import TissuePlane
+from octscan.sim.runner import run_scan
 from octscan.twin.endoscope_render import RenderSettings, default_scene, render_endoscope
 from octscan.twin.oct_bscan import BScanSettings, TissueLayer, synthesize_bscan
 from octscan.twin.simulator import bscan_settings
+from octscan.world.scene import TissuePlane
 
 # A tissue whose first layer boundary is plain: a bright 0.4 mm layer on a dark one, little
 # attenuation. Compressed by a penetration w it is 0.4 (1 - w / (w + 1.5)) mm thick.

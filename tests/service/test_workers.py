@@ -49,8 +49,8 @@ def test_a_path_check_in_its_worker_answers_within_its_budget_and_says_what_it_l
     """A path near an image corner takes tens of seconds to check whole: within a budget the
     check answers in time, the points it did not reach are "not checked"."""
     from octscan.config import load_config
+    from octscan.scan.scenario import build_scenario
     from octscan.service.scan_path import build_path
-    from octscan.sim.scenario import build_scenario
 
     config = load_config(None)
     base = build_scenario(config)

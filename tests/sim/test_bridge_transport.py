@@ -16,10 +16,10 @@ import pytest
 from octscan.bridge import keys
 from octscan.bridge.transport import SessionSettings, open_session
 from octscan.config import load_config
+from octscan.scan.metrics import scan_metrics
+from octscan.scan.scenario import build_scenario
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
-from octscan.sim.metrics import scan_metrics
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
 
 COMPARED = (
     "orientation_err_mean", "orientation_err_max", "image_err_px_mean", "image_err_px_max",

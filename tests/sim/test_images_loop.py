@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from octscan.config import load_config
-from octscan.sim.metrics import scan_metrics
-from octscan.sim.model_errors import TWIN_MODEL_ERRORS, model_errors
-from octscan.sim.runner import ScanResult, run_scan
-from octscan.sim.scenario import build_scenario
-from octscan.twin.simulator import true_camera
+from octscan.scan.metrics import scan_metrics
+from octscan.scan.result import ScanResult
+from octscan.scan.scenario import build_scenario
+from octscan.sim.runner import run_scan
+from octscan.world.model_errors import TWIN_MODEL_ERRORS, model_errors, true_camera
 
 PAPER_IMAGE_ERR_MEAN_PX = 4.64
 """Section VI-D: average image error with the error thresholds."""

@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from octscan.config import load_config
+from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
 
 pixel = st.tuples(st.floats(90, 550), st.floats(90, 390))
 

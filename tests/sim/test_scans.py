@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from octscan.sim.metrics import scan_metrics
+from octscan.scan.metrics import scan_metrics
 from octscan.sim.runner import run_scan
 
 POLYLINE = "path.image_points=[[200,150],[420,180],[450,330],[250,350]]"

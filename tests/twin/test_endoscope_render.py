@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from octscan.kinematics.camera import PinholeCamera
-from octscan.sim.scene import TissuePlane
 from octscan.twin.endoscope_render import (
     LABEL_MARKER0,
     MARKER_HSV_RANGES,
@@ -22,7 +21,8 @@ from octscan.twin.endoscope_render import (
     render_endoscope,
     write_samples,
 )
-from octscan.twin.tissue_texture import BoardSpec, board_corners_c0_mm, board_pose_c0
+from octscan.world.scene import TissuePlane
+from octscan.world.tissue_board import BoardSpec, board_corners_c0_mm, board_pose_c0
 
 # Views where both markers are seen from the side, unoccluded (visible fraction > 0.95).
 SIDE_VIEWS = [np.array([-2.0, 1.8, 50.0, 0.0, 0.0]), np.array([-1.0, 1.8, 50.0, 3.0, 3.0])]

@@ -13,8 +13,6 @@ from octscan.control.contact_state import ContactState
 from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.instrument import InstrumentGeometry
 from octscan.kinematics.robot import RobotModel, channel_rotation
-from octscan.sim.contact_model import oct_gap_mm
-from octscan.sim.scene import TissuePlane
 from octscan.twin.oct_bscan import (
     BScanSettings,
     TissueLayer,
@@ -23,6 +21,8 @@ from octscan.twin.oct_bscan import (
     synthesize_bscan,
     write_samples,
 )
+from octscan.world.contact_model import oct_gap_mm
+from octscan.world.scene import TissuePlane
 
 S = BScanSettings()
 THRESHOLD = 120.0

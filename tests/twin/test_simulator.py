@@ -7,8 +7,8 @@ import pytest
 
 from octscan.bridge import messages as msg
 from octscan.config import load_config
-from octscan.sim.true_robot import rotated_scaled_jc
 from octscan.twin.simulator import TwinSimulator
+from octscan.world.true_robot import rotated_scaled_jc
 
 
 def _twin(*overrides: str) -> TwinSimulator:
@@ -106,7 +106,7 @@ def test_backlash_swallows_a_small_reversal_of_the_bending_tendon() -> None:
 def _pressed_in(twin: TwinSimulator, depth_mm: float) -> np.ndarray:
     """A configuration whose model puts the sheath depth_mm into the tissue (search on d)."""
     sc = twin.scenario
-    from octscan.sim.contact_model import oct_gap_mm
+    from octscan.world.contact_model import oct_gap_mm
 
     q = np.array(sc.q_initial, dtype=float)
     for d in np.linspace(40.0, 100.0, 6001):

@@ -12,9 +12,7 @@ import numpy as np
 import pytest
 
 from octscan.config import load_config
-from octscan.sim.scenario import Scenario, build_scenario
-from octscan.twin.oct_settings import BScanSettings
-from octscan.twin.tissue_texture import BoardSpec, board_pose_c0
+from octscan.scan.scenario import Scenario, build_scenario
 from octscan.viz.scene3d import (
     Scene3D,
     SceneState,
@@ -23,6 +21,8 @@ from octscan.viz.scene3d import (
     thin_polyline,
     wxyz_of,
 )
+from octscan.world.oct_settings import BScanSettings
+from octscan.world.tissue_board import BoardSpec, board_pose_c0
 
 SETTINGS = BScanSettings(depth_samples=64, a_lines=128)
 """A small B-scan: these tests are about geometry and plumbing, not image quality."""

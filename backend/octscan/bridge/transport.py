@@ -1,6 +1,7 @@
 """Zenoh sessions and typed streams: the only module that touches zenoh.
 
-- :func:`open_session` opens a session from :class:`~octscan.config.BridgeConfig`: peer mode on
+- :func:`open_session` opens a session from :class:`SessionSettings` (:func:`session_settings`
+  gives them from a :class:`~octscan.config.Config`'s ``bridge`` section): peer mode on
   loopback with multicast scouting off by default, or a zenoh JSON5 file (router, several hosts,
   TLS, access control; configs/zenoh/).
 - :class:`TypedPublisher` numbers, stamps and CDR-encodes one stream's messages with the stream's
@@ -25,6 +26,7 @@ import zenoh
 
 from octscan.bridge import cdr, keys
 from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
+from octscan.config import Config
 from octscan.errors import ConfigError
 
 M = TypeVar("M")
@@ -48,6 +50,20 @@ class SessionSettings:
     multicast_scouting: bool = False
     config_file: str = ""
     """A zenoh JSON5 configuration that replaces everything above when set."""
+
+
+def session_settings(config: Config, role: str) -> SessionSettings:
+    """The bridge listens on ``bridge.endpoint``; the backend connects to it.
+
+    ``role`` is "bridge" (the twin's bridge-sim, or a lab's bridge) or anything else for the
+    side that connects (``sim run`` over zenoh, the service, tests and benches).
+    """
+    b = config.bridge
+    if b.zenoh_config:
+        return SessionSettings(config_file=b.zenoh_config)
+    if role == "bridge":
+        return SessionSettings(listen=(b.endpoint,))
+    return SessionSettings(connect=(b.endpoint,))
 
 
 def zenoh_config(settings: SessionSettings) -> zenoh.Config:

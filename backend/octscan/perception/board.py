@@ -236,7 +236,7 @@ class BoardDetector:
 
     Args:
         board: the board as OpenCV describes it, lengths in mm (e.g.
-            ``octscan.twin.tissue_texture.BoardSpec().charuco_board()``).
+            ``octscan.world.tissue_board.BoardSpec().charuco_board()``).
         camera: calibrated pinhole intrinsics; frames must be ``width_px`` x ``height_px``.
         settings: acceptance thresholds and options.
     """

@@ -11,7 +11,7 @@ Model. A cylinder of radius r whose axis lies at d < r from the undeformed tissu
 tissue follows the sheath over |xi| <= a and joins the undeformed plane with the outside profile
 of a Hertz contact, the slope continuous at the edge: then c = sqrt(r^2 - a^2), the depth of the
 contact edge below the axis, solves 3 c^2 - 2 d c - r^2 = 0 (the twin's
-:func:`octscan.twin.oct_tissue.contact_profile`; for a small penetration p = r - d it gives
+:func:`octscan.world.oct_tissue.contact_profile`; for a small penetration p = r - d it gives
 Hertz's a^2 ~ r p). Seen from the axis, the arc's half-angle theta has cos(theta) = c / r, so
 
     d = (3 c^2 - r^2) / (2 c),   p = r - d,   c = r cos(theta).

@@ -5,7 +5,7 @@ image position [is] updated to take into account the camera movement" (Section V
 Algorithm 1, step 3). The surgeon draws pixels on one endoscope frame, the *drawing frame*.
 Every drawn pixel is a ray of the calibrated camera; we intersect it with the plane parallel to
 the board, raised ``offset_mm`` towards the camera (the probe's axis runs a sheath radius above
-the surface, as the desired points of :mod:`octscan.sim.scene`), and keep the points in *board*
+the surface, as the desired points of :mod:`octscan.world.scene`), and keep the points in *board*
 coordinates, which do not move with the camera. In a later frame the board's pose maps them to
 that camera and K projects them:
 

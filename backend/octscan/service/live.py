@@ -30,9 +30,9 @@ from octscan.errors import OctscanError
 from octscan.perception.estimator import contact_settings, decode_bscan
 from octscan.perception.joint_history import JointHistory
 from octscan.perception.oct_contact import ContactDetection, ContactDetectorSettings, detect_contact
-from octscan.sim.bridge_plant import probe_from_truth
-from octscan.sim.runner import Measurement
-from octscan.sim.scenario import Scenario
+from octscan.scan.ground_truth import probe_from_truth
+from octscan.scan.scenario import Scenario
+from octscan.scan.sensing import Measurement
 from octscan.types import FloatArray
 
 FAULT_AFTER_S = 2.0
@@ -133,7 +133,7 @@ class LiveBridge:
 
 
 class LiveModelPlant(LiveBridge):
-    """``perception.mode: model`` on a live robot (the :class:`~octscan.sim.runner.Plant` API)."""
+    """``perception.mode: model`` on a live robot (the :class:`~octscan.scan.sensing.Plant` API)."""
 
     def __init__(self, client: BridgeClient, joints: JointHistory, scenario: Scenario,
                  stale_after_s: float) -> None:  # fmt: skip

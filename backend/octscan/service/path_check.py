@@ -17,7 +17,7 @@ held (line 14: |n.m| < e_o,t, e_i < e_i,t, contact). A point still not reached a
    (|n.m| > e_o,t)``, ``image position not reached (e_i > e_i,t)``, ``no contact``.
 
 The check then goes on with the next point from the configuration the robot is stuck at, as if
-the surgeon had skipped the point: a fresh :class:`~octscan.sim.runner.ScanStepper` on the rest of
+the surgeon had skipped the point: a fresh :class:`~octscan.scan.stepper.ScanStepper` on the rest of
 the path, started there, without a second initial positioning. Algorithm 1 itself never skips
 (a real scan stays at an unreachable point), so the verdicts after an unreachable stretch are
 those of a scan resumed past it. Consecutive points with the same verdict and reason merge into
@@ -37,8 +37,10 @@ from octscan.config import Config
 from octscan.control.contact_state import ContactState
 from octscan.control.qp import N_VISIBILITY_ROWS
 from octscan.errors import ConfigError
-from octscan.sim.runner import KinematicSim, ModelSensing, ScanStepper
-from octscan.sim.scenario import Scenario
+from octscan.scan.kinematic_sim import KinematicSim
+from octscan.scan.scenario import Scenario
+from octscan.scan.sensing import ModelSensing
+from octscan.scan.stepper import ScanStepper
 from octscan.types import FloatArray
 
 QP_ROW_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
@@ -252,8 +254,8 @@ def check_in_worker(
     """
     import json
 
+    from octscan.scan.scenario import build_scenario
     from octscan.service.scan_path import scan_scenario
-    from octscan.sim.scenario import build_scenario
 
     key = json.dumps(config, sort_keys=True)
     base = _scenarios.get(key)
@@ -289,7 +291,7 @@ def dry_run_config(config: Config, max_steps: int, positioning: bool) -> Config:
     """The config of the ideal kinematic model: no model errors, no noise, in process.
 
     The model errors are left at null, which ``perception.mode: model`` reads as none
-    (octscan.sim.model_errors); the tissue stays as configured. Without ``positioning`` the
+    (octscan.world.model_errors); the tissue stays as configured. Without ``positioning`` the
     initial positioning is left out (a scan resumed mid-path).
     """
     sim = config.sim.model_copy(

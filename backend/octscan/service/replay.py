@@ -4,7 +4,7 @@ The regression test of a gain change. A recording (:mod:`octscan.service.recordi
 the service's bridge client received during a scan, each message with the time it arrived, and
 every command the scan sent. The replay builds the scan's scenario again from the recorded
 ``/path`` (its config, ``--set`` overrides on top, and the drawn path), runs a
-:class:`~octscan.sim.runner.ScanStepper` on the service's own plant classes
+:class:`~octscan.scan.stepper.ScanStepper` on the service's own plant classes
 (:class:`~octscan.service.live.LiveBridge`, :class:`~octscan.service.live.LiveModelPlant`: the
 code the scan ran) over a :class:`RecordedBridge` that plays the recorded sensor streams back in
 recorded time, and compares each new command q with the recorded one.
@@ -75,12 +75,14 @@ from octscan.bridge.client import BridgeClient
 from octscan.config import Config, _from_validation_error, apply_override
 from octscan.errors import OctscanError
 from octscan.perception.joint_history import JointHistory
+from octscan.scan.image_sensing import ImageSensing
+from octscan.scan.result import Q_COLUMNS
+from octscan.scan.scenario import Scenario, build_scenario
+from octscan.scan.sensing import ModelSensing, Sensing
+from octscan.scan.stepper import ScanStepper
 from octscan.service.live import LiveBridge, LiveModelPlant, SensorStale
 from octscan.service.recording import RecordedMessage, read_recording, recording_summary
 from octscan.service.scan_path import build_path, scan_scenario
-from octscan.sim.image_sensing import ImageSensing
-from octscan.sim.runner import Q_COLUMNS, ModelSensing, ScanStepper, Sensing
-from octscan.sim.scenario import Scenario, build_scenario
 from octscan.types import FloatArray
 
 PATH_TOPIC = "/path"

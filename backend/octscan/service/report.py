@@ -55,7 +55,7 @@ ERROR_COLUMNS: dict[str, str] = {
     "depth_err_mm": "mm",
     "err3d_mm": "mm",
 }
-"""Error columns of the timeline (``octscan.sim.runner.TIMELINE_COLUMNS``) and their units."""
+"""Error columns of the timeline (``octscan.scan.result.TIMELINE_COLUMNS``) and their units."""
 REQUIRED_COLUMNS = ("step", "mode", "k", "contact_state")
 TRACKING = "tracking"
 """``Mode.TRACKING.value``: the steps whose B-scans are recorded (Section VI-C)."""

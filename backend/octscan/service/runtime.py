@@ -3,7 +3,7 @@
 :class:`ServiceRuntime` owns the bridge client (real time, images subscribed), the control loop
 thread and the scans. Request handlers only call its methods, which validate, set a request
 under a lock and return; every motion happens on the loop thread, at the sensor rate: each
-step of a running scan is one :class:`~octscan.sim.runner.ScanStepper` step on the live robot
+step of a running scan is one :class:`~octscan.scan.stepper.ScanStepper` step on the live robot
 (:mod:`octscan.service.live`), whose command waits for the next B-scan. While no scan runs, or a
 scan is paused, the loop holds the robot where it is and keeps publishing the state.
 
@@ -31,12 +31,19 @@ from pydantic import ValidationError
 from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient
+from octscan.bridge.transport import session_settings
 from octscan.config import Config, apply_override, config_error
 from octscan.control.algorithm1 import Mode
 from octscan.errors import OctscanError
 from octscan.perception.estimator import decode_bscan
 from octscan.perception.joint_history import JointHistory
 from octscan.perception.oct_contact import ContactDetection
+from octscan.scan.image_sensing import ImageSensing
+from octscan.scan.metrics import scan_metrics
+from octscan.scan.result import TIMELINE_COLUMNS
+from octscan.scan.scenario import Scenario, build_scenario
+from octscan.scan.sensing import ModelSensing, Sensing
+from octscan.scan.stepper import ScanStepper
 from octscan.service.access import ControlLease
 from octscan.service.bridge_watch import BridgeWatch
 from octscan.service.live import BridgeLost, LiveBridge, LiveModelPlant, SensorStale
@@ -54,11 +61,6 @@ from octscan.service.scan_path import ScanPath, build_path, preset_points, scan_
 from octscan.service.stillness import why_still
 from octscan.service.streams import Latest
 from octscan.service.workers import Job, WorkerError, WorkerProcess
-from octscan.sim.image_sensing import ImageSensing
-from octscan.sim.metrics import scan_metrics
-from octscan.sim.runner import TIMELINE_COLUMNS, ModelSensing, ScanStepper, Sensing
-from octscan.sim.scenario import Scenario, build_scenario
-from octscan.twin.bridge_sim import session_settings
 from octscan.types import FloatArray
 from octscan.viz.scene3d import SceneState
 

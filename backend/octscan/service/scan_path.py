@@ -4,7 +4,7 @@ The surgeon draws on the frame the camera shows now, from wherever it is: the pi
 back-projected through the calibrated camera at its current position (the motors' q_x, q_y)
 onto the tissue's lens-axis plane (the configured tissue raised by the sheath radius), resampled
 every ``path.spacing_mm`` along the tissue, and become the scan's desired points in F_c0. The
-scan's :class:`~octscan.sim.scenario.Scenario` is the service's with that path, the current
+scan's :class:`~octscan.scan.scenario.Scenario` is the service's with that path, the current
 configuration as its start, and the request's visibility rectangle.
 """
 
@@ -15,10 +15,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from octscan.errors import ConfigError, PerceptionError
-from octscan.sim.image_sensing import back_project_from
-from octscan.sim.scenario import Scenario
-from octscan.sim.scene import image_polyline_path, resample_polyline
+from octscan.scan.image_sensing import back_project_from
+from octscan.scan.scenario import Scenario
 from octscan.types import FloatArray
+from octscan.world.scene import image_polyline_path, resample_polyline
 
 PRESETS = ("circle", "polyline")
 """circle: the paper's 30 mm circle (Section V) as the current camera sees it; polyline: a

@@ -1,9 +1,10 @@
 """The scan's robot behind zenoh: ``sim run --set sim.transport=bridge``.
 
-:class:`BridgePlant` offers the in-process :class:`~octscan.sim.runner.KinematicSim`'s interface
-(measure, command, camera position, normal estimate) on top of a :class:`BridgeClient`. It starts
-its own ``octscan bridge-sim`` process with the same configuration (``sim.bridge_process:
-spawn``, on a free loopback port) or joins a running one (``connect``). Commands go out in joint
+:class:`BridgePlant` offers the interface of the in-process
+:class:`~octscan.scan.kinematic_sim.KinematicSim` (measure, command, camera position, normal
+estimate) on top of a :class:`BridgeClient`. It starts its own ``octscan bridge-sim`` process
+with the same configuration (``sim.bridge_process: spawn``, on a free loopback port) or joins a
+running one (``connect``). Commands go out in joint
 space x through the mapping module (Fig. 3); in lock-step each controller step advances the twin
 by ``twin.control_period_s``; in real time the loop is paced by the wall clock.
 
@@ -22,7 +23,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -32,36 +32,20 @@ import yaml
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient, BridgeError
 from octscan.bridge.messages import GroundTruth
-from octscan.bridge.transport import NewestTaker
+from octscan.bridge.transport import NewestTaker, session_settings
 from octscan.control.contact_state import ContactState
-from octscan.kinematics.robot import ProbeKinematics
 from octscan.perception.joint_history import JointHistory
-from octscan.sim.contact_model import oct_gap_mm
-from octscan.sim.runner import Measurement, normal_estimate
-from octscan.sim.scenario import Scenario
-from octscan.twin.bridge_sim import session_settings
+from octscan.scan.ground_truth import probe_from_truth
+from octscan.scan.scenario import Scenario
+from octscan.scan.sensing import Measurement, normal_estimate
 from octscan.types import FloatArray
+from octscan.world.contact_model import oct_gap_mm
 
 
 def free_loopback_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def probe_from_truth(scenario: Scenario, t: GroundTruth) -> ProbeKinematics:
-    """The probe as the twin's ground truth has it (the Jacobians of the model at q_true)."""
-    R = np.asarray(t.probe_rotation_c0).reshape(3, 3)
-    t_c0 = np.asarray(t.probe_position_c0_mm)
-    t_ck = t_c0 - np.asarray(t.camera_position_c0_mm)
-    return replace(
-        scenario.model.probe(np.asarray(t.q_true)),
-        t_c0_oct=t_c0,
-        t_ck_oct=t_ck,
-        n=R[:, 2].copy(),
-        p_c0_px=scenario.camera.project(t_c0),
-        s_ck_px=scenario.camera.project(t_ck),
-    )
 
 
 def _die_with_parent() -> None:

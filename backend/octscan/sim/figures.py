@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from octscan.sim.runner import ScanResult
+from octscan.scan.result import ScanResult
 
 
 def write_figures(result: ScanResult, out_dir: Path) -> list[Path]:

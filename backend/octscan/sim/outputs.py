@@ -7,11 +7,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-from octscan.sim.runner import TIMELINE_COLUMNS, ScanResult
+from octscan.scan.result import TIMELINE_COLUMNS, ScanResult
 
 
 def write_timeline_csv(result: ScanResult, path: Path) -> None:
-    """One row per step, the columns of :data:`~octscan.sim.runner.TIMELINE_COLUMNS`."""
+    """One row per step, the columns of :data:`~octscan.scan.result.TIMELINE_COLUMNS`."""
     rows = zip(*(result.timeline[c] for c in TIMELINE_COLUMNS), strict=True)
     with path.open("w", newline="") as f:
         writer = csv.writer(f)

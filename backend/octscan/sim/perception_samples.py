@@ -14,9 +14,10 @@ import numpy as np
 from octscan.config import load_config
 from octscan.perception.estimator import decode_bscan, decode_frame
 from octscan.perception.overlay import draw_bscan_panel, draw_endoscope_overlay
-from octscan.sim.image_sensing import ImageSensing
-from octscan.sim.runner import Sensed, run_scan
-from octscan.sim.scenario import build_scenario
+from octscan.scan.image_sensing import ImageSensing
+from octscan.scan.scenario import build_scenario
+from octscan.scan.sensing import Sensed
+from octscan.sim.runner import make_sensor_plant, run_scan
 from octscan.types import FloatArray
 
 
@@ -62,7 +63,7 @@ class _Snapshot(ImageSensing):
 def write_perception_samples(out_dir: Path, at_step: int = 120) -> list[Path]:
     """Scan the circle through the twin's images and write the pictures of step ``at_step``."""
     scenario = build_scenario(load_config(None, ["perception.mode=images"]))
-    sensing = _Snapshot(scenario, at=at_step)
+    sensing = _Snapshot(scenario, make_sensor_plant(scenario), at=at_step)
     try:
         run_scan(scenario, sensing=sensing)
     finally:

@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from octscan.config import Config
-from octscan.sim.metrics import scan_metrics
+from octscan.scan.metrics import scan_metrics
+from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
 
 PSI_DEG = (0.0, 33.0, 62.0, 84.0)
 

@@ -24,7 +24,7 @@ import zenoh
 
 from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
-from octscan.bridge.transport import SessionSettings, TypedPublisher, open_session
+from octscan.bridge.transport import TypedPublisher, open_session, session_settings
 from octscan.config import Config
 from octscan.realtime import raise_thread_priority
 from octscan.twin.simulator import NS, TruthSnapshot, TwinSimulator, lockstep_ticks
@@ -47,16 +47,6 @@ class _Rate:
         while self._times and self._times[0] < t - RATE_WINDOW_S:
             self._times.popleft()
         return len(self._times) / RATE_WINDOW_S
-
-
-def session_settings(config: Config, role: str) -> SessionSettings:
-    """The bridge listens on ``bridge.endpoint``; the backend connects to it."""
-    b = config.bridge
-    if b.zenoh_config:
-        return SessionSettings(config_file=b.zenoh_config)
-    if role == "bridge":
-        return SessionSettings(listen=(b.endpoint,))
-    return SessionSettings(connect=(b.endpoint,))
 
 
 class BridgeSim:

@@ -42,7 +42,6 @@ from numba import njit
 
 from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.robot import RobotModel
-from octscan.sim.scene import TissuePlane
 from octscan.twin.endoscope_raycast import (
     FAR_MM,
     LABEL_INSTRUMENT,
@@ -62,7 +61,6 @@ from octscan.twin.tissue_texture import (
     GAMMA,
     LIGHT_BGR,
     REFERENCE_DISTANCE_MM,
-    BoardSpec,
     TextureSpec,
     add_wet_glints,
     noise_tile,
@@ -73,9 +71,11 @@ from octscan.twin.tissue_texture import (
     tissue_texture_bgrw,
 )
 from octscan.types import FloatArray
+from octscan.world.scene import TissuePlane
+from octscan.world.tissue_board import BoardSpec
 
 if TYPE_CHECKING:
-    from octscan.sim.scenario import Scenario
+    from octscan.scan.scenario import Scenario
 
 U8Array = npt.NDArray[np.uint8]
 
@@ -452,7 +452,7 @@ def render_endoscope(
 @lru_cache(maxsize=1)
 def _default_scenario() -> tuple[Scenario, float]:
     from octscan.config import load_config
-    from octscan.sim.scenario import build_scenario
+    from octscan.scan.scenario import build_scenario
 
     config = load_config(None)
     return build_scenario(config), config.robot.sheath_radius_mm

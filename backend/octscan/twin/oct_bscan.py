@@ -1,9 +1,9 @@
 """Synthetic radial OCT B-scan of the digital twin (Sections II and VI-B, Fig. 5 (d)).
 
 This is the public entry point of the B-scan twin; the pieces live in
-:mod:`~octscan.twin.oct_settings` (:class:`BScanSettings`, the image layout),
-:mod:`~octscan.twin.oct_tissue` (layers, compliant contact, where the A-lines hit the tissue),
-:mod:`~octscan.twin.oct_display` (:func:`polar_to_cartesian`) and
+:mod:`~octscan.world.oct_settings` (:class:`BScanSettings`, the image layout),
+:mod:`~octscan.world.oct_tissue` (layers, compliant contact, where the A-lines hit the tissue),
+:mod:`~octscan.world.oct_display` (:func:`polar_to_cartesian`) and
 :mod:`~octscan.twin.oct_sample_poses` (:func:`sample_poses`), and their public names are
 re-exported here. This module synthesizes the image (:func:`synthesize_bscan`, :class:`BScan`)
 from tables that depend on the settings only, and writes PNG samples and a benchmark of it.
@@ -13,7 +13,7 @@ frame R_c0_oct has columns x, y, z = n (the probe direction). The side-looking b
 imaging plane (through the lens, orthogonal to n): A-line k leaves the probe axis in the
 direction u_k = cos(phi_k) x + sin(phi_k) y, phi_k = 2 pi k / a_lines (+ NURD jitter when that
 artefact is on). One turn is one B-scan (50 Hz). The tissue is the plane of
-:class:`~octscan.sim.scene.TissuePlane` (unit m out of the tissue). The imaging plane cuts it
+:class:`~octscan.world.scene.TissuePlane` (unit m out of the tissue). The imaging plane cuts it
 along a line at d_OCT = h / sqrt(1 - (n.m)^2) from the axis (h = height of the lens above the
 plane); A-line k meets that line at radius d_OCT / cos(phi_k - phi_0), phi_0 the direction of
 the tissue in the imaging plane.
@@ -29,7 +29,7 @@ A-line and 0 elsewhere: the sleeve adds its (optical) thickness to the path of t
 the radius at which the tissue touches the probe stays r_out. So the paper's rule holds exactly:
 the surface starts at row h_s + h_m (h_i = h_s + h_m) iff the gap d_OCT - r_out is <= 0.
 
-Tissue (compliant, :mod:`~octscan.twin.oct_tissue`). The surface gives a bright interface,
+Tissue (compliant, :mod:`~octscan.world.oct_tissue`). The surface gives a bright interface,
 then layers (mucosa by default) with their own backscatter and Beer-Lambert attenuation (round
 trip, along the beam), fully developed speckle (multiplicative, exponential intensity,
 correlated over ~1 px in both axes), additive noise (the noise floor, itself speckle-like) and
@@ -56,11 +56,11 @@ import numpy.typing as npt
 from scipy.special import erf
 
 from octscan.control.contact_state import ContactState
-from octscan.sim.contact_model import contact_state
-from octscan.sim.scene import TissuePlane
-from octscan.twin.oct_display import polar_to_cartesian
 from octscan.twin.oct_sample_poses import SamplePose, sample_poses
-from octscan.twin.oct_settings import (
+from octscan.types import FloatArray
+from octscan.world.contact_model import contact_state
+from octscan.world.oct_display import polar_to_cartesian
+from octscan.world.oct_settings import (
     TWO_PI,
     BScanSettings,
     Float32Array,
@@ -68,8 +68,8 @@ from octscan.twin.oct_settings import (
     check,
     wrap_angle,
 )
-from octscan.twin.oct_tissue import MUCOSA_LAYERS, SurfaceHits, TissueLayer, surface_hits
-from octscan.types import FloatArray
+from octscan.world.oct_tissue import MUCOSA_LAYERS, SurfaceHits, TissueLayer, surface_hits
+from octscan.world.scene import TissuePlane
 
 PARALLEL_SIN_BELOW = 1e-6
 """|sin(n, m)| below which the imaging plane runs parallel to the tissue (as ``oct_gap_mm``)."""
@@ -92,7 +92,7 @@ class BScan:
     """Distance from the probe axis to the (undeformed) tissue line in the imaging plane [mm];
     inf when the imaging plane runs parallel to the tissue; negative when the axis is under it."""
     gap_mm: float
-    """d_oct - r_out [mm]: agrees with ``octscan.sim.contact_model.oct_gap_mm``."""
+    """d_oct - r_out [mm]: agrees with ``octscan.world.contact_model.oct_gap_mm``."""
     penetration_mm: float
     """max(0, r_out - d_oct) [mm]: how far the probe presses into the compliant tissue."""
     surface_row: FloatArray
@@ -584,8 +584,8 @@ def benchmark_bscan(
 
 
 __all__ = [
-    # Re-exported from octscan.twin.oct_settings, octscan.twin.oct_tissue,
-    # octscan.twin.oct_display and octscan.twin.oct_sample_poses.
+    # Re-exported from octscan.world.oct_settings, octscan.world.oct_tissue,
+    # octscan.world.oct_display and octscan.twin.oct_sample_poses.
     "BScanSettings",
     "MUCOSA_LAYERS",
     "TissueLayer",

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from octscan.sim.scene import TissuePlane
 from octscan.types import FloatArray
+from octscan.world.scene import TissuePlane
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ def sample_poses(
     n . m) and the plane is shifted along it to each gap.
     """
     from octscan.config import load_config
-    from octscan.sim.scenario import camera_from_config, model_from_config
+    from octscan.scan.scenario import camera_from_config, model_from_config
 
     config = load_config(None, [])
     model = model_from_config(config, camera_from_config(config))

@@ -29,17 +29,16 @@ from octscan.bridge import cdr
 from octscan.bridge import messages as msg
 from octscan.config import Config, TwinConfig
 from octscan.control.contact_state import ContactState
-from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.instrument import InstrumentGeometry
 from octscan.kinematics.robot import ProbeKinematics, RobotModel
-from octscan.sim.contact_model import contact_state, oct_gap_mm, rest_on_surface
-from octscan.sim.model_errors import model_errors
-from octscan.sim.scenario import Scenario, build_scenario
-from octscan.sim.true_robot import TrueRobot, rotated_scaled_jc
+from octscan.scan.scenario import Scenario, build_scenario
 from octscan.twin.endoscope_render import EndoscopeScene, RenderSettings, render_endoscope
 from octscan.twin.joint_control import JointServo
 from octscan.twin.oct_bscan import BScanSettings, synthesize_bscan
 from octscan.types import FloatArray
+from octscan.world.contact_model import contact_state, oct_gap_mm, rest_on_surface
+from octscan.world.model_errors import model_errors, true_camera
+from octscan.world.true_robot import TrueRobot, rotated_scaled_jc
 
 NS = 1_000_000_000
 
@@ -96,19 +95,6 @@ def joint_limits(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
     x_min = np.array([lim.q_min[0], r * lim.q_min[1], lim.q_min[2], *tendons.min(axis=0)])
     x_max = np.array([lim.q_max[0], r * lim.q_max[1], lim.q_max[2], *tendons.max(axis=0)])
     return x_min, x_max
-
-
-def true_camera(config: Config) -> PinholeCamera:
-    """The camera as it really is: the calibrated one with the configured intrinsic errors."""
-    c, e = config.camera, model_errors(config)
-    return PinholeCamera(
-        c.fx_px * e.focal_error_ratio,
-        c.fy_px * e.focal_error_ratio,
-        c.cx_px + e.principal_point_error_px[0],
-        c.cy_px + e.principal_point_error_px[1],
-        c.width_px,
-        c.height_px,
-    )
 
 
 def encode_image(image: np.ndarray, encoding: str, jpeg_quality: int = 90) -> bytes:

@@ -11,7 +11,8 @@ extent_h / 2 with res texels per mm. Its four channels are B, G, R (the albedo, 
 GAMMA) and a wetness map (0..255) that modulates the specular glints. It is generated once per
 seed and board, then cached: the renderer (:mod:`octscan.twin.endoscope_render`) only warps it.
 This module also holds the cached shading of the plane, its wet glints, the trough of a probe
-pressed into it, mucus blobs and the sensor-noise tile.
+pressed into it, mucus blobs and the sensor-noise tile. The board's layout and pose on the plane
+are :mod:`octscan.world.tissue_board` (the 3D view draws them too).
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ import numpy as np
 import numpy.typing as npt
 
 from octscan.kinematics.camera import PinholeCamera
-from octscan.sim.scene import TissuePlane
 from octscan.types import FloatArray
+from octscan.world.scene import TissuePlane, plane_anchor_c0_mm
+from octscan.world.tissue_board import BoardSpec
 
 U8Array = npt.NDArray[np.uint8]
 F32Array = npt.NDArray[np.float32]
@@ -38,53 +40,6 @@ GAMMA = 1.0 / 2.2
 product of albedo and irradiance is a product of encoded values: no per-frame power."""
 REFERENCE_DISTANCE_MM = 90.0
 """Distance at which a surface facing the light receives unit irradiance (exposure 1)."""
-
-
-@dataclass(frozen=True)
-class BoardSpec:
-    """A ChArUco board (OpenCV ``cv2.aruco.CharucoBoard``) lying on the tissue plane.
-
-    The board frame follows OpenCV: origin at the outer corner of the first square, x along the
-    ``squares_x`` columns, y along the ``squares_y`` rows, z = x cross y into the tissue. It is
-    laid with x along u and y along v of the plane (so z = -m), its centre at
-    ``centre_offset_mm`` = (a, b) plane coordinates from the anchor.
-    """
-
-    squares_x: int = 9
-    squares_y: int = 7
-    square_mm: float = 10.0
-    marker_mm: float = 7.5
-    dictionary: int = cv2.aruco.DICT_4X4_50
-    centre_offset_mm: tuple[float, float] = (0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        if self.squares_x < 3 or self.squares_y < 3:
-            raise ValueError(f"board needs >= 3 x 3 squares, got {self.squares_x}x{self.squares_y}")
-        if not (math.isfinite(self.square_mm) and self.square_mm > 0):
-            raise ValueError(f"board square_mm must be positive and finite, got {self.square_mm}")
-        if not (math.isfinite(self.marker_mm) and 0 < self.marker_mm < self.square_mm):
-            raise ValueError(
-                f"board marker_mm must lie in (0, square_mm={self.square_mm}), got {self.marker_mm}"
-            )
-        if not all(math.isfinite(c) for c in self.centre_offset_mm):
-            raise ValueError(f"board centre_offset_mm must be finite, got {self.centre_offset_mm}")
-
-    @property
-    def size_mm(self) -> tuple[float, float]:
-        """Width (along x) and height (along y) of the board [mm]."""
-        return self.squares_x * self.square_mm, self.squares_y * self.square_mm
-
-    def charuco_board(self) -> cv2.aruco.CharucoBoard:
-        """The OpenCV board, in mm (for ``CharucoDetector`` and ``getChessboardCorners``)."""
-        return _charuco_board(self)
-
-
-@lru_cache(maxsize=8)
-def _charuco_board(spec: BoardSpec) -> cv2.aruco.CharucoBoard:
-    dictionary = cv2.aruco.getPredefinedDictionary(spec.dictionary)
-    return cv2.aruco.CharucoBoard(
-        (spec.squares_x, spec.squares_y), spec.square_mm, spec.marker_mm, dictionary
-    )
 
 
 @dataclass(frozen=True)
@@ -104,41 +59,6 @@ class TextureSpec:
             raise ValueError(f"texture extent_mm must be positive and finite, got {self.extent_mm}")
         if w * h * self.texels_per_mm**2 > 40e6:
             raise ValueError("texture would exceed 40 Mtexels; lower texels_per_mm or extent_mm")
-
-
-def plane_anchor_c0_mm(plane: TissuePlane) -> FloatArray:
-    """Where the optical axis of F_c0 (the line x = y = 0) meets the tissue plane, (3,) [mm]."""
-    m_z = float(plane.m[2])
-    if abs(m_z) < 1e-6:
-        raise ValueError("the tissue plane is parallel to the optical axis of F_c0")
-    depth = float(plane.m @ plane.point_mm) / m_z
-    return np.array([0.0, 0.0, depth])
-
-
-def board_pose_c0(board: BoardSpec, plane: TissuePlane) -> tuple[FloatArray, FloatArray]:
-    """Pose of the board frame in F_c0: (R_c0_board (3, 3), t_c0_board_mm (3,)).
-
-    Columns of R are the board's x = u, y = v, z = -m (into the tissue): the pose that
-    ``cv2.solvePnP`` returns for the board's object points in a camera at F_c0. A camera at
-    ``t_c0_ck`` sees the same rotation and t_c0_board_mm - t_c0_ck.
-    """
-    u, v = plane.in_plane_axes()
-    width, height = board.size_mm
-    a0 = board.centre_offset_mm[0] - width / 2.0
-    b0 = board.centre_offset_mm[1] - height / 2.0
-    origin = plane_anchor_c0_mm(plane) + a0 * u + b0 * v
-    return np.column_stack([u, v, np.cross(u, v)]), origin
-
-
-def board_corners_c0_mm(board: BoardSpec, plane: TissuePlane) -> FloatArray:
-    """Inner chessboard corners in F_c0 (N, 3) [mm], row k = ChArUco corner id k.
-
-    The order is that of ``board.charuco_board().getChessboardCorners()``, i.e. of the ids
-    returned by ``cv2.aruco.CharucoDetector.detectBoard``.
-    """
-    R, t = board_pose_c0(board, plane)
-    obj = np.asarray(board.charuco_board().getChessboardCorners(), dtype=float).reshape(-1, 3)
-    return np.asarray(obj @ R.T + t[None, :])
 
 
 def texture_origin_ab_mm(spec: TextureSpec) -> tuple[float, float]:

@@ -44,11 +44,11 @@ import viser
 import viser.transforms as vtf
 
 from octscan.kinematics.robot import RobotModel
-from octscan.sim.scene import TissuePlane
-from octscan.twin.oct_display import polar_to_cartesian
-from octscan.twin.oct_settings import BScanSettings
-from octscan.twin.tissue_texture import BoardSpec, board_pose_c0, plane_anchor_c0_mm
 from octscan.types import FloatArray
+from octscan.world.oct_display import polar_to_cartesian
+from octscan.world.oct_settings import BScanSettings
+from octscan.world.scene import TissuePlane, plane_anchor_c0_mm
+from octscan.world.tissue_board import BoardSpec, board_pose_c0
 
 _log = logging.getLogger(__name__)
 

@@ -14,8 +14,8 @@ import numpy as np
 
 from octscan.kinematics.mapping import JointMapping
 from octscan.kinematics.robot import ProbeKinematics, RobotModel
-from octscan.sim.disturbance import Backlash
 from octscan.types import FloatArray
+from octscan.world.disturbance import Backlash
 
 
 def rotated_scaled_jc(J_c: FloatArray, scale: float, rotation_deg: float) -> FloatArray:

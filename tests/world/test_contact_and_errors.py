@@ -7,9 +7,9 @@ import math
 import numpy as np
 
 from octscan.control.contact_state import ContactState, EtaLevels
-from octscan.sim.contact_model import contact_state, oct_gap_mm
-from octscan.sim.disturbance import Backlash, perturb_in_cone
-from octscan.sim.scene import tissue_plane
+from octscan.world.contact_model import contact_state, oct_gap_mm
+from octscan.world.disturbance import Backlash, perturb_in_cone
+from octscan.world.scene import tissue_plane
 
 PLANE = tissue_plane([0.0, 0.0, -1.0], 50.0)  # z = 50, facing the camera
 

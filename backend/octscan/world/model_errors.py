@@ -1,5 +1,8 @@
 """The true robot's model errors: what the twin's robot and camera are, against the model.
 
+:func:`true_camera` is the camera as it really is (the calibrated one with the intrinsic errors):
+the twin renders through it and the images mode measures its metrics through it.
+
 Each error is a ``sim.*`` key; left at ``null`` it takes the default of the perception mode:
 none in ``perception.mode: model`` (the core's loop of Section V, Table I), the twin's
 :data:`TWIN_MODEL_ERRORS` in ``perception.mode: images`` (Section VI: the loop must then cope with
@@ -12,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 from octscan.config import Config
+from octscan.kinematics.camera import PinholeCamera
 
 
 @dataclass(frozen=True)
@@ -52,3 +56,16 @@ def model_errors(config: Config) -> ModelErrors:
     pp = values["principal_point_error_px"]
     values["principal_point_error_px"] = (float(pp[0]), float(pp[1]))
     return ModelErrors(**values)
+
+
+def true_camera(config: Config) -> PinholeCamera:
+    """The camera as it really is: the calibrated one with the configured intrinsic errors."""
+    c, e = config.camera, model_errors(config)
+    return PinholeCamera(
+        c.fx_px * e.focal_error_ratio,
+        c.fy_px * e.focal_error_ratio,
+        c.cx_px + e.principal_point_error_px[0],
+        c.cy_px + e.principal_point_error_px[1],
+        c.width_px,
+        c.height_px,
+    )

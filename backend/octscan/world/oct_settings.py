@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from octscan.twin.oct_tissue import MUCOSA_LAYERS, TissueLayer
 from octscan.types import FloatArray
+from octscan.world.oct_tissue import MUCOSA_LAYERS, TissueLayer
 
 Float32Array = npt.NDArray[np.float32]
 UInt8Array = npt.NDArray[np.uint8]

@@ -2,7 +2,7 @@
 
 :func:`polar_to_cartesian` resamples the polar B-scan into a square image seen along the probe
 direction n from the proximal side. Input layout (Section VI-B,
-:class:`~octscan.twin.oct_settings.BScanSettings`): row r at the display radius
+:class:`~octscan.world.oct_settings.BScanSettings`): row r at the display radius
 r_in + r * depth_pixel_mm from the probe axis [mm], column k at the nominal A-line angle
 phi = 2 pi k / a_lines [rad] (NURD is not undone). Output: the probe axis at the centre, x of
 R_c0_oct to the right, y down, phi increasing clockwise on screen; the disc inside the sheath is
@@ -17,7 +17,7 @@ import functools
 import cv2
 import numpy as np
 
-from octscan.twin.oct_settings import TWO_PI, BScanSettings, Float32Array, UInt8Array, check
+from octscan.world.oct_settings import TWO_PI, BScanSettings, Float32Array, UInt8Array, check
 
 
 @functools.lru_cache(maxsize=8)

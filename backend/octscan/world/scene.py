@@ -51,6 +51,15 @@ def tissue_plane(normal: list[float], depth_mm: float) -> TissuePlane:
     return TissuePlane(m=np.asarray(normal, dtype=float), point_mm=np.array([0.0, 0.0, depth_mm]))
 
 
+def plane_anchor_c0_mm(plane: TissuePlane) -> FloatArray:
+    """Where the optical axis of F_c0 (the line x = y = 0) meets the tissue plane, (3,) [mm]."""
+    m_z = float(plane.m[2])
+    if abs(m_z) < 1e-6:
+        raise ValueError("the tissue plane is parallel to the optical axis of F_c0")
+    depth = float(plane.m @ plane.point_mm) / m_z
+    return np.array([0.0, 0.0, depth])
+
+
 def circle_path(plane: TissuePlane, radius_mm: float, spacing_mm: float) -> FloatArray:
     """The paper's circle [r - r cos(k/r'), -r sin(k/r'), 0] laid on the tissue plane.
 

@@ -26,12 +26,11 @@ from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.perception.estimator import ImageEstimator, StepEstimate
 from octscan.perception.joint_history import JointHistory
-from octscan.sim.runner import Sensed, StepTruth
-from octscan.sim.scenario import Scenario
-from octscan.sim.scene import TissuePlane
-from octscan.sim.twin_plant import TwinPlant
-from octscan.twin.simulator import true_camera
+from octscan.scan.scenario import Scenario
+from octscan.scan.sensing import Sensed, StepTruth
 from octscan.types import FloatArray
+from octscan.world.model_errors import true_camera
+from octscan.world.scene import TissuePlane
 
 
 def _angle_deg(a: FloatArray, b: FloatArray) -> float:
@@ -67,19 +66,17 @@ class SensorPlant(Protocol):
 
 
 class ImageSensing:
-    """The images-mode loop on the twin, in process or over zenoh (``sim.transport``)."""
+    """The images-mode loop on a :class:`SensorPlant`; it closes the plant when it closes.
 
-    def __init__(self, scenario: Scenario, plant: SensorPlant | None = None) -> None:
-        cfg = scenario.config
+    The plant is given, never chosen here: ``sim run`` passes the twin in process or over zenoh
+    (:func:`octscan.sim.runner.make_sensor_plant`), the service its live bridge, the replay a
+    recording. (The in-process twin lives above this package; importing it here made ``scan``
+    depend on ``twin`` and closed an import cycle through ``sim``.)
+    """
+
+    def __init__(self, scenario: Scenario, plant: SensorPlant) -> None:
         self.scenario = scenario
-        if plant is not None:
-            self.plant: SensorPlant = plant
-        elif cfg.sim.transport == "bridge":
-            from octscan.sim.bridge_plant import BridgeSensorPlant
-
-            self.plant = BridgeSensorPlant(scenario)
-        else:
-            self.plant = TwinPlant(cfg)
+        self.plant: SensorPlant = plant
         try:
             self._start()
         except BaseException:

@@ -16,8 +16,8 @@ from dataclasses import replace
 from octscan.control.contact_state import ContactState
 from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.robot import ProbeKinematics
-from octscan.sim.scene import TissuePlane
 from octscan.types import FloatArray
+from octscan.world.scene import TissuePlane
 
 
 def oct_gap_mm(

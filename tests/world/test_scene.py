@@ -9,7 +9,7 @@ import pytest
 
 from octscan.errors import PathError
 from octscan.kinematics.camera import PinholeCamera
-from octscan.sim.scene import (
+from octscan.world.scene import (
     circle_path,
     image_polyline_path,
     resample_polyline,

@@ -1,0 +1,139 @@
+"""The scan metrics of ``octscan sim run`` (errors as Section V defines them).
+
+Errors are taken over the tracking steps, each measured after the step's motion against the
+desired point that step aimed at, on the ground truth:
+orientation |n^T m|, image ||p_i - p_i,d|| [px] (in the current camera image), depth
+|m^T (t - t_d)| [mm], 3D ||t - t_d|| [mm].
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from octscan.control.contact_state import ContactState
+from octscan.scan.result import PERCEPTION_COLUMNS, ScanResult, tracking_mask
+
+ERROR_KEYS = ("orientation_err", "image_err_px", "depth_err_mm", "err3d_mm")
+
+
+def _stat(values: np.ndarray, fn: Any) -> float:
+    return float(fn(values)) if values.size else float("nan")
+
+
+def scan_metrics(result: ScanResult) -> dict[str, Any]:
+    """The metrics dict (the JSON object ``sim run`` prints last)."""
+    sc = result.scenario
+    cfg = sc.config
+    track = tracking_mask(result)
+    out: dict[str, Any] = {
+        "steps": int(len(result.timeline["step"])),
+        "tracking_steps": int(track.sum()),
+    }
+    for key in ERROR_KEYS:
+        v = result.column(key)[track]
+        out[f"{key}_mean"] = _stat(v, np.mean)
+        out[f"{key}_max"] = _stat(v, np.max)
+    contact = result.column("contact_state") == int(ContactState.CONTACT)
+    out["contact_ratio"] = float(contact[track].mean()) if track.any() else 0.0
+    # A path point counts as covered if a step aimed at it ended within the thresholds, in contact.
+    thr = sc.thresholds
+    ok = (
+        contact
+        & (result.column("orientation_err") < thr.orientation)
+        & (result.column("image_err_px") < thr.image_px)
+    )
+    reached = np.zeros(len(sc.path_axis_mm), dtype=bool)
+    reached[result.column("k")[ok].astype(int)] = True
+    out["path_coverage"] = float(reached.mean())
+    step_ms = result.column("step_ms")
+    solve_us = result.column("solve_ms") * 1e3
+    out["step_ms_p50"] = _stat(step_ms, np.median)
+    out["step_ms_p99"] = _stat(step_ms, lambda v: np.percentile(v, 99))
+    out["solve_us_p50"] = _stat(solve_us, np.median)
+    out["solve_us_p99"] = _stat(solve_us, lambda v: np.percentile(v, 99))
+    out["path_points"] = int(len(sc.path_axis_mm))
+    out["done"] = bool(result.done)
+    out["stopped_by"] = result.stopped_by
+    out["solver_osqp"] = result.counts.osqp
+    out["solver_exact_fallback"] = result.counts.exact_fallback
+    out["solver_held"] = result.counts.held
+    q, dq = result.q(), result.dq()
+    lim = sc.controller.limits
+    out["joint_limit_violations"] = int(
+        np.sum(np.any((q < lim.q_min - 1e-12) | (q > lim.q_max + 1e-12), axis=1))
+        + np.sum(np.any(np.abs(dq) > lim.dq_max + 1e-12, axis=1))
+    )
+    u0, v0, u1, v1 = sc.controller.visibility_rect_px
+    u, v = result.column("s_u_px"), result.column("s_v_px")
+    outside = np.maximum.reduce([u0 - u, u - u1, v0 - v, v - v1, np.zeros_like(u)])
+    out["visibility_excursion_px_max"] = _stat(outside, np.max) if outside.size else 0.0
+    cam = np.hypot(result.column("true_qx_mm"), result.column("true_qy_mm"))
+    out["camera_travel_mm_max"] = _stat(cam, np.max)
+    out["transport"] = cfg.sim.transport
+    out["wall_time_s"] = result.wall_time_s
+    out["simulated_time_s"] = len(result.timeline["step"]) * cfg.twin.control_period_s
+    """The scan's duration at the control rate (one step per twin.control_period_s)."""
+    out["seed"] = cfg.sim.seed
+    out["normal_noise_cone_deg"] = cfg.sim.normal_noise_cone_deg
+    out.update(perception_metrics(result))
+    return out
+
+
+CONTACT_NAMES = {int(s): s.name.lower() for s in ContactState}
+
+
+def _finite_stat(values: np.ndarray, fn: Any) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(fn(v)) if v.size else None
+
+
+def perception_metrics(result: ScanResult) -> dict[str, Any]:
+    """Perception against the twin's ground truth over all steps (Section VI; null in model mode).
+
+    Marker errors are the filtered positions against the true projections of the markers'
+    centres; the probe's position and direction are the registered model's against the true
+    lens, in the camera frame F_ck; the contact confusion counts, for every step, the true state
+    (rows) against the detected one (columns).
+    """
+    cfg = result.scenario.config
+    out: dict[str, Any] = {"perception_mode": cfg.perception.mode}
+    images = cfg.perception.mode == "images"
+    col = {c: result.column(c).astype(float) for c in PERCEPTION_COLUMNS}
+    p99 = lambda v: np.percentile(v, 99)  # noqa: E731
+    markers = np.concatenate([col["marker0_err_px"], col["marker1_err_px"]])
+    stats: list[tuple[str, np.ndarray, Any]] = [
+        ("marker_err_px_mean", markers, np.mean),
+        ("marker_err_px_max", markers, np.max),
+        ("marker0_err_px_mean", col["marker0_err_px"], np.mean),
+        ("marker0_err_px_max", col["marker0_err_px"], np.max),
+        ("probe_position_err_mm_mean", col["probe_position_err_mm"], np.mean),
+        ("probe_position_err_mm_max", col["probe_position_err_mm"], np.max),
+        ("probe_direction_err_deg_mean", col["probe_direction_err_deg"], np.mean),
+        ("probe_direction_err_deg_max", col["probe_direction_err_deg"], np.max),
+        ("normal_err_deg_median", col["normal_err_deg"], np.median),
+        ("normal_err_deg_max", col["normal_err_deg"], np.max),
+        ("path_err_px_mean", col["path_err_px"], np.mean),
+        ("path_err_px_max", col["path_err_px"], np.max),
+        ("perception_ms_p50", col["perception_ms"], np.median),
+        ("perception_ms_p99", col["perception_ms"], p99),
+        ("board_ms_p50", col["board_ms"], np.median),
+        ("board_ms_p99", col["board_ms"], p99),
+    ]
+    for key, values, fn in stats:
+        out[key] = _finite_stat(values, fn) if images else None
+    truth = result.column("contact_state").astype(int)
+    detected = result.column("contact_detected").astype(int)
+    if images and truth.size:
+        out["contact_accuracy"] = float(np.mean(truth == detected))
+        out["contact_confusion"] = {
+            CONTACT_NAMES[t]: {
+                CONTACT_NAMES[d]: int(np.sum((truth == t) & (detected == d))) for d in CONTACT_NAMES
+            }  # fmt: skip
+            for t in CONTACT_NAMES
+        }
+    else:
+        out["contact_accuracy"] = None
+        out["contact_confusion"] = None
+    return out

@@ -1,0 +1,149 @@
+"""Where a scan's observations come from, and the robot it runs on.
+
+A :class:`Sensing` gives the controller its observations (:class:`Sensed`) and the metrics their
+ground truth (:class:`StepTruth`). :class:`ModelSensing` is ``perception.mode: model`` (Section
+V): the :class:`Plant`'s ground truth, with the configured noise, as measurements. The images
+mode is :class:`~octscan.scan.image_sensing.ImageSensing`. Plants: the in-process
+:class:`~octscan.scan.kinematic_sim.KinematicSim`, the twin over zenoh
+(:class:`~octscan.sim.bridge_plant.BridgePlant`), a live robot
+(:class:`~octscan.service.live.LiveModelPlant`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from octscan.control.contact_state import ContactState
+from octscan.kinematics.robot import ProbeKinematics
+from octscan.scan.scenario import Scenario
+from octscan.types import FloatArray
+from octscan.world.disturbance import perturb_in_cone
+
+
+@dataclass
+class Measurement:
+    """What the sensors give at one instant (ground truth plus the configured noise)."""
+
+    n: FloatArray
+    s_px: FloatArray
+    contact: ContactState
+    gap_mm: float
+    truth: ProbeKinematics
+    """The probe as it really is (for the metrics; the controller never sees it)."""
+    pushed_mm: float
+    """Commanded penetration that the rigid tissue absorbed [mm]."""
+
+
+def normal_estimate(scenario: Scenario, rng: np.random.Generator) -> FloatArray:
+    """M as the controller gets it: the true m disturbed within the cone psi (Table I)."""
+    cfg = scenario.config.sim
+    return perturb_in_cone(
+        scenario.plane.m,
+        math.radians(cfg.normal_noise_cone_deg),
+        rng,
+        by_solid_angle=cfg.normal_noise_sampling == "uniform_solid_angle",
+    )
+
+
+class Plant(Protocol):
+    """The robot a scan runs on: in process (:class:`KinematicSim`) or a twin over zenoh."""
+
+    def measure(self) -> Measurement: ...
+    def command(self, q_cmd: FloatArray) -> None: ...
+    def true_q(self) -> FloatArray: ...
+    def desired_in_image(self, t_d: FloatArray) -> FloatArray: ...
+    def normal_estimate(self) -> FloatArray: ...
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class Sensed:
+    """What the controller believes after a step's motion (for Algorithm 1's line 14)."""
+
+    n: FloatArray
+    s_px: FloatArray
+    contact: ContactState
+
+
+@dataclass(frozen=True)
+class StepTruth:
+    """The ground truth after a step, for the metrics (the controller never sees it)."""
+
+    t_c0_mm: FloatArray
+    n: FloatArray
+    s_px: FloatArray
+    """The lens in the current true image [px]."""
+    p_d_px: FloatArray
+    """The desired point in the current true image [px]."""
+    contact: ContactState
+    gap_mm: float
+    pushed_mm: float
+    true_q: FloatArray
+    perception: dict[str, float] = field(default_factory=dict)
+    """Perception errors against this truth (images mode; NaN in model mode)."""
+
+
+class Sensing(Protocol):
+    """Where a scan's observations come from: the ground truth (model) or the images."""
+
+    def initial(self) -> Sensed: ...
+    def sense(self, q_cmd: FloatArray, dq: FloatArray) -> Sensed: ...
+    def normal(self) -> FloatArray: ...
+    def model(self, q_cmd: FloatArray) -> ProbeKinematics: ...
+    def desired_px(self, k: int) -> FloatArray: ...
+    def command(self, q_cmd: FloatArray) -> None: ...
+    def truth(self, k: int) -> StepTruth: ...
+    def close(self) -> None: ...
+
+
+class ModelSensing:
+    """perception.mode model: the plant's ground truth as measurements (Section V).
+
+    The measurements carry the configured noise; the Jacobians come from the model at the
+    commanded configuration.
+    """
+
+    def __init__(self, scenario: Scenario, plant: Plant) -> None:
+        self.scenario = scenario
+        self.plant = plant
+        self.meas = plant.measure()
+
+    def sense(self, q_cmd: FloatArray, dq: FloatArray) -> Sensed:
+        self.meas = self.plant.measure()
+        return self.initial()
+
+    def initial(self) -> Sensed:
+        return Sensed(self.meas.n, self.meas.s_px, self.meas.contact)
+
+    def normal(self) -> FloatArray:
+        return self.plant.normal_estimate()
+
+    def model(self, q_cmd: FloatArray) -> ProbeKinematics:
+        return self.scenario.model.probe(q_cmd)
+
+    def desired_px(self, k: int) -> FloatArray:
+        return self.plant.desired_in_image(self.scenario.path_axis_mm[k])
+
+    def command(self, q_cmd: FloatArray) -> None:
+        self.plant.command(q_cmd)
+
+    def truth(self, k: int) -> StepTruth:
+        meas = self.meas
+        true = meas.truth
+        return StepTruth(
+            t_c0_mm=true.t_c0_oct,
+            n=true.n,
+            s_px=true.s_ck_px,
+            p_d_px=self.desired_px(k),
+            contact=meas.contact,
+            gap_mm=meas.gap_mm,
+            pushed_mm=meas.pushed_mm,
+            true_q=self.plant.true_q(),
+        )
+
+    def close(self) -> None:
+        self.plant.close()

@@ -1,0 +1,153 @@
+"""Algorithm 1 one step at a time: the closed loop of every scan.
+
+``sim run``, the service's scans, its path check and its replay all loop :class:`ScanStepper`.
+Per step: the QP on the current observations, Delta q accumulated into the commanded q, the
+command, the observations after the motion, Algorithm 1's thresholds on the controller's own
+estimates (line 14), and a timeline row on the ground truth (the metrics), each step measured
+after its motion against the desired point it aimed at.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from octscan.control.algorithm1 import ScanProgress
+from octscan.control.contact_state import ContactState
+from octscan.control.controller import Controller, ControlStep, Observation
+from octscan.control.verified_solver import VerifiedQpSolver
+from octscan.errors import SolverError
+from octscan.scan.result import (
+    DQ_COLUMNS,
+    PERCEPTION_COLUMNS,
+    Q_COLUMNS,
+    TIMELINE_COLUMNS,
+    ScanResult,
+)
+from octscan.scan.scenario import Scenario
+from octscan.scan.sensing import Sensing
+
+
+class ScanStepper:
+    """Algorithm 1 one step at a time, on any :class:`Sensing`.
+
+    ``sim run`` loops it as fast as it goes; the service calls :meth:`step` from its control
+    thread at the sensor rate, between which it may pause or abort. Each step: the QP on the
+    current observations, the command, the observations after the motion, Algorithm 1's
+    thresholds on the estimates (line 14), and a timeline row on the ground truth.
+    """
+
+    def __init__(self, scenario: Scenario, sensing: Sensing, keep_problems: bool = False) -> None:
+        cfg = scenario.config
+        self.scenario = scenario
+        self.sensing = sensing
+        self.keep_problems = keep_problems
+        self.controller = Controller(
+            scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
+        )
+        self.progress = ScanProgress(
+            len(scenario.path_axis_mm), scenario.thresholds, cfg.control.initial_positioning_steps
+        )
+        self.q_cmd = scenario.q_initial.copy()
+        self.result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
+        self.sensed = sensing.initial()
+        self.steps = 0
+        self.last: ControlStep | None = None
+        """The last step's controller output (Delta q, the QP and its solution)."""
+
+    @property
+    def finished(self) -> bool:
+        """The path is done, the step budget spent, or a step could not be solved."""
+        r = self.result
+        return (
+            self.progress.done
+            or bool(r.stopped_by)
+            or self.steps >= self.scenario.config.control.max_steps
+        )
+
+    def step(self) -> dict[str, float | int | str] | None:
+        """One step; returns its timeline row (None if finished or the QP failed)."""
+        if self.finished:
+            return None
+        sensing, progress, result = self.sensing, self.progress, self.result
+        path = self.scenario.path_axis_mm
+        m_true = self.scenario.plane.m
+        mode = progress.mode
+        k = progress.k
+        t_d = path[k]
+        m_est = sensing.normal()
+        sensed = self.sensed
+        obs = Observation(
+            model=sensing.model(self.q_cmd),
+            n=sensed.n,
+            s_m_px=sensed.s_px,
+            p_d_px=sensing.desired_px(k),
+            m=m_est,
+            contact=sensed.contact,
+        )
+        try:
+            out = self.controller.step(obs)
+        except SolverError as exc:
+            # Nothing moves on a QP that could not be built from finite data; the steps run so
+            # far are kept and the reason is reported.
+            result.stopped_by = str(exc)
+            return None
+        self.last = out
+        if self.keep_problems:
+            result.problems.append(out.problem)
+        self.q_cmd = self.q_cmd + out.dq
+        sensing.command(self.q_cmd)
+        sensed = self.sensed = sensing.sense(self.q_cmd, out.dq)
+        # The controller's estimates of its errors, for Algorithm 1 (line 14).
+        p_d_est = sensing.desired_px(k)
+        held = progress.finish_step(
+            abs(float(sensed.n @ m_est)),
+            float(np.linalg.norm(sensed.s_px - p_d_est)),
+            sensed.contact is ContactState.CONTACT,
+        )
+        # Ground truth for the metrics.
+        true = sensing.truth(k)
+        err = true.t_c0_mm - t_d
+        values: dict[str, float | int | str] = {
+            "step": self.steps,
+            "mode": mode.value,
+            "k": k,
+            "contact_state": int(true.contact),
+            "contact_detected": int(sensed.contact),
+            "eta_mm": out.eta_mm,
+            "thresholds_held": int(held),
+            "solver": out.solution.source,
+            "osqp_iterations": out.solution.osqp_iterations,
+            "step_ms": out.step_time_s * 1e3,
+            "solve_ms": out.solution.solve_time_s * 1e3,
+            "orientation_err": abs(float(true.n @ m_true)),
+            "image_err_px": float(np.linalg.norm(true.s_px - true.p_d_px)),
+            "depth_err_mm": abs(float(m_true @ err)),
+            "err3d_mm": float(np.linalg.norm(err)),
+            "gap_mm": true.gap_mm,
+            "pushed_mm": true.pushed_mm,
+            "true_qx_mm": float(true.true_q[3]),
+            "true_qy_mm": float(true.true_q[4]),
+            "s_u_px": float(true.s_px[0]),
+            "s_v_px": float(true.s_px[1]),
+            "pd_u_px": float(true.p_d_px[0]),
+            "pd_v_px": float(true.p_d_px[1]),
+        }
+        for name in PERCEPTION_COLUMNS:
+            values[name] = true.perception.get(name, math.nan)
+        for names, vector in (
+            (Q_COLUMNS, self.q_cmd),
+            (DQ_COLUMNS, out.dq),
+            (("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_mm),
+            (("td_x_mm", "td_y_mm", "td_z_mm"), t_d),
+            (("n_x", "n_y", "n_z"), true.n),
+        ):
+            values.update(zip(names, map(float, vector), strict=True))
+        row = result.timeline
+        for name in TIMELINE_COLUMNS:
+            row[name].append(values[name])
+        self.steps += 1
+        result.counts = self.controller.solver.counts
+        result.done = progress.done
+        return values
