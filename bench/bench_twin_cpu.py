@@ -36,12 +36,11 @@ from typing import Any
 
 from octscan.bridge import keys
 from octscan.bridge.messages import BridgeStatus, BScan, EndoscopeFrame, Heartbeat, JointState
-from octscan.bridge.transport import StreamCache, open_session
+from octscan.bridge.transport import StreamCache, open_session, session_settings
 from octscan.config import load_config
+from octscan.scan.scenario import build_scenario
 from octscan.sim.bridge_plant import free_loopback_port, stop_process
 from octscan.sim.runner import run_scan
-from octscan.sim.scenario import build_scenario
-from octscan.twin.bridge_sim import session_settings
 
 _TICKS = os.sysconf("SC_CLK_TCK")
 WARMUP_S = 2.0

@@ -17,7 +17,7 @@ from octscan.config import Config
 from octscan.control.contact_state import ContactState
 from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.robot import ProbeKinematics, RobotModel
-from octscan.sim.scenario import Scenario
+from octscan.scan.scenario import Scenario
 from octscan.twin.endoscope_render import EndoscopeScene, RenderSettings, render_endoscope
 from octscan.twin.oct_bscan import BScanSettings, synthesize_bscan
 from octscan.twin.sensor_cache import EncodedFrame, LastValue, array_key, encode_image
