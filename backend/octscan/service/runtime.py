@@ -638,6 +638,9 @@ class ServiceRuntime:
             image_file = scan.directory / "report" / "along_path.png"
             if image_file.is_file():
                 return image_file.read_bytes()
+            if scan.report == REPORT_PENDING:
+                return None  # the report that draws it is being written: not yet, as before it
+
             raise RequestRefused(f"scan {scan_id} has no along-path image", 404)
         cache = self._converted(scan)
         if not cache:
@@ -1104,10 +1107,10 @@ class ServiceRuntime:
         except Exception as exc:  # the scan's end must be said whatever its files do
             self.event("error", f"scan {scan.id}: preparing its outputs failed: {exc!r}")
         finally:
-            self._release(scan)
             if output is not None:
                 scan.report = REPORT_PENDING
                 scan.files_ready = output.files_ready
+            self._release(scan)
             scan.state = state
             self.event("scan", f"scan {scan.id} {state.value}: {reason}")
         if output is not None:
