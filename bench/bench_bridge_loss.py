@@ -15,8 +15,8 @@ loop, its recorder, its heartbeat watchdog: ``octscan.service.bridge_watch``), n
    callback that needs Python's lock).
 2. **Bridge lost** (``--trials``, alternately SIGKILL and SIGSTOP of the bridge, 1 s into a
    scan): from the signal to the watchdog declaring the bridge lost, and from the newest
-   heartbeat's send time to that moment; the scan must end in fault with the loss latched. The bridge is then restarted
-   and the latch acknowledged for the next trial.
+   heartbeat's send time to that moment; the scan must end in fault with the loss latched. The
+   bridge is then restarted and the latch acknowledged for the next trial.
 
 Target: every trial's loss seen within ``service.bridge_lost_after_s`` (250 ms) + 20 ms of the
 last heartbeat (the watchdog's own delay: its 5 ms checks and a busy machine); no false alarm.
