@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import time
 from collections.abc import Iterator
@@ -32,6 +33,12 @@ def service_on_twin(
     """
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}", *overrides])
+    # As `octscan serve` does (cli._freeze_heap): the heap so far out of the collector's reach.
+    # Here it is the whole test session's; a full collection of it holds the interpreter lock
+    # for hundreds of ms (a scan's loop stalled 0.6 s late in a full run: the bridge latched
+    # command_timeout).
+    gc.collect()
+    gc.freeze()
     bridge = BridgeProcess(config.model_dump(mode="json"))
     runtime = ServiceRuntime(config, recordings)
     runtime.test_bridge = bridge  # type: ignore[attr-defined]  # for the fault-injection tests
@@ -57,6 +64,7 @@ def service_on_twin(
     finally:
         runtime.close()
         bridge.close()
+        gc.unfreeze()
 
 
 def wait_final(
