@@ -239,15 +239,11 @@ def _cmd_bridge_sim(args: argparse.Namespace) -> int:
     def log(line: str) -> None:
         print(f"octscan bridge-sim: {line}", file=sys.stderr, flush=True)
 
-    from octscan.realtime import raise_nice_priority
-
-    # Before any thread starts: the twin's every thread at the robot side's priority.
-    priority = raise_nice_priority()
     bridge = BridgeSim(config, log=log)
     where = config.bridge.zenoh_config or config.bridge.endpoint
     _freeze_heap()
     bridge.start()
-    log(f"robot '{config.bridge.robot_id}' on {where}, {bridge.time_mode}, {priority}")
+    log(f"robot '{config.bridge.robot_id}' on {where}, {bridge.time_mode}")
     try:
         done.wait(args.duration)
     finally:

@@ -34,24 +34,3 @@ def raise_thread_priority() -> str:
             pass
     return "normal"
 
-
-ROBOT_SIDE_NICE = -10
-"""The nice value of the threads whose timing stands for the robot's own."""
-
-
-def raise_nice_priority(nice: int = ROBOT_SIDE_NICE) -> str:
-    """Lower the calling thread's nice value to ``nice`` where allowed; what it got, in words.
-
-    On Linux the nice value is per thread and a new thread inherits its creator's: called on a
-    process's main thread before it starts any, it covers the whole process. For the twin (a
-    real bridge runs on the robot's computer, not beside a browser and a test runner) and the
-    service's control loop. Heavy work never runs at this priority: reports and path checks
-    have worker processes of their own, started from threads at the normal priority.
-    """
-    if not (hasattr(os, "setpriority") and hasattr(threading, "get_native_id")):
-        return "normal"
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-        return f"nice {nice}"
-    except (PermissionError, OSError):
-        return "normal"

@@ -38,7 +38,6 @@ from octscan.errors import OctscanError
 from octscan.perception.estimator import decode_bscan
 from octscan.perception.joint_history import JointHistory
 from octscan.perception.oct_contact import ContactDetection
-from octscan.realtime import raise_nice_priority
 from octscan.scan.image_sensing import ImageSensing
 from octscan.scan.metrics import scan_metrics
 from octscan.scan.result import TIMELINE_COLUMNS
@@ -322,8 +321,6 @@ class ServiceRuntime:
         """Runs the path checks' dry runs (seconds of CPU) in a process of its own."""
         self.path_checker.start()
         self._load_finished_scans()
-        self.loop_priority = "normal"
-        """What the control loop thread's scheduling got (octscan.realtime)."""
         self._thread = threading.Thread(target=self._loop, name="octscan-control", daemon=True)
         self._thread.start()
 
@@ -679,7 +676,6 @@ class ServiceRuntime:
 
     # -- the loop thread ------------------------------------------------------------------------
     def _loop(self) -> None:
-        self.loop_priority = raise_nice_priority()
         while not self._stop.is_set():
             try:
                 self._tick()
