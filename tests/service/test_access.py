@@ -143,7 +143,10 @@ def test_no_motion_command_leaves_the_service_without_the_lease(service, until):
     try:
         op.post("/api/path", json={"image_points": POLYLINE})
         scan_id = op.post("/api/scan/start").json()["id"]
-        until(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "tracking", 20)
+        # Tracking, or past its first point (Algorithm 1 alternates tracking and positioning:
+        # a poll may fall between two tracking steps).
+        until(lambda: (s := op.get(f"/api/scans/{scan_id}").json())["state"] == "tracking"
+              or (s["k"] >= 1 and s["state"] == "positioning"), 20)  # fmt: skip
         assert op.delete("/api/lease").json()["holder"] is None
         released = time.monotonic()
         until(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "paused")

@@ -896,8 +896,14 @@ class ServiceRuntime:
         recorder = scan.recorder
         if recorder is not None:
             data = {"seq": seq, "x": [float(v) for v in x], "q": [float(v) for v in q]}
-            if not recorder.put_json("/cmd/joints", data, time.time_ns()):
-                self._recording_behind(scan)
+            try:
+                if not recorder.put_json("/cmd/joints", data, time.time_ns()):
+                    self._recording_behind(scan)
+            except RecordingError:
+                # The recorder failed between the step's check and this command: the step's
+                # own record raises it again and ends the scan with its alarm
+                # (_recording_failed), not as a control loop error.
+                pass
 
     def _step(self, scan: Scan) -> None:
         stepper = scan.stepper
