@@ -41,6 +41,9 @@ def service_on_twin(
     gc.freeze()
     bridge = BridgeProcess(config.model_dump(mode="json"))
     runtime = ServiceRuntime(config, recordings)
+    # The workers' start (imports, the check's scenario: seconds of CPU) done before the first
+    # scan, not beside it on two cores (a first scan tracked at half rate, 15.7 px, beside it).
+    runtime.wait_workers()
     runtime.test_bridge = bridge  # type: ignore[attr-defined]  # for the fault-injection tests
     tokens = TokenStore(recordings / "tokens.json")
     token = tokens.add("test operator", Role.OPERATOR)

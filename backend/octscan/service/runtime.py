@@ -1216,6 +1216,11 @@ class ServiceRuntime:
             )  # fmt: skip
             self._scans[scan.id] = scan
 
+    def wait_workers(self) -> None:
+        """Wait until the report and path-check workers have started (a few s of CPU each)."""
+        self.outputs.worker.wait_warm()
+        self.path_checker.wait_warm()
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)

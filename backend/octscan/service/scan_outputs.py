@@ -141,6 +141,7 @@ class OutputWriter:
         self._on_event = on_event
         self._on_freed = on_freed
         self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.service.report",))
+        self.worker.start()
         self._queue: queue.Queue[tuple[ScanOutput, Callable[[str], None]] | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="octscan-outputs", daemon=True)
         self._thread.start()

@@ -124,9 +124,18 @@ class WorkerProcess:
         return parent
 
     def start(self) -> None:
-        """Start the worker now (and import its warm modules) rather than at the first job."""
+        """Start the worker now (and its warm-up) rather than at the first job."""
         with self._lock:
             self._ensure()
+
+    def wait_warm(self) -> None:
+        """Start the worker if need be and wait until its warm-up is done.
+
+        Its start's CPU is then spent before a scan rather than beside it. WorkerTimeout past
+        ``start_timeout_s``.
+        """
+        with self._lock:
+            self._drain_warm(self._ensure())
 
     def _drain_warm(self, conn: Connection) -> None:
         deadline = time.monotonic() + self.start_timeout_s
