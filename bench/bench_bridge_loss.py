@@ -4,7 +4,7 @@ healthy bridge comes to tripping it.
     .venv/bin/python bench/bench_bridge_loss.py [--trials 10] [--scans 4] [--json out.json]
 
 A real-time ``octscan bridge-sim`` process and a service runtime in this process (its control
-loop, its recorder, its heartbeat watchdog: ``octscan.service.bridge_watch``), no HTTP.
+loop, its recorder, its heartbeat watchdog: ``octscan.controller.bridge_watch``), no HTTP.
 
 1. **Healthy bridge** (``--scans`` circle scans back to back): at each of the watchdog's checks
    (every 5 ms) while a scan runs, the heartbeat silence it decided on (now minus the newest
@@ -39,10 +39,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from octscan.controller.scans import FINAL_STATES
+from octscan.service.assembly import local_web
 
 from octscan.config import load_config
 from octscan.service.access import Principal, Role
-from octscan.service.runtime import FINAL_STATES, ServiceRuntime
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 
 DETECTION_DELAY_S = 0.020
@@ -78,7 +79,10 @@ class Bench:
         self.config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}",
                                          "service.viser_port=0"])  # fmt: skip
         self.bridge = BridgeProcess(self.config.model_dump(mode="json"))
-        self.runtime = ServiceRuntime(self.config, tmp / "scans")
+        self._web = local_web(self.config, tmp / "scans")
+        self.web = self._web.__enter__()
+        assert self.web.controller is not None
+        self.runtime = self.web.controller
         self.runtime.lease.acquire(Principal("bench", Role.OPERATOR))
         rt = self.runtime
         _wait(
@@ -87,9 +91,9 @@ class Bench:
 
     def scan(self) -> Any:
         """The paper's circle, forward below alpha 0 and reversed above (it winds alpha 2 pi)."""
-        path = self.runtime.set_path(preset="circle")
-        if self.runtime.q_measured()[0] >= 0.0:
-            self.runtime.set_path(image_points_px=path.drawn_px[::-1].tolist())
+        path = self.web.set_path(preset="circle")
+        if self.web.q_measured()[0] >= 0.0:
+            self.web.set_path(image_points_px=path.drawn_px[::-1].tolist())
         scan = self.runtime.start()
         _wait(
             lambda: scan.stepper is not None or scan.state in FINAL_STATES, 20, "the scan's start"
@@ -165,7 +169,7 @@ class Bench:
         return result
 
     def close(self) -> None:
-        self.runtime.close()
+        self._web.__exit__(None, None, None)
         self.bridge.close()
 
 

@@ -31,7 +31,7 @@ the mean over the scans of ``image_err_px_mean`` and of ``path_coverage`` (metri
 ``step_ms`` is the step's compute time), so the interval is taken between the log times of
 consecutive steps' ``/telemetry`` messages in the scan's MCAP recording (``time.time_ns()``
 when the service records the step, right after it; read with
-``octscan.service.recording.read_recording`` after the phase, off the clock), p50 / p99 /
+``octscan.controller.recording.read_recording`` after the phase, off the clock), p50 / p99 /
 max; the **QP solve** time: ``solve_ms`` of ``timeline.csv`` (osqp's own solve time), p50 / p99;
 ``step_ms`` (the step's compute) as well; step figures pool the ``--scans`` scans (not the
 E-stop trials'). The E-stop: p50 / p99 / max; a trial whose scan ends before it moves (a bridge
@@ -284,7 +284,7 @@ class Service:
     # -- after the phase, off the clock --------------------------------------------------------
     def files_of(self, scan_id: str) -> dict[str, list[float]]:
         """solve_ms, step_ms (timeline.csv) and the step intervals (scan.mcap's /telemetry)."""
-        from octscan.service.recording import read_recording
+        from octscan.controller.recording import read_recording
 
         directory = self.recordings / scan_id
         timeline, mcap = directory / "timeline.csv", directory / "scan.mcap"

@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 
 from octscan.client import ApiError, OctscanClient
-from octscan.sim.bridge_plant import stop_process
+from octscan.processes import stop_process
 
 LOOP_MIN_HZ = 47.5
 LOOP_MIN_OVER_OCT = 0.95

@@ -36,7 +36,7 @@ loop never waits on a viewer), so a viewer's gaps are frames the service skipped
 client, not losses: reported, not a target.
 
 **Recordings**: every scan run (warm-up included) must be listed by ``GET /api/scans``, and its
-``scan.mcap`` must exist and read back through ``octscan.service.recording.read_recording``
+``scan.mcap`` must exist and read back through ``octscan.controller.recording.read_recording``
 with B-scans in it (the last one decoded as a protocol message); read after the soak, off the
 clock. A recording missing, unreadable or without B-scans is *lost*.
 
@@ -477,7 +477,7 @@ def streams_delta(start: dict[str, Any], end: dict[str, Any]) -> dict[str, Any]:
 
 def check_recording(path: Path, steps: int) -> dict[str, Any]:
     """Does ``scan.mcap`` read back through the project's reader, with B-scans?"""
-    from octscan.service.recording import read_recording, recording_summary
+    from octscan.controller.recording import read_recording, recording_summary
 
     if not path.is_file():
         return {"exists": False, "lost": True, "problem": "no scan.mcap"}

@@ -38,8 +38,8 @@ from octscan.bridge import keys
 from octscan.bridge.messages import BridgeStatus, BScan, EndoscopeFrame, Heartbeat, JointState
 from octscan.bridge.transport import StreamCache, open_session, session_settings
 from octscan.config import load_config
+from octscan.processes import free_loopback_port, stop_process
 from octscan.scan.scenario import build_scenario
-from octscan.sim.bridge_plant import free_loopback_port, stop_process
 from octscan.sim.runner import run_scan
 
 _TICKS = os.sysconf("SC_CLK_TCK")

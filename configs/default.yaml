@@ -96,6 +96,13 @@ bridge:
   heartbeat_period_s: 0.02
   heartbeat_timeout_s: 0.1
   connect_timeout_s: 10.0
+controller:                        # octscan controller: the real-time process
+  endpoint: tcp/127.0.0.1:7448     # it listens, the web process connects (and to the bridge)
+  key_file: null                   # the web process's signing secret; null: ~/.config/octscan/controller.key
+  query_timeout_s: 2.0             # the web process waits this long for an answer
+  state_period_s: 0.1              # the controller's state published this often (and on change)
+  lease_silent_after_s: 1.0        # no lease word from the web process this long: a scan pauses
+  request_max_age_s: 30.0          # a signed request older than this is refused
 perception:
   mode: model                      # model (ground truth, Section V) | images (Section VI)
   markers:

@@ -29,7 +29,7 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[1] / "backend" / "octscan"
 
 FORBIDDEN: Mapping[str, frozenset[str]] = {
     "service": frozenset({"sim", "twin"}),
-    "controller": frozenset({"sim", "twin"}),
+    "controller": frozenset({"sim", "twin", "service", "viz"}),
     "twin": frozenset({"sim"}),
     "viz": frozenset({"sim", "twin"}),
     "world": frozenset({"scan", "sim", "twin", "bridge", "service", "controller", "viz"}),

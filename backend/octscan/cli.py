@@ -107,11 +107,17 @@ def _parser() -> argparse.ArgumentParser:
         "--step", type=_positive_int, default=120, help="the scan step to draw (default 120)"
     )
 
-    serve = sub.add_parser("serve", help="the service (REST, streams, recording) for one bridge")
+    controller = sub.add_parser(
+        "controller", help="the real-time process: the control loop, its supervisor, the recorder"
+    )
+    _add_config_args(controller)
+    serve = sub.add_parser(
+        "serve", help="the web process (REST, streams, console, 3D view) of one controller"
+    )
     _add_config_args(serve)
     serve.add_argument("--host", default=None, help="listen here (default: service.host)")
     serve.add_argument("--port", type=_port, default=None, help="default: service.port")
-    demo = sub.add_parser("demo", help="the digital twin and the service together")
+    demo = sub.add_parser("demo", help="the digital twin, the controller and the web process")
     _add_config_args(demo)
     demo.add_argument("--port", type=_port, default=None, help="default: service.port")
     scan = sub.add_parser("scan", help="a scripted scan through the service's API")
@@ -290,11 +296,9 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
     ``local_user_token`` (``octscan demo``): make sure the local user has an operator token
     (:func:`octscan.service.access.ensure_user_token`); a new one is printed once.
     """
-    import uvicorn
-
-    from octscan.service.access import TokenStore, ensure_user_token, user_token_file
-    from octscan.service.app import create_app, tokens_path
-    from octscan.service.runtime import ServiceRuntime
+    from octscan.service.access import TokenStore, ensure_user_token
+    from octscan.service.app import tokens_path
+    from octscan.service.assembly import remote_web
 
     s = config.service
     _check_port_free(s.host, s.port, "service.port")
@@ -310,8 +314,23 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
             print(f"octscan serve: no tokens in {store.path}: nobody can use the service until "
                   "one is made (`octscan token add NAME --role operator`)",
                   file=sys.stderr, flush=True)  # fmt: skip
-    runtime = ServiceRuntime(config, Path(s.recordings_dir))
-    _freeze_heap()  # the scenario, the models, the modules: out of the collector's passes
+    try:
+        with remote_web(config) as runtime:
+            _freeze_heap()  # the scenario, the models, the modules: out of the collector's passes
+            return _serve_web(config, runtime, store, token, created)
+    except OSError as exc:
+        raise OctscanError(f"cannot start the service: {exc}") from exc
+
+
+def _serve_web(
+    config: Config, runtime: Any, store: Any, token: str | None, created: bool
+) -> int:
+    import uvicorn
+
+    from octscan.service.access import user_token_file
+    from octscan.service.app import create_app
+
+    s = config.service
     scene = updater = None
     try:
         viser_url = None
@@ -367,7 +386,6 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
     except OSError as exc:
         raise OctscanError(f"cannot start the service: {exc}") from exc
     finally:
-        runtime.close()
         if updater is not None:
             updater.close()
         if scene is not None:
@@ -388,19 +406,38 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return _serve(load_config(args.config, _service_overrides(args)))
 
 
+def _cmd_controller(args: argparse.Namespace) -> int:
+    from octscan.controller.process import run_controller
+
+    return run_controller(load_config(args.config, args.overrides))
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
+    """The twin, the controller and the web process, each a process (the web one is this)."""
+    from octscan.controller.process import ControllerProcess
+    from octscan.processes import free_loopback_port
+    from octscan.sim.bridge_plant import BridgeProcess
 
     config = load_config(args.config, _service_overrides(args))
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     bridge_cfg = config.bridge.model_copy(update={"endpoint": endpoint, "zenoh_config": ""})
+    controller_endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    controller_cfg = config.controller.model_copy(update={"endpoint": controller_endpoint})
     twin_cfg = config.twin.model_copy(update={"time_mode": "realtime"})
-    config = config.model_copy(update={"bridge": bridge_cfg, "twin": twin_cfg})
+    config = config.model_copy(
+        update={"bridge": bridge_cfg, "twin": twin_cfg, "controller": controller_cfg}
+    )
     bridge = BridgeProcess(config.model_dump(mode="json"))
     print(f"octscan demo: the digital twin on {endpoint}", file=sys.stderr, flush=True)
+    controller = None
     try:
+        controller = ControllerProcess(config)
+        print(f"octscan demo: the controller on {controller_endpoint}", file=sys.stderr,
+              flush=True)  # fmt: skip
         return _serve(config, local_user_token=True)
     finally:
+        if controller is not None:
+            controller.close()
         bridge.close()
 
 
@@ -501,6 +538,7 @@ def main(argv: list[str] | None = None) -> int:
         ("bridge-sim", "None"): _cmd_bridge_sim,
         ("twin", "samples"): _cmd_twin_samples,
         ("perception", "samples"): _cmd_perception_samples,
+        ("controller", "None"): _cmd_controller,
         ("serve", "None"): _cmd_serve,
         ("demo", "None"): _cmd_demo,
         ("scan", "None"): _cmd_scan,

@@ -313,6 +313,28 @@ class BridgeConfig(_Model):
     """How long ``sim run`` waits for its bridge to come up."""
 
 
+class ControllerConfig(_Model):
+    """``octscan controller``: the real-time process, and how the web process reaches it."""
+
+    endpoint: str = "tcp/127.0.0.1:7448"
+    """The controller listens here (peer mode, loopback) and the web process connects here as
+    well as to ``bridge.endpoint``. Unused with ``bridge.zenoh_config`` (a router joins all)."""
+    key_file: str | None = None
+    """The secret the web process signs its requests to the controller with (HMAC-SHA256);
+    default ``<user config dir>/controller.key``, made (mode 0600) when missing. Copy it to
+    the web process's host when the two run apart."""
+    query_timeout_s: float = Field(2.0, gt=0, le=60)
+    """How long the web process waits for the controller's answer to a request."""
+    state_period_s: float = Field(0.1, gt=0, le=5)
+    """The controller publishes its state this often (and at once on a scan's change)."""
+    lease_silent_after_s: float = Field(1.0, gt=0, le=60)
+    """No word on the control lease from the web process for this long (it stopped, or its
+    link did): the controller counts the lease as lost and a running scan pauses."""
+    request_max_age_s: float = Field(30.0, gt=0)
+    """A signed request older than this (or from this far in the future) is refused: the
+    hosts' clocks must agree within it."""
+
+
 class MarkerConfig(_Model):
     """The probe's two coloured markers and their Kalman filter (Section VI-A)."""
 
@@ -512,6 +534,7 @@ class Config(_Model):
     sim: SimConfig = SimConfig()
     twin: TwinConfig = TwinConfig()
     bridge: BridgeConfig = BridgeConfig()
+    controller: ControllerConfig = ControllerConfig()
     perception: PerceptionConfig = PerceptionConfig()
     service: ServiceConfig = ServiceConfig()
 
@@ -527,6 +550,14 @@ class Config(_Model):
                         f"path.image_points[{i}]: ({u:g}, {v:g}) is outside the {w}x{h} image"
                     )
         return self
+
+
+def user_config_dir() -> Path:
+    """``$XDG_CONFIG_HOME/octscan`` (``~/.config/octscan`` by default)."""
+    import os
+
+    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(base) / "octscan"
 
 
 class _Loader(yaml.SafeLoader):

@@ -10,7 +10,7 @@ import pytest
 from octscan.bridge.client import BridgeClient
 from octscan.bridge.transport import session_settings
 from octscan.config import Config, load_config
-from octscan.sim.bridge_plant import free_loopback_port
+from octscan.processes import free_loopback_port
 from octscan.twin.bridge_sim import BridgeSim
 
 

@@ -18,7 +18,7 @@ from octscan.bridge.client import BridgeClient
 from octscan.bridge.transport import SessionSettings, open_session, zenoh_config
 from octscan.config import load_config
 from octscan.errors import ConfigError
-from octscan.sim.bridge_plant import free_loopback_port
+from octscan.processes import free_loopback_port
 from octscan.twin.bridge_sim import BridgeSim
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "zenoh"

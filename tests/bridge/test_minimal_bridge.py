@@ -19,7 +19,7 @@ from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient
 from octscan.bridge.transport import SessionSettings
-from octscan.sim.bridge_plant import free_loopback_port
+from octscan.processes import free_loopback_port
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "minimal_bridge" / "bridge.py"
 ROBOT = "lab_robot"

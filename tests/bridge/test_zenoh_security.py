@@ -33,7 +33,7 @@ from octscan.bridge import keys
 from octscan.bridge.client import BridgeClient
 from octscan.bridge.transport import SessionSettings
 from octscan.config import load_config
-from octscan.sim.bridge_plant import free_loopback_port
+from octscan.processes import free_loopback_port
 from octscan.twin.bridge_sim import BridgeSim
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -99,7 +99,7 @@ def test_overrides_take_yaml_values_with_scientific_notation():
 
 
 def _free_endpoint() -> str:
-    from octscan.sim.bridge_plant import free_loopback_port
+    from octscan.processes import free_loopback_port
 
     return f"tcp/127.0.0.1:{free_loopback_port()}"
 

@@ -20,8 +20,8 @@ from typing import Any
 
 import pytest
 
+from octscan.processes import free_loopback_port, stop_process
 from octscan.service.app import console_dir
-from octscan.sim.bridge_plant import free_loopback_port, stop_process
 
 CHROMIUM_FLAGS = [
     "--headless",

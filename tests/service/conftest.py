@@ -1,4 +1,8 @@
-"""The service on a real-time twin, for the service's tests: one bridge-sim, one runtime."""
+"""The service on a real-time twin, for the service's tests: one bridge-sim, one controller.
+
+The controller runs in the test process (``split=False``: the tests reach into its runtime) or
+as an ``octscan controller`` process of its own (``split=True``: as ``octscan demo`` runs it).
+"""
 
 from __future__ import annotations
 
@@ -14,9 +18,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from octscan.config import Config, load_config
+from octscan.controller.process import ControllerProcess
 from octscan.service.access import Role, TokenStore
 from octscan.service.app import create_app
-from octscan.service.runtime import ServiceRuntime
+from octscan.service.assembly import local_web, remote_web
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
@@ -24,15 +29,25 @@ POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
 @contextmanager
 def service_on_twin(
-    recordings: Path, *overrides: str
-) -> Iterator[tuple[TestClient, ServiceRuntime, Config]]:
-    """A bridge-sim on a free loopback port and a service runtime seeing it (its client up).
+    recordings: Path, *overrides: str, split: bool = False
+) -> Iterator[tuple[TestClient, Any, Config]]:
+    """A bridge-sim on a free loopback port, a controller and a web runtime seeing it.
 
-    The client is an operator's holding the control lease; ``client.tokens`` is the token
-    store (for tests that need other roles).
+    Yields the client, the runtime and the configuration. The client is an operator's holding
+    the control lease; ``client.tokens`` is the token store (for tests that need other roles),
+    ``client.web`` the web runtime (:class:`~octscan.service.web.WebRuntime`). The runtime is
+    the controller's (:class:`~octscan.controller.runtime.ControllerRuntime`) when it runs in
+    this process, the web runtime with ``split``.
     """
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    config = load_config(None, [f"bridge.endpoint={json.dumps(endpoint)}", *overrides])
+    controller_endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    config = load_config(None, [
+        f"bridge.endpoint={json.dumps(endpoint)}",
+        f"controller.endpoint={json.dumps(controller_endpoint)}",
+        f"controller.key_file={json.dumps(str(recordings / 'controller.key'))}",
+        f"service.recordings_dir={json.dumps(str(recordings))}",
+        *overrides,
+    ])  # fmt: skip
     # As `octscan serve` does (cli._freeze_heap): the heap so far out of the collector's reach.
     # Here it is the whole test session's; a full collection of it holds the interpreter lock
     # for hundreds of ms (a scan's loop stalled 0.6 s late in a full run: the bridge latched
@@ -40,17 +55,26 @@ def service_on_twin(
     gc.collect()
     gc.freeze()
     bridge = BridgeProcess(config.model_dump(mode="json"))
-    runtime = ServiceRuntime(config, recordings)
+    controller = ControllerProcess(config) if split else None
+    web_context = remote_web(config) if split else local_web(config, recordings)
+    web = web_context.__enter__()
+    runtime: Any = web if web.controller is None else web.controller
+    if split and not web.link.wait_connected(60):  # type: ignore[attr-defined]
+        pytest.fail(f"the controller never came up: {controller.log() if controller else ''}")
     # The workers' start (imports, the check's scenario: seconds of CPU) done before the first
     # scan, not beside it on two cores (a first scan tracked at half rate, 15.7 px, beside it).
-    runtime.wait_workers()
-    runtime.test_bridge = bridge  # type: ignore[attr-defined]  # for the fault-injection tests
+    web.wait_workers()
+    if web.controller is not None:
+        web.controller.wait_workers()
+    runtime.test_bridge = bridge  # for the fault-injection tests
+    runtime.test_controller = controller
     tokens = TokenStore(recordings / "tokens.json")
     token = tokens.add("test operator", Role.OPERATOR)
     try:
-        client = TestClient(create_app(runtime, tokens=tokens),
+        client = TestClient(create_app(web, tokens=tokens),
                             headers={"authorization": f"Bearer {token}"})  # fmt: skip
         client.tokens = tokens  # type: ignore[attr-defined]
+        client.web = web  # type: ignore[attr-defined]
         assert client.post("/api/lease").status_code == 200
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
@@ -58,14 +82,17 @@ def service_on_twin(
             # Alive, its joint state turned into telemetry, and its status (published on change)
             # received: the tests read all three.
             if (status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None
-                    and runtime.client.status.latest() is not None):
+                    and web.client.status.latest() is not None
+                    and status["controller_connected"]):
                 break
             time.sleep(0.1)
         else:
             pytest.fail("the service never saw the twin")
         yield client, runtime, config
     finally:
-        runtime.close()
+        web_context.__exit__(None, None, None)
+        if controller is not None:
+            controller.close()
         bridge.close()
         gc.unfreeze()
 

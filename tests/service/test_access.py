@@ -33,7 +33,7 @@ def service(
 ) -> Iterator[dict[str, Any]]:
     with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
         tokens = client.tokens
-        app = create_app(runtime, tokens=tokens)
+        app = create_app(client.web, tokens=tokens)
 
         def as_role(role: Role, name: str) -> TestClient:
             token = tokens.add(name, role)

@@ -132,7 +132,7 @@ def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_rese
 
 
 def test_the_console_is_served_at_the_root_or_says_how_to_build_it(service, tmp_path: Path):
-    runtime = service["runtime"]
+    runtime = service["client"].web
     built = tmp_path / "dist"
     built.mkdir()
     (built / "index.html").write_text("<!doctype html><title>octscan console</title>")

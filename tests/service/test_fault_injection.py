@@ -28,8 +28,8 @@ import numpy as np
 import pytest
 
 from octscan.bridge import messages as msg
+from octscan.controller.recording import read_recording
 from octscan.service.access import Role
-from octscan.service.recording import read_recording
 from octscan.sim.bridge_plant import BridgeProcess
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
@@ -321,7 +321,10 @@ def test_a_stale_camera_holds_the_robot_in_images_mode_with_gap_events(
 def test_pressing_in_beyond_the_limit_retracts_along_the_normal_and_holds(
     tmp_path: Path, twin_service: Any
 ) -> None:
-    overrides = ("sim.tissue=compliant", "service.penetration_limit_mm=0.05")
+    # A 10 mm retraction: the probe may have pressed in a few mm by the time a B-scan shows it
+    # (the positioning steps up to 2 mm a period toward the tissue; 2.8 and 12.8 mm were seen).
+    overrides = ("sim.tissue=compliant", "service.penetration_limit_mm=0.05",
+                 "service.retract_mm=10")
     with twin_service(tmp_path / "scans", *overrides) as (client, runtime, config):
         assert client.post("/api/path", json={"preset": "circle"}).status_code == 200
         scan_id = client.post("/api/scan/start").json()["id"]
@@ -332,7 +335,7 @@ def test_pressing_in_beyond_the_limit_retracts_along_the_normal_and_holds(
             s = client.get(f"/api/scans/{scan_id}").json()
             assert s["state"] not in ("done", "fault", "aborted") and time.monotonic() < deadline, s
             time.sleep(0.02)
-        assert "retracted 1 mm along the tissue normal" in ev[0]["text"], ev
+        assert "retracted 10 mm along the tissue normal" in ev[0]["text"], ev
         time.sleep(0.5)  # the twin's joints reach the retracted target
         s = client.get(f"/api/scans/{scan_id}").json()
         assert s["state"] == "paused", s

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from octscan.service.recording import read_recording
+from octscan.controller.recording import read_recording
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
@@ -124,7 +124,7 @@ def test_a_full_disk_stops_the_scan_holds_and_raises_an_alarm(service, monkeypat
     import os
     import threading
 
-    from octscan.service import recording
+    from octscan.controller import recording
 
     client = service["client"]
     assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from octscan.config import load_config
+from octscan.controller.telemetry import CONSTRAINT_NAMES
 from octscan.errors import ConfigError
-from octscan.scan.scenario import Scenario, build_scenario
-from octscan.service.path_check import (
+from octscan.scan.path_check import (
     REASON_VISIBILITY,
     PathCheck,
     check_path,
 )
-from octscan.service.runtime import CONSTRAINT_NAMES
-from octscan.service.scan_path import build_path, preset_points, scan_scenario
+from octscan.scan.scan_path import build_path, preset_points, scan_scenario
+from octscan.scan.scenario import Scenario, build_scenario
 
 POLYLINE_PX = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 OPEN_RECTANGLE_PX = [[180.0, 200.0], [460.0, 200.0], [460.0, 320.0], [180.0, 320.0]]
@@ -182,7 +182,7 @@ def test_a_spent_step_budget_leaves_the_rest_unchecked() -> None:
 
 
 def test_the_row_names_are_the_runtimes() -> None:
-    from octscan.service.path_check import QP_ROW_NAMES
+    from octscan.scan.path_check import QP_ROW_NAMES
 
     assert QP_ROW_NAMES == CONSTRAINT_NAMES
 

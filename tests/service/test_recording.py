@@ -1,5 +1,5 @@
 """Scan recordings: what the bridge sent comes back byte for byte, and a killed writer loses at
-most the last second while the file stays readable (octscan.service.recording).
+most the last second while the file stays readable (octscan.controller.recording).
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from octscan.bridge import cdr, messages
 from octscan.bridge._msgdefs import MSG_DEFINITIONS
 from octscan.bridge.jsonview import to_json
-from octscan.service import recording
-from octscan.service.recording import (
+from octscan.controller import recording
+from octscan.controller.recording import (
     RecordedMessage,
     RecordingError,
     ScanRecorder,
@@ -227,7 +227,7 @@ CHILD = """
 import sys, time
 from pathlib import Path
 from octscan.bridge import cdr, messages
-from octscan.service.recording import ScanRecorder
+from octscan.controller.recording import ScanRecorder
 
 rec = ScanRecorder(Path(sys.argv[1]), flush_period_s=1.0)
 print("ready", flush=True)

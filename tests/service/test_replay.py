@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from octscan.controller.recording import ScanRecorder
 from octscan.errors import ConfigError, OctscanError
 from octscan.scan.result import Q_COLUMNS
-from octscan.service.recording import ScanRecorder
 from octscan.service.replay import (
     ReplayError,
     ReplayReport,

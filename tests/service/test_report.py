@@ -13,9 +13,7 @@ import pytest
 from scipy.ndimage import gaussian_filter1d
 
 from octscan.config import load_config
-from octscan.scan.result import ScanResult
-from octscan.scan.scenario import build_scenario
-from octscan.service.report import (
+from octscan.scan.report import (
     COVERED_BGR,
     UNCOVERED_BGR,
     TrackedBScan,
@@ -26,6 +24,8 @@ from octscan.service.report import (
     path_arc_length_mm,
     write_report,
 )
+from octscan.scan.result import ScanResult
+from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
 from octscan.twin.endoscope_render import RenderSettings, default_scene, render_endoscope
 from octscan.twin.oct_bscan import BScanSettings, TissueLayer, synthesize_bscan

@@ -28,7 +28,7 @@ def live(tmp_path_factory: pytest.TempPathFactory, twin_service: Any) -> Iterato
     with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
         # An admin holding the lease may call everything; the checks then try without it.
         token = client.tokens.add("schemathesis", Role.ADMIN)
-        app = create_app(runtime, tokens=client.tokens)
+        app = create_app(client.web, tokens=client.tokens)
         headers = {"Authorization": f"Bearer {token}"}
         lease = TestClient(app, headers=headers).post("/api/lease", json={"takeover": True})
         assert lease.status_code == 200

@@ -1,12 +1,14 @@
 """The service on the twin: a scan scripted through the API, its files, its streams, bad input.
 
-One real-time ``bridge-sim`` process and one service runtime for the module, on loopback ports.
+One real-time ``bridge-sim`` process, one ``octscan controller`` process and the web runtime in
+this process for the module, on loopback ports: the layout ``octscan demo`` runs.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -15,11 +17,19 @@ import pytest
 
 from octscan.bridge import cdr
 from octscan.bridge import messages as msg
+from octscan.controller.recording import read_recording, recording_summary
+from octscan.controller.runtime import ControllerRuntime
+from octscan.scan.scenario import build_scenario
 from octscan.service.app import unpack
-from octscan.service.recording import read_recording, recording_summary
-from octscan.service.runtime import ServiceRuntime
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory, twin_service, scan_end) -> Any:
+    """The twin, a controller process of its own, the web runtime here."""
+    with twin_service(tmp_path_factory.mktemp("scans"), split=True) as (client, web, config):
+        yield {"client": client, "runtime": web, "config": config, "wait": scan_end}
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +62,7 @@ def test_a_scan_scripted_through_the_api_finishes_with_metrics_like_sim_runs(
     # error 0.95 px mean, 8.8 px max, coverage 1.0 (docs/service.md).
     for key in ("steps", "image_err_px_mean", "image_err_px_max", "contact_ratio", "path_coverage"):
         assert key in m
-    assert m["done"] and m["path_coverage"] >= 0.95
+    assert m["done"] and m["path_coverage"] >= 0.95, m
     assert 140 <= m["steps"] <= 260
     assert m["image_err_px_mean"] < 4.64
 
@@ -154,9 +164,11 @@ def test_the_streams_send_frames_bscans_and_telemetry(service):
 
 
 def test_scans_of_an_earlier_run_are_listed_from_their_files(service, finished_scan):
-    runtime = service["runtime"]
-    again = ServiceRuntime.__new__(ServiceRuntime)  # only the loading part, no second bridge client
-    again.base, again.recordings_dir, again._scans = runtime.base, runtime.recordings_dir, {}
+    config = service["config"]
+    # Only the loading part of a controller runtime: no second bridge client.
+    again = ControllerRuntime.__new__(ControllerRuntime)
+    again.base, again._scans = build_scenario(config), {}
+    again.recordings_dir = Path(config.service.recordings_dir)
     again._load_finished_scans()
     assert finished_scan["id"] in again._scans
     assert again._scans[finished_scan["id"]].metrics["steps"] > 0
@@ -192,4 +204,8 @@ def test_controller_options_come_with_the_path(service):
     scan_id = client.post("/api/scan/start").json()["id"]
     final = service["wait"](client, scan_id)
     assert final["steps"] == 25 and "step budget" in final["reason"]
-    assert service["runtime"].scan(scan_id).scenario.controller.weights.image == 0.5
+    # The scan ran with them: its recorded configuration says so.
+    recording = service["runtime"].scan(scan_id).directory / "scan.mcap"
+    path = next(m.json() for m in read_recording(recording) if m.topic == "/path")
+    assert path["config"]["control"]["weights"]["image"] == 0.5
+    assert path["config"]["control"]["max_steps"] == 25

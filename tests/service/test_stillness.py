@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from octscan.service.stillness import is_still, why_still
+from octscan.controller.stillness import is_still, why_still
 
 Q_MIN = np.array([-4.71, -2.1, 0.0, -30.0, -30.0])
 Q_MAX = np.array([6.28, 2.1, 100.0, 30.0, 30.0])

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from octscan.service.path_check import not_checked
-from octscan.service.workers import Job, WorkerFailed, WorkerProcess, WorkerTimeout
+from octscan.scan.path_check import not_checked
+from octscan.workers import Job, WorkerFailed, WorkerProcess, WorkerTimeout
 
 
 @pytest.fixture
@@ -39,7 +39,7 @@ def test_a_job_past_its_budget_is_killed_and_the_next_one_gets_a_fresh_worker(
 
 def test_a_job_that_raises_names_the_error_and_the_worker_goes_on(worker: WorkerProcess) -> None:
     with pytest.raises(WorkerFailed, match="ModuleNotFoundError") as info:
-        worker.run(Job("octscan.service.workers", "import_modules",
+        worker.run(Job("octscan.workers", "import_modules",
                        {"names": ["octscan.no_such_module"]}), timeout_s=30)  # fmt: skip
     assert "Traceback" in info.value.worker_traceback
     assert worker.run(Job("os", "getpid", {}), timeout_s=30) > 0
@@ -49,17 +49,17 @@ def test_a_path_check_in_its_worker_answers_within_its_budget_and_says_what_it_l
     """A path near an image corner takes tens of seconds to check whole: within a budget the
     check answers in time, the points it did not reach are "not checked"."""
     from octscan.config import load_config
+    from octscan.scan.scan_path import build_path
     from octscan.scan.scenario import build_scenario
-    from octscan.service.scan_path import build_path
 
     config = load_config(None)
     base = build_scenario(config)
     corner = [[320.0, 240.0], [40.0, 440.0], [600.0, 440.0], [600.0, 40.0]]
     path = build_path(base, corner, base.q_initial, None)
-    worker = WorkerProcess("octscan-test-check", warm_modules=("octscan.service.path_check",))
+    worker = WorkerProcess("octscan-test-check", warm_modules=("octscan.scan.path_check",))
     try:
         worker.start()
-        job = Job("octscan.service.path_check", "check_in_worker",
+        job = Job("octscan.scan.path_check", "check_in_worker",
                   {"config": config.model_dump(mode="json"), "path": path, "time_budget_s": 1.0})
         worker.run(job, timeout_s=60)  # the first builds the worker's scenario
         t0 = time.monotonic()

@@ -72,13 +72,16 @@ class BridgeClient:
         session: zenoh.Session | None = None,
         on_joint_state: Callable[[JointState], None] | None = None,
         tap: Callable[[str, Any, bytes], None] | None = None,
+        observer: bool = False,
     ) -> None:
         """Open the session and subscribe.
 
         ``tap(suffix, message, payload)`` sees every message received, with its bytes as they
-        came (a recorder), on zenoh's threads.
+        came (a recorder), on zenoh's threads. ``observer``: a client that only watches (the
+        web process): no liveliness token, no heartbeat; it may still send an E-stop.
         """
         self.robot = keys.validate_robot_id(robot)
+        self.observer = observer
         self._own_session = session is None
         self.session = open_session(settings) if session is None else session
         s = self.session
@@ -164,17 +167,23 @@ class BridgeClient:
         self, position: FloatArray, velocity_limit: FloatArray | None = None
     ) -> int:
         """Publish a position target x (5,); returns its seq."""
+        self._commanding("a joint command")
         msg = JointCommand(
             position=np.asarray(position, dtype=float),
             velocity_limit=np.zeros(5) if velocity_limit is None else np.asarray(velocity_limit),
         )
         return self._cmd.publish(msg)
 
+    def _commanding(self, what: str) -> None:
+        if self.observer:
+            raise BridgeError(f"an observer client sends no {what} (only the controller does)")
+
     def estop(self, engage: bool = True, reason: str = "") -> int:
         return self._estop.publish(EStop(engage=engage, reason=reason))
 
     def hold(self, reason: str = "") -> int:
         """Stop commanding on purpose (protocol minor 1): the bridge holds, latches nothing."""
+        self._commanding("a hold")
         return self._hold.publish(Hold(reason=reason))
 
     def acknowledge_faults(self, code: str = "", operator: str = "") -> int:
@@ -244,9 +253,11 @@ class BridgeClient:
         if self._stop.is_set():
             return
         self._stop.set()
-        self._heartbeat_thread.join(timeout=1.0)
+        if self._heartbeat_thread.is_alive():
+            self._heartbeat_thread.join(timeout=1.0)
         try:
-            self._token.undeclare()
+            if self._token is not None:
+                self._token.undeclare()
         finally:
             if self._own_session:
                 self.session.close()

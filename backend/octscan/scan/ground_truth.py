@@ -1,7 +1,7 @@
 """The probe as a twin's :class:`~octscan.bridge.messages.GroundTruth` message has it.
 
 Shared by the twin over zenoh in ``sim run`` (:class:`~octscan.sim.bridge_plant.BridgePlant`)
-and the service's live robot (:mod:`octscan.service.live`), which uses a twin's ground truth
+and the service's live robot (:mod:`octscan.controller.live`), which uses a twin's ground truth
 for the metrics only.
 """
 

@@ -6,7 +6,7 @@ V): the :class:`Plant`'s ground truth, with the configured noise, as measurement
 mode is :class:`~octscan.scan.image_sensing.ImageSensing`. Plants: the in-process
 :class:`~octscan.scan.kinematic_sim.KinematicSim`, the twin over zenoh
 (:class:`~octscan.sim.bridge_plant.BridgePlant`), a live robot
-(:class:`~octscan.service.live.LiveModelPlant`).
+(:class:`~octscan.controller.live.LiveModelPlant`).
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ from enum import IntEnum
 from pathlib import Path
 from typing import Any
 
+from octscan.config import user_config_dir
 from octscan.errors import OctscanError
 
 
@@ -68,12 +69,6 @@ def new_token() -> str:
 
 def token_hash(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
-
-
-def user_config_dir() -> Path:
-    """``$XDG_CONFIG_HOME/octscan`` (``~/.config/octscan`` by default)."""
-    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
-    return Path(base) / "octscan"
 
 
 def user_token_file() -> Path:

@@ -1,11 +1,11 @@
 """``octscan replay FILE``: a recorded scan re-run through perception, estimation and control.
 
-The regression test of a gain change. A recording (:mod:`octscan.service.recording`) holds what
+The regression test of a gain change. A recording (:mod:`octscan.controller.recording`) holds what
 the service's bridge client received during a scan, each message with the time it arrived, and
 every command the scan sent. The replay builds the scan's scenario again from the recorded
 ``/path`` (its config, ``--set`` overrides on top, and the drawn path), runs a
 :class:`~octscan.scan.stepper.ScanStepper` on the service's own plant classes
-(:class:`~octscan.service.live.LiveBridge`, :class:`~octscan.service.live.LiveModelPlant`: the
+(:class:`~octscan.controller.live.LiveBridge`, :class:`~octscan.controller.live.LiveModelPlant`: the
 code the scan ran) over a :class:`RecordedBridge` that plays the recorded sensor streams back in
 recorded time, and compares each new command q with the recorded one.
 
@@ -73,23 +73,23 @@ from octscan.bridge import keys
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient
 from octscan.config import Config, _from_validation_error, apply_override
+from octscan.controller.live import LiveBridge, LiveModelPlant, SensorStale
+from octscan.controller.recording import RecordedMessage, read_recording, recording_summary
 from octscan.errors import OctscanError
 from octscan.perception.joint_history import JointHistory
 from octscan.scan.image_sensing import ImageSensing
 from octscan.scan.result import Q_COLUMNS
+from octscan.scan.scan_path import build_path, scan_scenario
 from octscan.scan.scenario import Scenario, build_scenario
 from octscan.scan.sensing import ModelSensing, Sensing
 from octscan.scan.stepper import ScanStepper
-from octscan.service.live import LiveBridge, LiveModelPlant, SensorStale
-from octscan.service.recording import RecordedMessage, read_recording, recording_summary
-from octscan.service.scan_path import build_path, scan_scenario
 from octscan.types import FloatArray
 
 PATH_TOPIC = "/path"
 COMMAND_TOPIC = "/cmd/joints"
 TELEMETRY_TOPIC = "/telemetry"
 EVENTS_TOPIC = "/events"
-"""The service's own JSON channels (:mod:`octscan.service.runtime` writes them)."""
+"""The service's own JSON channels (:mod:`octscan.controller` writes them)."""
 
 FRAME_TOPIC = f"/{keys.CAMERA_FRAME}"
 BSCAN_TOPIC = f"/{keys.OCT_BSCAN}"
@@ -240,7 +240,7 @@ class _RecordedStream(Generic[M]):
 class RecordedBridge:
     """The recorded sensor streams, played back in recorded time, behind a client's interface.
 
-    Offers what :class:`~octscan.service.live.LiveBridge` uses of a
+    Offers what :class:`~octscan.controller.live.LiveBridge` uses of a
     :class:`~octscan.bridge.client.BridgeClient`: the ``frames``, ``bscans`` and ``truth``
     caches (``latest``, ``wait_for_seq``) and ``send_joint_command``, whose call for a new step
     moves the clock to the recorded command (a re-send while the plant waits for a B-scan is a

@@ -16,18 +16,11 @@ through a separate process and the wire protocol.
 from __future__ import annotations
 
 import math
-import os
-import socket
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from octscan.bridge import messages as msg
 from octscan.bridge.client import BridgeClient, BridgeError
@@ -35,6 +28,7 @@ from octscan.bridge.messages import GroundTruth
 from octscan.bridge.transport import NewestTaker, session_settings
 from octscan.control.contact_state import ContactState
 from octscan.perception.joint_history import JointHistory
+from octscan.processes import ChildProcess, free_loopback_port
 from octscan.scan.ground_truth import probe_from_truth
 from octscan.scan.scenario import Scenario
 from octscan.scan.sensing import Measurement, normal_estimate
@@ -42,66 +36,11 @@ from octscan.types import FloatArray
 from octscan.world.contact_model import oct_gap_mm
 
 
-def free_loopback_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _die_with_parent() -> None:
-    """In the child: SIGTERM when the parent dies, however it dies.
-
-    A killed ``octscan demo`` must not leave its twin running.
-    """
-    import ctypes
-    import signal
-
-    PR_SET_PDEATHSIG = 1  # noqa: N806 - the constant's name in <sys/prctl.h>
-    libc = ctypes.CDLL("libc.so.6", use_errno=True)
-    libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-
-
-def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 5.0) -> None:
-    """SIGTERM, and SIGKILL if it is still there after ``timeout_s``."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
-class BridgeProcess:
+class BridgeProcess(ChildProcess):
     """An ``octscan bridge-sim`` child process with a given configuration."""
 
-    def __init__(self, config_data: dict, extra_args: list[str] | None = None) -> None:
-        fd, name = tempfile.mkstemp(prefix="octscan-twin-", suffix=".yaml")
-        with os.fdopen(fd, "w") as f:
-            yaml.safe_dump(config_data, f)
-        self.config_path = Path(name)
-        self.log_path = self.config_path.with_suffix(".log")
-        self._log = self.log_path.open("w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "octscan", "bridge-sim", "--config", str(self.config_path),
-             *(extra_args or [])],
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            preexec_fn=_die_with_parent if sys.platform == "linux" else None,
-        )  # fmt: skip
-
-    def check_running(self) -> None:
-        if self.proc.poll() is not None:
-            raise BridgeError(
-                f"bridge-sim exited with {self.proc.returncode}: "
-                f"{self.log_path.read_text()[-2000:]}"
-            )
-
-    def close(self) -> None:
-        stop_process(self.proc)
-        self._log.close()
-        self.config_path.unlink(missing_ok=True)
-        self.log_path.unlink(missing_ok=True)
+    def __init__(self, config_data: dict[str, Any], extra_args: list[str] | None = None) -> None:
+        super().__init__("bridge-sim", config_data, extra_args, error=BridgeError)
 
 
 class BridgePlant:

@@ -45,7 +45,7 @@ from octscan.types import FloatArray
 
 QP_ROW_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
 """The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, then the bounds of Delta q.
-The same names as ``octscan.service.runtime.CONSTRAINT_NAMES`` (a test keeps them so); written
+The same names as ``octscan.controller.telemetry.CONSTRAINT_NAMES`` (a test keeps them so); written
 here so that the runtime may import this module."""
 
 JOINT_NAMES = QP_ROW_NAMES[N_VISIBILITY_ROWS:]
@@ -250,12 +250,12 @@ def check_in_worker(
     """The path check of ``path`` (a ScanPath) on the scenario of ``config``, as JSON.
 
     ``config`` is the service's config as JSON; this runs in the service's path-check worker
-    process (octscan.service.workers), which keeps the scenario built for it.
+    process (octscan.workers), which keeps the scenario built for it.
     """
     import json
 
+    from octscan.scan.scan_path import scan_scenario
     from octscan.scan.scenario import build_scenario
-    from octscan.service.scan_path import scan_scenario
 
     key = json.dumps(config, sort_keys=True)
     base = _scenarios.get(key)
@@ -270,7 +270,7 @@ def check_in_worker(
 
 def scan_path_of(base: Scenario) -> Any:
     """The preset circle drawn at the scenario's start (a path every config has)."""
-    from octscan.service.scan_path import build_path, preset_points
+    from octscan.scan.scan_path import build_path, preset_points
 
     points = preset_points(base, "circle", base.q_initial)
     return build_path(base, points, base.q_initial, None)

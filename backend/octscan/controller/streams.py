@@ -24,6 +24,7 @@ class Latest(Generic[T]):
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
         self._value: T | None = None
         self._version = 0
 
@@ -31,7 +32,14 @@ class Latest(Generic[T]):
         with self._lock:
             self._value = value
             self._version += 1
+            self._changed.notify_all()
             return self._version
+
+    def wait_newer(self, than: int, timeout_s: float) -> tuple[int, T | None]:
+        """For a thread: the newest value once its version exceeds ``than`` (or on timeout)."""
+        with self._lock:
+            self._changed.wait_for(lambda: self._version > than, timeout_s)
+            return self._version, self._value
 
     def get(self) -> tuple[int, T | None]:
         with self._lock:

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from octscan.service.path_check import VISIBILITY_EDGES
+from octscan.scan.path_check import VISIBILITY_EDGES
 from octscan.types import FloatArray
 
 JOINT_WORDS = {

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from octscan.service.workers import Job, WorkerError, WorkerProcess
+from octscan.workers import Job, WorkerError, WorkerProcess
 
 REPORT_PENDING = "pending"
 REPORT_WRITTEN = "written"
@@ -73,7 +73,7 @@ def tracked_bscan(
 ) -> Any:
     """A tracking step's B-scan message and timeline row as a report's TrackedBScan."""
     from octscan.perception.estimator import decode_bscan
-    from octscan.service.report import TrackedBScan
+    from octscan.scan.report import TrackedBScan
 
     axis = np.asarray(axis_c0_mm, dtype=float)
     k = int(row["k"])
@@ -95,7 +95,7 @@ def tracked_bscan(
 def render_report(directory: str, inputs: ReportInputs) -> float:
     """Write ``directory/report`` from ``inputs``; seconds it took. Runs in a worker process."""
     from octscan.perception.estimator import decode_frame
-    from octscan.service.report import write_report
+    from octscan.scan.report import write_report
 
     t0 = time.perf_counter()
     axis = np.asarray(inputs.axis_c0_mm, dtype=float)
@@ -140,7 +140,7 @@ class OutputWriter:
         self.report_timeout_s = report_timeout_s
         self._on_event = on_event
         self._on_freed = on_freed
-        self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.service.report",))
+        self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.scan.report",))
         self.worker.start()
         self._queue: queue.Queue[tuple[ScanOutput, Callable[[str], None]] | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="octscan-outputs", daemon=True)

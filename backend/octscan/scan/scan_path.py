@@ -47,6 +47,35 @@ class ScanPath:
     """The configuration (5,) the path was drawn at."""
     visibility_rect_px: tuple[float, float, float, float]
 
+    def to_json(self) -> dict[str, list[float] | list[list[float]]]:
+        """The path as JSON (it travels from the web process to the controller)."""
+        return {
+            "image_points_px": self.image_points_px.tolist(),
+            "drawn_px": self.drawn_px.tolist(),
+            "axis_c0_mm": self.axis_c0_mm.tolist(),
+            "q_drawing": self.q_drawing.tolist(),
+            "visibility_rect_px": [float(v) for v in self.visibility_rect_px],
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, object]) -> ScanPath:
+        """The path of :meth:`to_json` (PathRequestError if it is not one)."""
+        try:
+            image = np.asarray(data["image_points_px"], dtype=float).reshape(-1, 2)
+            drawn = np.asarray(data["drawn_px"], dtype=float).reshape(-1, 2)
+            axis = np.asarray(data["axis_c0_mm"], dtype=float).reshape(-1, 3)
+            q = np.asarray(data["q_drawing"], dtype=float).reshape(5)
+            rect = np.asarray(data["visibility_rect_px"], dtype=float).reshape(4)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PathRequestError(f"not a scan path: {exc}") from exc
+        if len(axis) == 0 or len(axis) != len(drawn):
+            raise PathRequestError(f"{len(axis)} desired points for {len(drawn)} drawn points")
+        finite = all(np.isfinite(a).all() for a in (image, drawn, axis, q, rect))
+        if not finite:
+            raise PathRequestError("a path's numbers must be finite")
+        r = [float(v) for v in rect]
+        return cls(image, drawn, axis, q, (r[0], r[1], r[2], r[3]))
+
 
 def preset_points(base: Scenario, name: str, q_now: FloatArray) -> FloatArray:
     """The pixels of a preset in the current frame."""

@@ -1,0 +1,93 @@
+"""``octscan controller``: the real-time process, and how a parent starts one.
+
+It joins zenoh (listening on ``controller.endpoint`` for the web process and connecting to the
+bridge at ``bridge.endpoint``, or through ``bridge.zenoh_config``'s router), runs one
+:class:`~octscan.controller.runtime.ControllerRuntime` and serves it
+(:class:`~octscan.controller.server.ControllerServer`) until SIGTERM or SIGINT.
+"""
+
+from __future__ import annotations
+
+import gc
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from octscan.bridge.transport import SessionSettings, open_session
+from octscan.config import Config
+from octscan.controller.api import ControllerApi, LeaseMirror
+from octscan.controller.auth import Verifier, key_file, load_or_create_key
+from octscan.controller.runtime import ControllerRuntime
+from octscan.controller.server import LIVELINESS_CONTROLLER, ControllerServer
+from octscan.processes import ChildProcess
+
+
+def controller_session(config: Config, role: str) -> zenoh.Session:
+    """The zenoh session of the controller (``role`` "controller") or of the web process.
+
+    Peer mode on loopback: the controller listens on ``controller.endpoint`` and connects to
+    the bridge; the web process connects to both. With ``bridge.zenoh_config`` every process
+    is a client of the router that file names.
+    """
+    b, c = config.bridge, config.controller
+    if b.zenoh_config:
+        return open_session(SessionSettings(config_file=b.zenoh_config))
+    if role == "controller":
+        return open_session(SessionSettings(listen=(c.endpoint,), connect=(b.endpoint,)))
+    return open_session(SessionSettings(connect=(b.endpoint, c.endpoint)))
+
+
+def run_controller(config: Config, log: Any = None) -> int:
+    """Run the controller until SIGTERM or SIGINT."""
+    say = log or (lambda line: print(f"octscan controller: {line}", file=sys.stderr, flush=True))
+    verifier = Verifier(load_or_create_key(key_file(config)),
+                        config.controller.request_max_age_s)  # fmt: skip
+    session = controller_session(config, "controller")
+    lease = LeaseMirror(config.service.auth.enable_timeout_s,
+                        config.controller.lease_silent_after_s)  # fmt: skip
+    runtime = ControllerRuntime(config, Path(config.service.recordings_dir), lease, session)
+    server = ControllerServer(session, ControllerApi(runtime, lease), verifier)
+    # The scenario, the models, the modules: out of the collector's passes (a full collection
+    # of a large heap holds the interpreter lock for hundreds of ms).
+    gc.collect()
+    gc.freeze()
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    where = config.bridge.zenoh_config or (
+        f"listening on {config.controller.endpoint}, bridge at {config.bridge.endpoint}"
+    )
+    say(f"robot '{config.bridge.robot_id}', {where}; recordings in "
+        f"{config.service.recordings_dir}")  # fmt: skip
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        server.close()
+        runtime.close()
+        session.close()
+    return 0
+
+
+class ControllerProcess(ChildProcess):
+    """An ``octscan controller`` child process with a given configuration."""
+
+    def __init__(self, config: Config) -> None:
+        super().__init__("controller", config.model_dump(mode="json"))
+        self.robot = config.bridge.robot_id
+
+    def wait_ready(self, session: zenoh.Session, timeout_s: float = 60.0) -> None:
+        """Until its liveliness token is seen on ``session`` (its runtime and server are up)."""
+        from octscan.bridge import keys
+
+        key = keys.key(self.robot, LIVELINESS_CONTROLLER)
+        self.wait_for(lambda: any(True for _ in session.liveliness().get(key, timeout=0.5)),
+                      timeout_s, "not up")  # fmt: skip

@@ -1,0 +1,63 @@
+"""Login and logout (the console's token cookie), who is calling, and the control lease."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request, Response
+
+from octscan.service.deps import TOKEN_COOKIE, LeaseDep, Operator, RuntimeDep, Viewer, principal_of
+from octscan.service.routes import _Route
+from octscan.service.schemas import LeaseRequest, LoginRequest
+
+router = APIRouter(route_class=_Route)
+
+
+@router.post("/api/login")
+def login(request: Request, body: LoginRequest, response: Response) -> dict[str, Any]:
+    """Check a token and keep it in an HttpOnly cookie (the console's login)."""
+    who = principal_of(request.app.state, body.token)
+    if who is None:
+        raise HTTPException(401, "unknown token")
+    response.set_cookie(TOKEN_COOKIE, body.token, httponly=True, samesite="strict")
+    return {"name": who.name, "role": who.role.name.lower()}
+
+
+@router.post("/api/logout")
+def logout(response: Response) -> dict[str, Any]:
+    response.delete_cookie(TOKEN_COOKIE)
+    return {"logged_out": True}
+
+
+@router.get("/api/whoami")
+def whoami(lease: LeaseDep, who: Viewer) -> dict[str, Any]:
+    return {"name": who.name, "role": who.role.name.lower(), "lease": lease.state()}
+
+
+@router.get("/api/lease")
+def get_lease(lease: LeaseDep, _: Viewer) -> dict[str, Any]:
+    """Who holds the control lease, and how old its enable signal is."""
+    return lease.state()
+
+
+@router.post("/api/lease")
+def take_lease(
+    runtime: RuntimeDep, lease: LeaseDep, who: Operator, body: LeaseRequest | None = None
+) -> dict[str, Any]:
+    """Take the control lease (409 if another holds it, unless ``takeover``)."""
+    b = body or LeaseRequest()
+    before = lease.holder()
+    state = lease.acquire(who, takeover=b.takeover, deadman=b.deadman)
+    if before is not None and before != who.name:
+        runtime.lease_lost(f"control taken over by {who.name!r} from {before!r}")
+    runtime.event("lease", f"control lease taken by {who.name!r}")
+    return state
+
+
+@router.delete("/api/lease")
+def drop_lease(runtime: RuntimeDep, lease: LeaseDep, who: Operator) -> dict[str, Any]:
+    held = lease.holder() == who.name
+    state = lease.release(who)
+    if held:
+        runtime.lease_lost(f"control lease released by {who.name!r}")
+    return state

@@ -1,0 +1,139 @@
+"""The live streams (WebSockets): the dead-man enable, telemetry, frames and B-scans.
+
+Each checks its Origin and token first (:func:`~octscan.service.deps.admit`). A slow client
+skips messages; nothing here makes the control loop wait. ``/ws/frames`` and ``/ws/bscans``
+send ``[4-byte little-endian n][n bytes of JSON header][JPEG]`` (:func:`_pack`); each B-scan is
+encoded once for all of an app's viewers (``app.state.bscan_jpeg``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import json
+import struct
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from octscan.bridge.transport import NewestTaker
+from octscan.controller.streams import POLL_S
+from octscan.perception.estimator import decode_bscan
+from octscan.service.deps import admit
+from octscan.service.routes import _Route
+from octscan.service.web import WebRuntime
+
+router = APIRouter(route_class=_Route)
+
+WS_TOO_BIG = 1009
+
+
+class BscanJpeg:
+    """The newest B-scan's JPEG, encoded once for every viewer of one app."""
+
+    def __init__(self) -> None:
+        self.seq = -1
+        self.jpeg = b""
+
+    def of(self, scan: Any) -> bytes:
+        if self.seq != scan.header.seq:
+            ok, jpeg = cv2.imencode(".jpg", decode_bscan(scan), [cv2.IMWRITE_JPEG_QUALITY, 85])
+            self.seq, self.jpeg = scan.header.seq, jpeg.tobytes() if ok else b""
+        return self.jpeg
+
+
+def _pack(header: dict[str, Any], payload: bytes) -> bytes:
+    text = json.dumps(header).encode()
+    return struct.pack("<I", len(text)) + text + payload
+
+
+def _jpeg_of_frame(frame: Any) -> bytes:
+    from octscan.perception.estimator import decode_frame
+
+    ok, buf = cv2.imencode(".jpg", decode_frame(frame), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return buf.tobytes() if ok else b""
+
+
+def _pack_frame(runtime: WebRuntime, frame: Any) -> bytes:
+    header = {
+        "seq": frame.header.seq,
+        "stamp_ns": frame.header.stamp_ns,
+        "width_px": frame.width_px,
+        "height_px": frame.height_px,
+        "overlay": runtime.overlay.get()[1],
+    }
+    return _pack(header, frame.data if frame.encoding == "jpeg" else _jpeg_of_frame(frame))
+
+
+def _pack_bscan(encoded: BscanJpeg, scan: Any) -> bytes:
+    jpeg = encoded.of(scan)
+    header = {"seq": scan.header.seq, "stamp_ns": scan.header.stamp_ns,
+              "a_lines": scan.a_lines, "depth_samples": scan.depth_samples,
+              "start_radius_mm": scan.start_radius_mm,
+              "depth_pixel_mm": scan.depth_pixel_mm}  # fmt: skip
+    return _pack(header, bytes(jpeg))
+
+
+async def _stream_newest(ws: WebSocket, cache: Any, pack: Callable[[Any], bytes]) -> None:
+    """Send each newest message of a bridge stream once, as ``pack(message)`` bytes."""
+    if await admit(ws) is None:
+        return
+    taker = NewestTaker(cache)
+    try:
+        while cache is not None:
+            message = taker.take()
+            if message is None:
+                await asyncio.sleep(POLL_S)
+                continue
+            await ws.send_bytes(pack(message))
+    except (WebSocketDisconnect, RuntimeError):
+        return
+
+
+@router.websocket("/ws/enable")
+async def ws_enable(ws: WebSocket) -> None:
+    """The console's dead-man signal: any text message renews the holder's enable."""
+    who = await admit(ws)
+    if who is None:
+        return
+    state = ws.app.state
+    max_bytes = state.config.service.max_ws_message_bytes
+    try:
+        while True:
+            text = await ws.receive_text()
+            if len(text) > max_bytes:
+                await ws.close(WS_TOO_BIG, "message too big")
+                return
+            held = state.lease.enable(who)
+            await ws.send_text("1" if held else "0")
+    except (WebSocketDisconnect, RuntimeError):
+        return
+
+
+@router.websocket("/ws/telemetry")
+async def ws_telemetry(ws: WebSocket) -> None:
+    if await admit(ws) is None:
+        return
+    runtime: WebRuntime = ws.app.state.runtime
+    version = 0
+    try:
+        while True:
+            version, value = await runtime.telemetry.newer(version)
+            await ws.send_text(json.dumps(value))
+    except (WebSocketDisconnect, RuntimeError):
+        return
+
+
+@router.websocket("/ws/frames")
+async def ws_frames(ws: WebSocket) -> None:
+    runtime: WebRuntime = ws.app.state.runtime
+    await _stream_newest(ws, runtime.client.frames, functools.partial(_pack_frame, runtime))
+
+
+@router.websocket("/ws/bscans")
+async def ws_bscans(ws: WebSocket) -> None:
+    runtime: WebRuntime = ws.app.state.runtime
+    pack = functools.partial(_pack_bscan, ws.app.state.bscan_jpeg)
+    await _stream_newest(ws, runtime.client.bscans, pack)

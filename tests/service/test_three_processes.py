@@ -1,0 +1,102 @@
+"""The three processes of ``octscan demo`` across a zenoh router: a scan, done.
+
+The twin's ``bridge-sim``, ``octscan controller`` and ``octscan serve`` each run as a process of
+its own and meet only through a zenoh router (zenoh-python in router mode, in this test), each
+with its client file of configs/zenoh/ (the router's address changed to a free loopback port):
+the layout of a controller on the robot PC and the web process on a workstation.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from octscan.client import OctscanClient
+from octscan.config import load_config
+from octscan.controller.process import ControllerProcess
+from octscan.processes import free_loopback_port, stop_process
+from octscan.service.access import Role, TokenStore
+from octscan.sim.bridge_plant import BridgeProcess
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "zenoh"
+POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+
+
+def _client_file(name: str, endpoint: str, into: Path) -> str:
+    """A copy of a shipped client file that connects to ``endpoint``."""
+    text = (CONFIGS / name).read_text()
+    assert "tcp/127.0.0.1:7447" in text
+    path = into / name
+    path.write_text(text.replace("tcp/127.0.0.1:7447", endpoint))
+    return str(path)
+
+
+def test_twin_controller_and_web_process_scan_through_a_router(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    router_conf = zenoh.Config.from_file(str(CONFIGS / "router.json5"))
+    router_conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    router = zenoh.open(router_conf)
+    scans = tmp_path / "scans"
+    common = [f"controller.key_file={json.dumps(str(tmp_path / 'controller.key'))}",
+              f"service.recordings_dir={json.dumps(str(scans))}"]  # fmt: skip
+
+    def config_with(client_file: str) -> list[str]:
+        path = _client_file(client_file, endpoint, tmp_path)
+        return [*common, f"bridge.zenoh_config={json.dumps(path)}"]
+
+    tokens = TokenStore(tmp_path / "tokens.json")
+    token = tokens.add("router test", Role.OPERATOR)
+    port = free_loopback_port()
+    bridge = BridgeProcess(load_config(None, config_with("bridge-client.json5"))
+                           .model_dump(mode="json"))  # fmt: skip
+    controller = ControllerProcess(load_config(None, config_with("controller-client.json5")))
+    web_args = [a for o in config_with("backend-client.json5") for a in ("--set", o)]
+    web = subprocess.Popen(
+        [sys.executable, "-m", "octscan", "serve", "--port", str(port), *web_args,
+         "--set", f"service.auth.tokens_file={json.dumps(str(tokens.path))}",
+         "--set", "service.viser_port=0"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        api = OctscanClient(f"http://127.0.0.1:{port}", token=token)
+        deadline = time.monotonic() + 90
+        while True:
+            controller.check_running()
+            assert web.poll() is None, web.stderr.read() if web.stderr else ""
+            try:
+                status = api.status()
+                if status["controller_connected"] and status["bridge"]["alive"] and (
+                    status["telemetry"] or {}
+                ).get("q") is not None:
+                    break
+            except Exception:  # noqa: S110  # not up yet
+                pass
+            assert time.monotonic() < deadline, "the three processes never met"
+            time.sleep(0.2)
+        api.take_control()
+        api.set_path(image_points=POLYLINE)
+        scan_id = api.start()["id"]
+        deadline = time.monotonic() + 90
+        while (scan := api.scan(scan_id))["state"] not in ("done", "aborted", "fault"):
+            assert time.monotonic() < deadline, scan
+            time.sleep(0.1)
+        assert scan["state"] == "done", scan
+        metrics = api.metrics(scan_id)
+        assert metrics["done"] and metrics["path_coverage"] >= 0.9, metrics
+        # The controller wrote its recording where the web process serves it from.
+        assert (scans / scan_id / "scan.mcap").is_file()
+    finally:
+        stop_process(web)
+        controller.close()
+        bridge.close()
+        router.close()
+        if web.stderr is not None:
+            web.stderr.close()
+    if web.returncode not in (0, -15):
+        pytest.fail(f"octscan serve exited with {web.returncode}")
