@@ -39,11 +39,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from octscan.controller.scans import FINAL_STATES
-from octscan.service.assembly import local_web
 
 from octscan.config import load_config
+from octscan.controller.scans import FINAL_STATES
 from octscan.service.access import Principal, Role
+from octscan.service.assembly import local_web
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 
 DETECTION_DELAY_S = 0.020

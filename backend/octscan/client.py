@@ -90,6 +90,13 @@ class OctscanClient:
             body["visibility_rect_px"] = visibility_rect_px
         return dict(self._call("POST", "/api/path", json=body))
 
+    def check_path(self) -> dict[str, Any]:
+        """The path check of the path set (``POST /api/path/check``).
+
+        Which stretches the model reaches, within ``service.path_check_budget_s``.
+        """
+        return dict(self._call("POST", "/api/path/check"))
+
     def start(self) -> dict[str, Any]:
         return dict(self._call("POST", "/api/scan/start"))
 

@@ -361,4 +361,3 @@ class LifecyclePart(ControllerCore):
                 else REPORT_NONE,
             )  # fmt: skip
             self._scans[scan.id] = scan
-

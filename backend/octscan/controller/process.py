@@ -41,6 +41,19 @@ def controller_session(config: Config, role: str) -> zenoh.Session:
     return open_session(SessionSettings(connect=(b.endpoint, c.endpoint)))
 
 
+def warm_up(runtime: ControllerRuntime) -> None:
+    """Run the controller's code paths once before the first scan (a short dry run).
+
+    A fresh process's first QP setup and first compiled-kernel calls take hundreds of ms; a
+    first scan that paid for them beside the twin started late on its first steps.
+    """
+    from octscan.scan.path_check import check_path, scan_path_of
+    from octscan.scan.scan_path import scan_scenario
+
+    base = runtime.base
+    check_path(scan_scenario(base, scan_path_of(base)), max_total_steps=20)
+
+
 def run_controller(config: Config, log: Any = None) -> int:
     """Run the controller until SIGTERM or SIGINT."""
     say = log or (lambda line: print(f"octscan controller: {line}", file=sys.stderr, flush=True))
@@ -50,6 +63,8 @@ def run_controller(config: Config, log: Any = None) -> int:
     lease = LeaseMirror(config.service.auth.enable_timeout_s,
                         config.controller.lease_silent_after_s)  # fmt: skip
     runtime = ControllerRuntime(config, Path(config.service.recordings_dir), lease, session)
+    warm_up(runtime)
+    runtime.wait_workers()  # the report worker's start, before the first scan beside it
     server = ControllerServer(session, ControllerApi(runtime, lease), verifier)
     # The scenario, the models, the modules: out of the collector's passes (a full collection
     # of a large heap holds the interpreter lock for hundreds of ms).

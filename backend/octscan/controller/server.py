@@ -81,9 +81,7 @@ class ControllerServer:
         runtime.event_listeners.append(self._events.put)
         self._stop = threading.Event()
         self._pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="octscan-ctl-request")
-        self._queryable = session.declare_queryable(
-            keys.key(robot, f"{REQUEST}/*"), self._on_query
-        )
+        self._queryable = session.declare_queryable(keys.key(robot, f"{REQUEST}/*"), self._on_query)
         self._token = session.liveliness().declare_token(keys.key(robot, LIVELINESS_CONTROLLER))
         self._threads = [
             threading.Thread(target=self._stream, args=(runtime.telemetry, self._telemetry),

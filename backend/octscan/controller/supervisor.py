@@ -30,7 +30,6 @@ def _last_contact(sensing: Sensing | None) -> ContactDetection | None:
     return None
 
 
-
 class SupervisorPart(ControllerCore):
     """Watchdog, latches, E-stop, lease enforcement, holds and retraction."""
 
@@ -243,4 +242,3 @@ class SupervisorPart(ControllerCore):
         scan = self._active
         if scan is not None and scan.state not in FINAL_STATES:
             self._finish(scan, ScanState.FAULT, reason)
-

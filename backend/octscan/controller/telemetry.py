@@ -58,7 +58,6 @@ def _direction_tip_px(
     return np.asarray(s_px) + (b[:2] / b[2] - a[:2] / a[2])
 
 
-
 class TelemetryPart(ControllerCore):
     """The loop rate, the idle and the scan telemetry, the overlay."""
 
@@ -159,4 +158,3 @@ class TelemetryPart(ControllerCore):
                     sensed.n, sensed.s_px,
                 ).tolist(),
             }))  # fmt: skip
-

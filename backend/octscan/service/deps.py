@@ -1,10 +1,12 @@
-"""The routes' dependencies: who is calling (``Viewer``, ``Operator``, ``Admin``,
-``Controlling``), the app's runtime (``RuntimeDep``) and its control lease (``LeaseDep``).
+"""The routes' dependencies: who calls, the app's runtime and lease, the WebSocket check.
 
-Everything per app lives on ``app.state`` (set by
-:func:`~octscan.service.app.create_app`): ``runtime``, ``config``, ``tokens`` (the
-:class:`~octscan.service.access.TokenStore`, None with auth disabled and none given),
-``lease``, ``origins`` (the WebSocket Origin allow-list) and ``viser_url``. A token comes as
+Who calls: ``Viewer``, ``Operator``, ``Admin``, ``Controlling`` (an operator holding the
+control lease); the app's runtime: ``RuntimeDep``; its control lease: ``LeaseDep``.
+
+Everything per app lives on ``app.state`` (set by :func:`~octscan.service.app.create_app`):
+``runtime``, ``config``, ``tokens`` (the :class:`~octscan.service.access.TokenStore`, None with
+auth disabled and none given), ``lease``, ``origins`` (the WebSocket Origin allow-list),
+``viser_url`` and ``bscan_jpeg`` (the B-scan JPEG cache of ``/ws/bscans``). A token comes as
 ``Authorization: Bearer``, else the login cookie; a WebSocket may also pass it as ``?token=``
 (:func:`admit`).
 """
@@ -68,8 +70,9 @@ def principal_of(state: State, token: str | None) -> Principal | None:
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 
 
-def _principal(request: Request, credentials: HTTPAuthorizationCredentials | None,
-               role: Role) -> Principal:  # fmt: skip
+def _principal(
+    request: Request, credentials: HTTPAuthorizationCredentials | None, role: Role
+) -> Principal:
     token = credentials.credentials if credentials is not None else None
     who = principal_of(request.app.state, token or _bearer(request.headers, request.cookies))
     if who is None:

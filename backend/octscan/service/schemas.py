@@ -192,13 +192,12 @@ class Thresholds(BaseModel):
 
 
 class Telemetry(BaseModel):
-    """One message of ``/ws/telemetry`` (and ``ServiceStatus.telemetry``): one control step,
-    or one idle or paused period.
+    """One message of ``/ws/telemetry`` (and ``ServiceStatus.telemetry``).
 
-    The fields marked *scan* come only while a scan runs, those marked *idle* only without one;
-    a scan's step also carries its row of the per-step timeline
-    (:data:`~octscan.scan.result.TIMELINE_COLUMNS`), of which the console's are named here and
-    the rest pass as extra keys. Non-finite numbers are null.
+    One control step, or one idle or paused period. The fields marked *scan* come only while a
+    scan runs, those marked *idle* only without one; a scan's step also carries its row of the
+    per-step timeline (:data:`~octscan.scan.result.TIMELINE_COLUMNS`), of which the console's
+    are named here and the rest pass as extra keys. Non-finite numbers are null.
     """
 
     model_config = ConfigDict(extra="allow", use_attribute_docstrings=True)
@@ -266,8 +265,10 @@ class Telemetry(BaseModel):
 
 
 class Overlay(BaseModel):
-    """What the endoscope view draws over a frame (the ``overlay`` of a ``/ws/frames``
-    header): the path where it lies in the image now, and the probe while a scan runs."""
+    """What the endoscope view draws over a frame (the ``overlay`` of a ``/ws/frames`` header).
+
+    The path where it lies in the image now, and the probe while a scan runs.
+    """
 
     model_config = ConfigDict(use_attribute_docstrings=True)
 

@@ -145,8 +145,9 @@ class WebRuntime:
         self._threads = [threading.Thread(target=self._follow, name="octscan-web-follow",
                                           daemon=True)]  # fmt: skip
         if feed_lease:
-            self._threads.append(threading.Thread(target=self._feed_lease,
-                                                  name="octscan-web-lease", daemon=True))
+            self._threads.append(
+                threading.Thread(target=self._feed_lease, name="octscan-web-lease", daemon=True)
+            )
         for thread in self._threads:
             thread.start()
 

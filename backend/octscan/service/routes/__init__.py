@@ -1,5 +1,4 @@
-"""The service's routers, one per concern (each included by
-:func:`~octscan.service.app.create_app`).
+"""The service's routers, one per concern, each included by ``create_app`` (app.py).
 
 - :mod:`.auth`: login, logout, whoami, the control lease;
 - :mod:`.control`: status, config, E-stop, faults, streams, events, the path, the scan's
@@ -9,7 +8,7 @@
 - :mod:`.streams`: the WebSockets (``/ws/enable``, ``/ws/telemetry``, ``/ws/frames``,
   ``/ws/bscans``).
 
-Every router's routes are :class:`_Route`\\ s (their JSON bodies parsed with the garbage
+Every router's routes are :class:`_Route` instances (their JSON bodies parsed with the garbage
 collector paused); this package holds it so that the routers need not import the app.
 """
 

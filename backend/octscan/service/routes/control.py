@@ -61,7 +61,7 @@ def status(runtime: RuntimeDep, _: Viewer) -> ServiceStatus:
         path_set=runtime.current_path() is not None,
         loop_hz=runtime.loop_rate_hz(),
         telemetry=runtime.telemetry.get()[1],
-        events=runtime.events[-20:],  # type: ignore[arg-type]  # dicts, validated as Events
+        events=runtime.events[-20:],  # dicts, validated as Events
         estop_engaged=runtime.estop_engaged(),
         fault_latched=runtime.latched(),
         camera_rate_hz=config.twin.camera_rate_hz,

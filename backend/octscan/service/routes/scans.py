@@ -1,5 +1,7 @@
-"""The scans: their summaries and metrics, their files (recording, report, along-path image),
-and where the 3D view is served."""
+"""The scans: summaries, metrics, files (recording, report, along-path image); the 3D view.
+
+Where the 3D view (viser) is served is here too: ``GET /api/viewer``.
+"""
 
 from __future__ import annotations
 
