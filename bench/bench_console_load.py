@@ -15,8 +15,9 @@ user and its recordings in a temporary folder) and, in one run, two phases on it
    cores the browser, the service and the twin share the machine: that is the load measured.
 
 Each phase, after ``--warmup`` scans not counted (quiet phase only: the first scans after the
-start), runs ``--scans`` scripted scans through the REST API, all on the same path (the
-polyline of tests/service: ``POST /api/path``, ``POST /api/scan/start``, ``GET /api/scans/{id}``
+start), runs ``--scans`` scripted scans through the REST API, all on the same path (the paper's
+circle, ``preset: circle``, as the camera sees it, every other scan reversed: ``POST /api/path``,
+``POST /api/scan/start``, ``GET /api/scans/{id}``
 every 0.1 s until done/aborted/fault, ``GET /api/scans/{id}/metrics``; the control lease taken
 once with ``POST /api/lease``), then ``--estop-trials`` E-stop trials: a scan on the same path,
 ``GET /api/scans/{id}`` until it is positioning or tracking, ``POST /api/estop``, and
@@ -78,10 +79,9 @@ from bench_console import CHROMIUM_FLAGS  # noqa: E402
 from bench_service import _free_port, stop_demo  # noqa: E402
 from octscan.client import FINAL_STATES, ApiError, OctscanClient  # noqa: E402
 
-POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 VIEWPORT = (1280, 800)
 SCAN_TIMEOUT_S = 180.0
-"""A polyline scan takes seconds, one that spends its step budget (3000) a minute or more on a
+"""A circle scan takes seconds, one that spends its step budget (3000) a minute or more on a
 loaded machine; one still running after this is stuck: aborted."""
 MOVING_STATES = ("positioning", "tracking")
 ESTOP_POLL_S = 0.005
@@ -195,11 +195,15 @@ class Service:
 
     def start(self) -> str:
         self.ready()
-        # The path is drawn in pixels of the current frame: after a scan the camera has moved,
-        # so the same pixels again would lie elsewhere on the tissue. Going back and forth keeps
-        # every scan on the same stretch of tissue (as bench_estop does).
+        # The paper's circle as the current camera sees it (the same stretch of tissue whatever
+        # the camera's position after the last scan), every other scan the other way round: a
+        # circle turns the instrument's rotation by a full turn, and the next one the same way
+        # runs into the rotation's limit (the robot has no way home yet). Pixels drawn again
+        # after a scan would lie elsewhere on the tissue: the camera has moved.
         self.scans_started += 1
-        self.api.set_path(image_points=POLYLINE if self.scans_started % 2 else POLYLINE[::-1])
+        path = self.api.set_path(preset="circle")
+        if self.scans_started % 2 == 0:
+            self.api.set_path(image_points=path["drawn_px"][::-1])
         return str(self.api.start()["id"])
 
     def wait_final(self, scan_id: str) -> dict[str, Any]:
@@ -498,7 +502,7 @@ def bench(scans: int, trials: int, warmup: int) -> dict[str, Any]:
         service = Service(api, tmp / "scans")
         api.take_control()
         out: dict[str, Any] = {"scans": scans, "estop_trials": trials, "warmup": warmup,
-                               "path": POLYLINE, "viewport": f"{VIEWPORT[0]}x{VIEWPORT[1]}",
+                               "path": "preset circle", "viewport": f"{VIEWPORT[0]}x{VIEWPORT[1]}",
                                "cpus": os.cpu_count()}  # fmt: skip
         raw = {"quiet": phase(service, "quiet", scans, trials, warmup)}
         console = Console(f"http://127.0.0.1:{port}", api.token or "")

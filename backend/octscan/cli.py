@@ -378,6 +378,9 @@ def _serve_web(
             uvicorn.Config(
                 app, host=s.host, port=s.port, log_level="warning",
                 ws_per_message_deflate=False, ws_max_size=s.max_ws_message_bytes,
+                # Stop within seconds on SIGTERM even with consoles still connected (their
+                # streams never end by themselves): `octscan demo` then stops its children.
+                timeout_graceful_shutdown=2,
             )  # fmt: skip
         )
         server.run()
@@ -436,6 +439,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
               flush=True)  # fmt: skip
         return _serve(config, local_user_token=True)
     finally:
+        # Both told to stop at once, then waited for (the controller ends its scan and closes
+        # its recording; the twin holds).
+        for child in (controller, bridge):
+            if child is not None:
+                child.terminate()
         if controller is not None:
             controller.close()
         bridge.close()

@@ -97,6 +97,11 @@ class ChildProcess:
                 raise self.error(f"{self.command}: {what} within {timeout_s:g} s: {self.log()}")
             time.sleep(0.05)
 
+    def terminate(self) -> None:
+        """Tell it to stop (SIGTERM), without waiting; :meth:`close` waits."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+
     def close(self) -> None:
         stop_process(self.proc)
         self._log.close()

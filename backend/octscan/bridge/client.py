@@ -122,13 +122,18 @@ class BridgeClient:
         self._liveliness_sub = s.liveliness().declare_subscriber(
             keys.key(robot, keys.LIVELINESS_BRIDGE), self._on_liveliness, history=True
         )
-        self._token = s.liveliness().declare_token(keys.key(robot, keys.LIVELINESS_BACKEND))
+        # The backend's presence: its token and its heartbeat (an observer has neither: the
+        # bridge must not count it as the backend that commands it).
+        self._token: Any = None
+        if not observer:
+            self._token = s.liveliness().declare_token(keys.key(robot, keys.LIVELINESS_BACKEND))
         self._heartbeat_period_s = heartbeat_period_s
         self._stop = threading.Event()
         self._heartbeat_thread = threading.Thread(
             target=self._heartbeat_loop, name="octscan-backend-heartbeat", daemon=True
         )
-        self._heartbeat_thread.start()
+        if not observer:
+            self._heartbeat_thread.start()
 
     # -- presence ---------------------------------------------------------------------------
     def _on_liveliness(self, sample: zenoh.Sample) -> None:

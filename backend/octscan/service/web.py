@@ -204,10 +204,18 @@ class WebRuntime:
         except RequestRefused:
             pass  # no controller: no scan to pause (one that runs pauses by the lease's silence)
 
-    def estop(self, reason: str = "E-stop pressed by the operator") -> None:
-        """Straight to the bridge first (it latches its E-stop), then to the controller."""
+    def estop(self, reason: str = "E-stop pressed by the operator") -> bool:
+        """Straight to the bridge first (it latches its E-stop), then to the controller.
+
+        Returns whether the controller answered (it ends the running scan, and its answer
+        comes once the scan's state is final); the bridge holds either way.
+        """
         self.client.estop(True, reason)
-        self.link.call("estop", {"reason": reason})
+        try:
+            self.link.call("estop", {"reason": reason})
+        except RequestRefused:
+            return False
+        return True
 
     def estop_reset(self) -> None:
         self.link.call("estop_reset")

@@ -75,8 +75,9 @@ def status(runtime: RuntimeDep, _: Viewer) -> ServiceStatus:
 @router.post("/api/estop")
 def estop(runtime: RuntimeDep, who: Viewer, body: EStopRequest | None = None) -> dict[str, Any]:
     """Stop the robot at once (the bridge latches its E-stop); a running scan ends in fault."""
-    runtime.estop(f"{(body or EStopRequest()).reason} ({who.name})")
-    return {"estop_engaged": True}
+    told = runtime.estop(f"{(body or EStopRequest()).reason} ({who.name})")
+    # ``controller``: whether the controller heard it too (the bridge has it either way).
+    return {"estop_engaged": True, "controller": told}
 
 
 @router.post("/api/estop/reset")
