@@ -635,7 +635,9 @@ def _get_json(port: int, path: str) -> Any:
     return response.json()
 
 
-def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> dict[str, Any]:
+def bench(
+    minutes: float, n_viewers: int, window_minutes: float, keep: bool, console: bool = False
+) -> dict[str, Any]:
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="octscan-bench-soak-"))
     demo, api, log = start_demo(tmp, port, "--set", "service.viser_port=0")
@@ -643,9 +645,17 @@ def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> 
     meter: TelemetryMeter | None = None
     viewers: SoakViewers | None = None
     memory: MemorySampler | None = None
+    browser: Any = None
+    console_stats: dict[str, Any] | None = None
     finished = False
     try:
-        api.take_control()
+        if console:
+            # Chromium on the console (bench_console_load's: 1280 x 800, Operate tab, logged in
+            # by the demo's link as the operator); it takes the lease, the script takes it over.
+            from bench_console_load import Console
+
+            browser = Console(f"http://127.0.0.1:{port}", os.environ["OCTSCAN_TOKEN"])
+        api.take_control(takeover=True)
         meter = TelemetryMeter(base_ws)
         viewers = SoakViewers(base_ws, n_viewers) if n_viewers > 0 else None
         driver = SoakDriver(api)
@@ -670,8 +680,12 @@ def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> 
         listed = api.scans()
         events = _get_json(port, "/api/events")  # no client method for it
         samples = meter.take()
+        if browser is not None:
+            console_stats = {**browser.stats(), "errors": list(browser.errors)}
         finished = True
     finally:
+        if browser is not None:
+            browser.close()
         if memory is not None:
             memory.stop()
         if viewers is not None:
@@ -743,6 +757,7 @@ def bench(minutes: float, n_viewers: int, window_minutes: float, keep: bool) -> 
         "memory_samples": memory_samples,
         "streams": streams,
         "viewers": None if viewer_data is None else viewers_summary(viewer_data),
+        "console": console_stats,
         "recordings": recordings,
         "events": {
             "by_kind": dict(event_kinds),
@@ -830,6 +845,8 @@ def main() -> int:
     parser.add_argument("--window-minutes", type=float, default=None,
                         help="loop-rate windows (default: a sixth of --minutes)")  # fmt: skip
     parser.add_argument("--keep", action="store_true", help="keep the demo's directory")
+    parser.add_argument("--console", action="store_true",
+                        help="Chromium on the console throughout, besides the viewers")
     parser.add_argument("--json", type=Path, default=None, help="write every figure here")
     parser.add_argument("--viewers-child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -838,7 +855,7 @@ def main() -> int:
     if not args.minutes > 0:
         parser.error("--minutes must be > 0")
     window = args.window_minutes if args.window_minutes is not None else args.minutes / 6.0
-    results = bench(args.minutes, args.viewers, window, args.keep)
+    results = bench(args.minutes, args.viewers, window, args.keep, console=args.console)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     print(summary_text(results))

@@ -6,6 +6,9 @@ and test runners on two cores) the scheduler may still keep such a thread waitin
 milliseconds, and a heartbeat that is late by 80 ms reads as a lost bridge. Robot controllers run
 these threads at a real-time priority (SCHED_FIFO); this does the same where the process is
 allowed to (root or CAP_SYS_NICE), else asks for a better nice value, else leaves it.
+
+Whole processes get a niceness (:func:`set_process_nice`): the controller above the rest
+(``CONTROLLER_NICE``), worker processes below it (``octscan.workers.WORKER_NICE``).
 """
 
 from __future__ import annotations
@@ -15,6 +18,10 @@ import threading
 
 FIFO_PRIORITY = 10
 """Low among real-time priorities (1-99): above every normal thread, below the kernel's own."""
+
+CONTROLLER_NICE = -10
+"""``octscan controller``'s niceness, where allowed: its loop runs a few ms per 20 ms period
+and must get them when a browser, the web process and the twin's renderer want the cores."""
 
 
 def raise_thread_priority() -> str:
@@ -34,3 +41,19 @@ def raise_thread_priority() -> str:
             pass
     return "normal"
 
+
+
+def set_process_nice(nice: int) -> str:
+    """Set the calling thread's niceness, which the threads it starts later inherit (Linux).
+
+    Called first thing in a process, before its threads start (zenoh's included), it sets the
+    whole process's. Raising priority (a negative nice) needs root or CAP_SYS_NICE: without, it
+    stays as it was. Returns what it got, in words.
+    """
+    if not hasattr(os, "setpriority"):
+        return "normal"
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except (PermissionError, OSError):
+        return f"nice {os.getpriority(os.PRIO_PROCESS, 0)} (nice {nice} not allowed)"
+    return f"nice {nice}"

@@ -56,8 +56,17 @@ def import_modules(names: list[str]) -> None:
         importlib.import_module(name)
 
 
-def _serve(conn: Connection) -> None:  # pragma: no cover - runs in the worker process
+WORKER_NICE = 10
+"""A background worker's scheduling niceness (reports): below the control loop, the twin and
+the web process (its jobs have time budgets; a loaded machine makes them slower, never the
+loop)."""
+
+
+def _serve(conn: Connection, nice: int = 0) -> None:  # pragma: no cover - in the worker
     """The worker's loop: run each job it is sent, send back ("ok", value) or ("error", ...)."""
+    from octscan.realtime import set_process_nice
+
+    set_process_nice(nice)
     while True:
         try:
             job = conn.recv()
@@ -85,8 +94,11 @@ class WorkerProcess:
         warm_modules: tuple[str, ...] = (),
         warm_job: Job | None = None,
         start_timeout_s: float = 60.0,
+        nice: int = 0,
     ) -> None:
         """A worker that imports ``warm_modules``, then runs ``warm_job``, as it starts.
+
+        ``nice``: its scheduling niceness (absolute; :data:`WORKER_NICE` for background work).
 
         Both within ``start_timeout_s``, which is no job's budget: start the worker early
         (:meth:`start`) to keep its start off any caller's clock. The warm job prepares what
@@ -96,6 +108,7 @@ class WorkerProcess:
         self.warm_job = warm_job
         self.warm_modules = warm_modules
         self.start_timeout_s = start_timeout_s
+        self.nice = nice
         self._lock = threading.Lock()
         self._process: Any = None
         self._conn: Connection | None = None
@@ -111,7 +124,7 @@ class WorkerProcess:
         self._kill()
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
-        process = ctx.Process(target=_serve, args=(child,), name=self.name, daemon=True)
+        process = ctx.Process(target=_serve, args=(child, self.nice), name=self.name, daemon=True)
         process.start()
         child.close()
         self._process, self._conn = process, parent

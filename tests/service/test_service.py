@@ -209,3 +209,21 @@ def test_controller_options_come_with_the_path(service):
     path = next(m.json() for m in read_recording(recording) if m.topic == "/path")
     assert path["config"]["control"]["weights"]["image"] == 0.5
     assert path["config"]["control"]["max_steps"] == 25
+
+
+def test_the_controller_refuses_requests_not_signed_with_its_key(service):
+    import os
+
+    from octscan.controller.scans import RequestRefused
+    from octscan.service.controller_link import RemoteController
+
+    web = service["runtime"]
+    rogue = RemoteController(web.link.session, service["config"].bridge.robot_id, os.urandom(32))
+    try:
+        for op in ("start", "estop_reset", "ack", "lease"):
+            with pytest.raises(RequestRefused) as refused:
+                rogue.call(op, {"holder": "rogue"} if op == "lease" else {})
+            assert refused.value.status_code == 403 and "bad signature" in str(refused.value)
+    finally:
+        rogue.close()
+    assert web.link.call("state")["bridge"]["alive"]  # the web process's own key still works

@@ -24,6 +24,7 @@ from octscan.controller.auth import Verifier, key_file, load_or_create_key
 from octscan.controller.runtime import ControllerRuntime
 from octscan.controller.server import LIVELINESS_CONTROLLER, ControllerServer
 from octscan.processes import ChildProcess
+from octscan.realtime import CONTROLLER_NICE, set_process_nice
 
 
 def controller_session(config: Config, role: str) -> zenoh.Session:
@@ -57,6 +58,8 @@ def warm_up(runtime: ControllerRuntime) -> None:
 def run_controller(config: Config, log: Any = None) -> int:
     """Run the controller until SIGTERM or SIGINT."""
     say = log or (lambda line: print(f"octscan controller: {line}", file=sys.stderr, flush=True))
+    # First, before any thread starts (zenoh's, the loop's): they all inherit it.
+    priority = set_process_nice(CONTROLLER_NICE)
     verifier = Verifier(load_or_create_key(key_file(config)),
                         config.controller.request_max_age_s)  # fmt: skip
     session = controller_session(config, "controller")
@@ -81,7 +84,7 @@ def run_controller(config: Config, log: Any = None) -> int:
         f"listening on {config.controller.endpoint}, bridge at {config.bridge.endpoint}"
     )
     say(f"robot '{config.bridge.robot_id}', {where}; recordings in "
-        f"{config.service.recordings_dir}")  # fmt: skip
+        f"{config.service.recordings_dir}; {priority}")  # fmt: skip
     try:
         while not stop.wait(0.5):
             pass

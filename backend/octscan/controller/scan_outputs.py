@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from octscan.workers import Job, WorkerError, WorkerProcess
+from octscan.workers import WORKER_NICE, Job, WorkerError, WorkerProcess
 
 REPORT_PENDING = "pending"
 REPORT_WRITTEN = "written"
@@ -140,7 +140,8 @@ class OutputWriter:
         self.report_timeout_s = report_timeout_s
         self._on_event = on_event
         self._on_freed = on_freed
-        self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.scan.report",))
+        self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.scan.report",),
+                                    nice=WORKER_NICE)  # fmt: skip
         self.worker.start()
         self._queue: queue.Queue[tuple[ScanOutput, Callable[[str], None]] | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="octscan-outputs", daemon=True)
