@@ -111,7 +111,8 @@ def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_rese
     until(lambda: client.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning",
                                                                           "tracking"))  # fmt: skip
     r = client.post("/api/estop", json={"reason": "test"})
-    assert r.status_code == 200 and r.json() == {"estop_engaged": True}
+    # The bridge has it from the web process, and the controller heard it too.
+    assert r.status_code == 200 and r.json() == {"estop_engaged": True, "controller": True}
     final = service["wait"](client, scan_id, 5.0)
     assert final["state"] == "fault" and "E-stop" in final["reason"]
     until(lambda: (s := runtime.client.status.latest()) and s.state == BridgeStatus.STATE_ESTOP)
