@@ -135,16 +135,17 @@ class RemoteController:
     def _on_event(self, entry: dict[str, Any]) -> None:
         with self._lock:
             if self._events and entry["n"] <= self._events[-1]["n"]:
-                if entry["n"] < self._events[0]["n"] or entry["n"] < self._events[-1]["n"] - 1000:
-                    self._events = []  # a restarted controller counts from 1 again
-                else:
-                    return
+                return  # had it (from the catch-up)
             self._events.append(entry)
             del self._events[:-EVENTS_KEPT]
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         self._alive = sample.kind == zenoh.SampleKind.PUT
         if self._alive:
+            with self._lock:
+                # A (re)started controller numbers its events from 1 again: its log replaces
+                # the one kept here (the catch-up below asks for it).
+                self._events = []
             self._alive_event.set()
             threading.Thread(target=self._catch_up, daemon=True).start()
         else:
