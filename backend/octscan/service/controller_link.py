@@ -95,8 +95,9 @@ class RemoteController:
         state_period_s: float = 0.1,
     ) -> None:
         self.session = session
-        self.stale_after_s = max(1.0, 10 * state_period_s)
-        """A state older than this is not shown (the controller stopped publishing)."""
+        self.stale_after_s = max(3.0, 20 * state_period_s)
+        """A state older than this is not shown (the controller stopped publishing, its
+        liveliness token lingering); a controller that stops is seen by its token at once."""
         self.robot = robot
         self._key = key
         self.timeout_s = timeout_s
