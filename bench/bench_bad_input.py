@@ -40,8 +40,10 @@ def _bodies() -> dict[str, tuple[bytes, int]]:
     rng = np.random.default_rng(0)
     many = (rng.uniform(0, 1, (100_000, 2)) * [640, 480]).round(2).tolist()
     return {
-        "path_3_points": (json.dumps({"image_points": [[200, 300], [320, 200], [450, 280]]})
-                          .encode(), 200),  # fmt: skip
+        "path_3_points": (
+            json.dumps({"image_points": [[200, 300], [320, 200], [450, 280]]}).encode(),
+            200,
+        ),  # fmt: skip
         "path_100k_points": (json.dumps({"image_points": many}).encode(), 422),
         "path_nan": (b'{"image_points": [[200, 300], [NaN, 200]]}', 422),
         "path_nested": (b'{"image_points": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", 400),

@@ -39,6 +39,7 @@ POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
 def _stats(values_ms: list[float]) -> dict[str, float]:
     a = np.array(values_ms)
+
     def r(v: float) -> float:
         return round(float(v), 2)
 

@@ -149,9 +149,11 @@ def main() -> int:
     print(f"check answer p50 / p99 / max: {out['check_answer']}")
     print(f"baseline scan step interval: {out['baseline']['interval_other']}")
     for r in out["scans"]:
-        print(f"scan {r['id']}: {r['state']} ({r['reason']}), {r['steps']} steps; during checks "
-              f"{r['interval_during_checks']}; other {r['interval_other']}; checks "
-              f"{[(a['answer_ms'], a['not_checked_stretches']) for a in r['checks']]}")
+        print(
+            f"scan {r['id']}: {r['state']} ({r['reason']}), {r['steps']} steps; during checks "
+            f"{r['interval_during_checks']}; other {r['interval_other']}; checks "
+            f"{[(a['answer_ms'], a['not_checked_stretches']) for a in r['checks']]}"
+        )
     for name, ok in out["targets"].items():
         print(f"{'PASS' if ok else 'FAIL'}  {name}")
     if args.json:

@@ -507,9 +507,7 @@ def _auth() -> dict[str, str]:
     return {"Authorization": f"Bearer {os.environ.get('OCTSCAN_TOKEN', '')}"}
 
 
-def start_demo(
-    tmp: Path, port: int, *extra: str
-) -> tuple[subprocess.Popen, OctscanClient, Any]:
+def start_demo(tmp: Path, port: int, *extra: str) -> tuple[subprocess.Popen, OctscanClient, Any]:
     """``octscan demo`` with its local user in ``tmp`` (its token there, not the real user's).
 
     Returns the process (its service seeing its twin), a client, and the log file; the token

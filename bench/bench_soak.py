@@ -845,8 +845,11 @@ def main() -> int:
     parser.add_argument("--window-minutes", type=float, default=None,
                         help="loop-rate windows (default: a sixth of --minutes)")  # fmt: skip
     parser.add_argument("--keep", action="store_true", help="keep the demo's directory")
-    parser.add_argument("--console", action="store_true",
-                        help="Chromium on the console throughout, besides the viewers")
+    parser.add_argument(
+        "--console",
+        action="store_true",
+        help="Chromium on the console throughout, besides the viewers",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write every figure here")
     parser.add_argument("--viewers-child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()

@@ -125,14 +125,21 @@ def _parser() -> argparse.ArgumentParser:
                       help='JSON file: {"image_points": [[u, v], ...], "visibility_rect_px": '
                            "[u_min, v_min, u_max, v_max] (optional)}")  # fmt: skip
     scan.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
-    scan.add_argument("--token", default=None,
-                      help="bearer token (default: $OCTSCAN_TOKEN, or the one `octscan demo` "
-                           "stored in ~/.config/octscan/token)")
-    scan.add_argument("--takeover", action="store_true",
-                      help="take the control lease from whoever holds it")
-    scan.add_argument("--acknowledge", action="store_true",
-                      help="acknowledge latched faults (a lost bridge, a command timeout) before "
-                           "starting: only once you know why the robot stopped")
+    scan.add_argument(
+        "--token",
+        default=None,
+        help="bearer token (default: $OCTSCAN_TOKEN, or the one `octscan demo` "
+        "stored in ~/.config/octscan/token)",
+    )
+    scan.add_argument(
+        "--takeover", action="store_true", help="take the control lease from whoever holds it"
+    )
+    scan.add_argument(
+        "--acknowledge",
+        action="store_true",
+        help="acknowledge latched faults (a lost bridge, a command timeout) before "
+        "starting: only once you know why the robot stopped",
+    )
     scan.add_argument("--wait", action="store_true",
                       help="wait for the end and print the metrics JSON last")  # fmt: skip
 
@@ -224,6 +231,7 @@ def _cmd_bridge_sim(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from octscan.realtime import TWIN_NICE, set_process_nice
     from octscan.twin.bridge_sim import BridgeSim
 
     overrides = list(args.overrides)
@@ -234,6 +242,10 @@ def _cmd_bridge_sim(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise OctscanError("--duration: must be > 0 seconds")
     config = load_config(args.config, overrides)
+    priority = "as started"
+    if config.twin.time_mode == "realtime":
+        # Before zenoh's threads start: they inherit it (octscan.realtime.TWIN_NICE).
+        priority = set_process_nice(TWIN_NICE)
     done = threading.Event()
 
     def stop(_signum: int, _frame: object) -> None:
@@ -249,7 +261,7 @@ def _cmd_bridge_sim(args: argparse.Namespace) -> int:
     where = config.bridge.zenoh_config or config.bridge.endpoint
     _freeze_heap()
     bridge.start()
-    log(f"robot '{config.bridge.robot_id}' on {where}, {bridge.time_mode}")
+    log(f"robot '{config.bridge.robot_id}' on {where}, {bridge.time_mode}, {priority}")
     try:
         done.wait(args.duration)
     finally:
@@ -322,9 +334,7 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
         raise OctscanError(f"cannot start the service: {exc}") from exc
 
 
-def _serve_web(
-    config: Config, runtime: Any, store: Any, token: str | None, created: bool
-) -> int:
+def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, created: bool) -> int:
     import uvicorn
 
     from octscan.service.access import user_token_file
@@ -376,8 +386,12 @@ def _serve_web(
         # every viewer took most of the event loop's time with five viewers (bench_service).
         server = uvicorn.Server(
             uvicorn.Config(
-                app, host=s.host, port=s.port, log_level="warning",
-                ws_per_message_deflate=False, ws_max_size=s.max_ws_message_bytes,
+                app,
+                host=s.host,
+                port=s.port,
+                log_level="warning",
+                ws_per_message_deflate=False,
+                ws_max_size=s.max_ws_message_bytes,
                 # Stop within seconds on SIGTERM even with consoles still connected (their
                 # streams never end by themselves): `octscan demo` then stops its children.
                 timeout_graceful_shutdown=2,

@@ -8,7 +8,8 @@ these threads at a real-time priority (SCHED_FIFO); this does the same where the
 allowed to (root or CAP_SYS_NICE), else asks for a better nice value, else leaves it.
 
 Whole processes get a niceness (:func:`set_process_nice`): the controller above the rest
-(``CONTROLLER_NICE``), worker processes below it (``octscan.workers.WORKER_NICE``).
+(``CONTROLLER_NICE``), the real-time twin next (``TWIN_NICE``), worker processes below them all
+(``octscan.workers.WORKER_NICE``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,13 @@ FIFO_PRIORITY = 10
 CONTROLLER_NICE = -10
 """``octscan controller``'s niceness, where allowed: its loop runs a few ms per 20 ms period
 and must get them when a browser, the web process and the twin's renderer want the cores."""
+
+TWIN_NICE = -5
+"""``octscan bridge-sim``'s niceness in real time, where allowed: the twin stands in for a robot
+whose sensors and servos run on hardware of their own, at their rates whatever else the host
+does. At an ordinary niceness a browser or a test runner beside it on two cores delayed its
+B-scans (the controller's clock) and joint states, and the scans tracked worse. Below the
+controller, which must win the cores for its few ms per period."""
 
 
 def raise_thread_priority() -> str:
@@ -40,7 +48,6 @@ def raise_thread_priority() -> str:
         except (PermissionError, OSError):
             pass
     return "normal"
-
 
 
 def set_process_nice(nice: int) -> str:

@@ -80,6 +80,9 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     log = tmp / "demo.log"
     cmd = [sys.executable, "-m", "octscan", "demo", "--port", str(port),
            "--set", f"service.viser_port={viser}",
+           # Twice the points of the default spacing: scans that last long enough for a busy
+           # machine's browser to pause, watch or E-stop them mid-way.
+           "--set", "path.spacing_mm=0.5",
            "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}"]  # fmt: skip
     # The demo's local user lives in the test's folder: its token file, its tokens.
     env = os.environ | {"XDG_CONFIG_HOME": str(tmp / "config")}

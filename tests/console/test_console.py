@@ -71,6 +71,12 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     seen = console.wait_mode("tracking", timeout_s=30)
     assert "positioning" in seen, seen
     page.wait_for_selector("#contact[data-contact='3']", timeout=30000)
+    # Paused at once, while it surely still runs (a busy machine takes seconds over a
+    # screenshot); what it showed up to here stays on the page.
+    scan = console.demo.api("api/status")["scan"]
+    assert scan["state"] in ("positioning", "tracking"), scan
+    page.click("#btn-pause", timeout=5000)
+    console.wait_mode("paused", timeout_s=10)
     console.screenshot("tracking-in-contact")
     # The scan follows the service: the covered part grows, the plots get samples.
     stats = console.stats()
@@ -79,8 +85,6 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
         "() => (window.octscan.view.overlay?.covered ?? []).filter(Boolean).length"
     )
     assert covered >= 1
-    page.click("#btn-pause")
-    console.wait_mode("paused", timeout_s=10)
     assert page.locator("#why").get_attribute("data-still") == "paused by the operator"
     k_paused = console.demo.api("api/status")["scan"]["k"]
     page.wait_for_timeout(500)
@@ -146,8 +150,14 @@ def test_visibility_rectangle_is_drawn_and_sent_with_the_path(console: ConsolePa
     page.mouse.up()
     rect = page.evaluate("() => window.octscan.editor.rect")
     assert rect == pytest.approx([100, 120, 560, 420], abs=1.5)
+
     # The path check (and Start's POST /api/path) carries the drawn rectangle.
-    with page.expect_request(lambda r: r.url.endswith("/api/path/check")) as request:
+    # The check of the whole polyline (a busy machine's clicks may come further apart than
+    # the check's debounce: a check of the first two points may go out before).
+    def whole(r: Any) -> bool:
+        return r.url.endswith("/api/path/check") and len(r.post_data_json["image_points"]) == 3
+
+    with page.expect_request(whole) as request:
         draw_polyline(console)
     body = request.value.post_data_json
     assert body["visibility_rect_px"] == pytest.approx(rect, abs=1e-9)

@@ -81,9 +81,12 @@ def service_on_twin(
             status = client.get("/api/status").json()
             # Alive, its joint state turned into telemetry, and its status (published on change)
             # received: the tests read all three.
-            if (status["bridge"]["alive"] and (status["telemetry"] or {}).get("q") is not None
-                    and web.client.status.latest() is not None
-                    and status["controller_connected"]):
+            if (
+                status["bridge"]["alive"]
+                and (status["telemetry"] or {}).get("q") is not None
+                and web.client.status.latest() is not None
+                and status["controller_connected"]
+            ):
                 break
             time.sleep(0.1)
         else:

@@ -7,7 +7,6 @@ One real-time twin and one runtime for the module, on loopback.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import cv2
@@ -88,15 +87,17 @@ def test_a_scan_grows_its_along_path_image_and_says_why_the_probe_is_still(servi
         "image_px": service["config"].control.image_threshold_px,
     }
     assert "why_still" in telemetry
-    widths = []
-    for _ in range(3):
-        time.sleep(0.6)
+    widths: list[int] = []
+
+    def grown() -> bool:
         r = client.get(f"/api/scans/{scan_id}/along_path.png")
         if r.status_code == 200:
             image = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_GRAYSCALE)
             widths.append(image.shape[1])
-    assert len(widths) >= 2 and widths[-1] > widths[0]  # it grows as the scan goes
-    assert client.post("/api/scan/pause").status_code == 200
+        return len(widths) >= 2 and widths[-1] > widths[0]
+
+    until(grown, 30.0)  # it grows as the scan goes (paused at once: the scan must still run)
+    assert client.post("/api/scan/pause").status_code == 200, client.get("/api/status").json()
     paused = until(lambda: (t := client.get("/api/status").json()["telemetry"])
                    and t.get("mode") == "paused" and t)  # fmt: skip
     assert paused["why_still"] == "paused by the operator"
@@ -113,8 +114,11 @@ def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_rese
     r = client.post("/api/estop", json={"reason": "test"})
     # The bridge has it from the web process, and the controller heard it too.
     assert r.status_code == 200 and r.json() == {"estop_engaged": True, "controller": True}
-    final = service["wait"](client, scan_id, 5.0)
+    # Final at once (its files come after it, the report from a low-priority worker: later
+    # on a busy machine).
+    final = service["wait"](client, scan_id, 5.0, files=False)
     assert final["state"] == "fault" and "E-stop" in final["reason"]
+    service["wait"](client, scan_id)
     until(lambda: (s := runtime.client.status.latest()) and s.state == BridgeStatus.STATE_ESTOP)
     start = client.post("/api/scan/start")
     assert start.status_code == 409 and "E-stop" in start.json()["detail"]

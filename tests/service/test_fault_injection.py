@@ -42,6 +42,11 @@ def own_service(tmp_path: Path, twin_service: Any) -> Iterator[dict[str, Any]]:
         yield {"client": client, "runtime": runtime, "config": config}
 
 
+FLOOD = 100
+"""Requests in the flood before its E-stop (174-185 in 2 s on a quiet 2-core runner, 86 beside
+a busy loop)."""
+
+
 def _start(client: Any, steps: int = 20) -> str:
     assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
     response = client.post("/api/scan/start")
@@ -245,8 +250,14 @@ def test_a_flooded_api_answers_without_5xx_and_the_scan_and_the_estop_still_work
         t.start()
     try:
         steps = client.get(f"/api/scans/{scan_id}").json()["steps"]
-        time.sleep(2.0)  # the scan must still run when the E-stop comes: a fixed flood time
+        # A flood of at least FLOOD requests (and 1 s), counted rather than timed: a busy
+        # runner answers fewer per second. The scan must still run when the E-stop comes.
+        deadline, flooded = time.monotonic() + 20.0, time.monotonic() + 1.0
+        while time.monotonic() < flooded or sum(codes.values()) < FLOOD:
+            assert time.monotonic() < deadline, codes
+            time.sleep(0.05)
         during = client.get(f"/api/scans/{scan_id}").json()
+        assert during["state"] not in ("done", "aborted", "fault"), during
         t0 = time.monotonic()
         assert client.post("/api/estop", json={"reason": "flood test"}).status_code == 200
         final = _final(client, scan_id, timeout_s=10)
@@ -256,8 +267,7 @@ def test_a_flooded_api_answers_without_5xx_and_the_scan_and_the_estop_still_work
         for t in threads:
             t.join()
     total = sum(codes.values())
-    print(f"\nflood: {total} requests in 2 s+, codes {codes}; E-stop to final {estop_s:.2f} s")
-    assert total > 100  # a flood: 174-185 requests in 2 s on a loaded 2-core runner
+    print(f"\nflood: {total} requests, codes {codes}; E-stop to final {estop_s:.2f} s")
     assert not [c for c in codes if c >= 500], codes
     assert during["steps"] >= steps + 20, (steps, during)  # the loop kept stepping
     assert final["state"] == "fault" and "E-stop" in final["reason"]
@@ -323,8 +333,11 @@ def test_pressing_in_beyond_the_limit_retracts_along_the_normal_and_holds(
 ) -> None:
     # A 10 mm retraction: the probe may have pressed in a few mm by the time a B-scan shows it
     # (the positioning steps up to 2 mm a period toward the tissue; 2.8 and 12.8 mm were seen).
-    overrides = ("sim.tissue=compliant", "service.penetration_limit_mm=0.05",
-                 "service.retract_mm=10")
+    overrides = (
+        "sim.tissue=compliant",
+        "service.penetration_limit_mm=0.05",
+        "service.retract_mm=10",
+    )
     with twin_service(tmp_path / "scans", *overrides) as (client, runtime, config):
         assert client.post("/api/path", json={"preset": "circle"}).status_code == 200
         scan_id = client.post("/api/scan/start").json()["id"]

@@ -59,8 +59,11 @@ def test_a_path_check_in_its_worker_answers_within_its_budget_and_says_what_it_l
     worker = WorkerProcess("octscan-test-check", warm_modules=("octscan.scan.path_check",))
     try:
         worker.start()
-        job = Job("octscan.scan.path_check", "check_in_worker",
-                  {"config": config.model_dump(mode="json"), "path": path, "time_budget_s": 1.0})
+        job = Job(
+            "octscan.scan.path_check",
+            "check_in_worker",
+            {"config": config.model_dump(mode="json"), "path": path, "time_budget_s": 1.0},
+        )
         worker.run(job, timeout_s=60)  # the first builds the worker's scenario
         t0 = time.monotonic()
         check = worker.run(job, timeout_s=30)

@@ -233,8 +233,10 @@ class StreamCache(Generic[M]):
             return
         t = time.monotonic()
         with self._cond:
-            if self.ordered and header.seq != 0 and (
-                header.seq <= self.last_seq or header.stamp_ns < self._last_stamp_ns
+            if (
+                self.ordered
+                and header.seq != 0
+                and (header.seq <= self.last_seq or header.stamp_ns < self._last_stamp_ns)
             ):
                 self.rejected_stale += 1
                 self.last_error = (

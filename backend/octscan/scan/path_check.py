@@ -244,9 +244,7 @@ _scenarios: dict[str, Scenario] = {}
 """The service's scenario by its config, in a path-check worker (built once per config)."""
 
 
-def check_in_worker(
-    config: dict[str, Any], path: Any, time_budget_s: float
-) -> dict[str, Any]:
+def check_in_worker(config: dict[str, Any], path: Any, time_budget_s: float) -> dict[str, Any]:
     """The path check of ``path`` (a ScanPath) on the scenario of ``config``, as JSON.
 
     ``config`` is the service's config as JSON; this runs in the service's path-check worker
