@@ -130,6 +130,11 @@ def test_two_operators_contend_for_the_lease_and_takeover_is_explicit(service, u
     assert service["wait"](a, scan_id)["state"] == "aborted"
 
 
+def runtime_events(client: TestClient) -> list[str]:
+    """The service's event log, as text (for a failure's message)."""
+    return [f"{e['kind']}: {e['text']}" for e in client.get("/api/events").json()][-15:]
+
+
 def test_no_motion_command_leaves_the_service_without_the_lease(service, until):
     """What the robot got, from its own joint state: after the lease goes, only the hold."""
     op, runtime, config = service["operator"], service["runtime"], service["config"]
@@ -143,10 +148,17 @@ def test_no_motion_command_leaves_the_service_without_the_lease(service, until):
     try:
         op.post("/api/path", json={"image_points": POLYLINE})
         scan_id = op.post("/api/scan/start").json()["id"]
+
         # Tracking, or past its first point (Algorithm 1 alternates tracking and positioning:
         # a poll may fall between two tracking steps).
-        until(lambda: (s := op.get(f"/api/scans/{scan_id}").json())["state"] == "tracking"
-              or (s["k"] >= 1 and s["state"] == "positioning"), 20)  # fmt: skip
+        # (Or over: then the summary says why.)
+        def moving_on_or_over() -> dict[str, Any] | None:
+            s = op.get(f"/api/scans/{scan_id}").json()
+            over = s["state"] in ("tracking", "done", "aborted", "fault")
+            return s if over or (s["k"] >= 1 and s["state"] == "positioning") else None
+
+        scan = until(moving_on_or_over, 40)
+        assert scan["state"] in ("tracking", "positioning"), (scan, runtime_events(op))
         assert op.delete("/api/lease").json()["holder"] is None
         released = time.monotonic()
         until(lambda: op.get(f"/api/scans/{scan_id}").json()["state"] == "paused")
