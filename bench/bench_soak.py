@@ -24,9 +24,11 @@ a sixth of the soak: 5 min of 30), the last window's median over the first's bei
 "steady" figure. **Jitter**: the interval between the ``time_s`` stamps of consecutive steps
 (step n and n + 1 both received, same scan) during scans: p50, p99, max.
 
-**Memory**: VmRSS (``/proc/<pid>/status``) of the ``octscan demo`` process and of its children
-(the twin) every 10 s from the end of the warm-up scan; start, end, max, growth (end - start)
-and the least-squares slope in MB/hour (MB = 2^20 bytes), for the service, the twin and both.
+**Memory**: VmRSS (``/proc/<pid>/status``) of the ``octscan demo`` process and of its
+descendants ("twin": the twin, the controller, the workers; also each kind apart) every 10 s
+from the end of the warm-up scan; start, end, max, growth (end - start), the windowed growth
+(the last sixth's median less the first's) and the least-squares slope in MB/hour (MB = 2^20
+bytes), for the service, the twin and both.
 
 **Sequence gaps**: ``GET /api/streams``'s ``seq_gaps`` per bridge stream at the start and the
 end (messages the twin numbered that never reached the service); and each viewer's own gaps in
@@ -297,15 +299,53 @@ def _status_kb(pid: int) -> dict[str, int]:
     return out
 
 
+def _descendants(pid: int) -> list[int]:
+    """Children, their children and so on (the controller's report worker is a grandchild)."""
+    out, todo = [], _children(pid)
+    while todo:
+        child = todo.pop()
+        out.append(child)
+        todo += _children_or_none(child)
+    return out
+
+
+def _children_or_none(pid: int) -> list[int]:
+    try:
+        return _children(pid)
+    except OSError:  # gone meanwhile
+        return []
+
+
+def _process_name(pid: int) -> str:
+    """What a descendant is: ``bridge-sim``, ``controller``, a worker's name, else its argv[0]."""
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return "gone"
+    for word in ("bridge-sim", "controller", "serve", "demo"):
+        if word in argv:
+            return word
+    for arg in argv:
+        if arg.startswith("octscan-worker-") or "multiprocessing" in arg:
+            return "worker"
+    return Path(argv[0]).name if argv and argv[0] else "?"
+
+
 def memory_sample(pid: int, t0: float) -> dict[str, Any]:
-    """RSS [MB] of the service (``pid``) and of its children (the twin), at ``t - t0`` [s]."""
+    """RSS [MB] of the service (``pid``) and of its descendants (the twin, the controller, the
+    workers; ``twin_mb`` is their sum, ``by_process`` each kind's), at ``t - t0`` [s]."""
     own = _status_kb(pid)
-    kids = [_status_kb(k).get("VmRSS", 0) for k in _children(pid)]
+    by_process: dict[str, float] = {}
+    kids = _descendants(pid)
+    for kid in kids:
+        name = _process_name(kid)
+        by_process[name] = by_process.get(name, 0.0) + _status_kb(kid).get("VmRSS", 0) / KB_PER_MB
     service = own.get("VmRSS", 0) / KB_PER_MB
-    twin = sum(kids) / KB_PER_MB
+    twin = sum(by_process.values())
     return {"t_s": round(time.monotonic() - t0, 1), "service_mb": round(service, 2),
             "twin_mb": round(twin, 2), "total_mb": round(service + twin, 2),
             "service_hwm_mb": round(own.get("VmHWM", 0) / KB_PER_MB, 2), "children": len(kids),
+            "by_process": {k: round(v, 2) for k, v in sorted(by_process.items())},
             "load_1min": round(os.getloadavg()[0], 2)}  # fmt: skip
 
 
@@ -339,19 +379,36 @@ class MemorySampler:
         return list(self.samples)
 
 
+def _series_summary(t_h: np.ndarray, mb: np.ndarray) -> dict[str, Any]:
+    """Start, end, max, growth (end - start), the slope, and the windowed growth: the median
+    of the last sixth of the samples (at least 3) less that of the first sixth. RSS swings by
+    tens of MB within a minute (a report rendered, a scan's B-scans let go), so two single
+    samples make a noisy growth; the windowed one is reported beside it (not a target)."""
+    slope = float(np.polyfit(t_h, mb, 1)[0]) if len(mb) > 2 and np.ptp(t_h) > 0 else None
+    w = max(3, len(mb) // 6)
+    windowed = float(np.median(mb[-w:]) - np.median(mb[:w])) if len(mb) >= 2 * w else None
+    return {
+        "start_mb": round(float(mb[0]), 1),
+        "end_mb": round(float(mb[-1]), 1),
+        "max_mb": round(float(mb.max()), 1),
+        "growth_mb": round(float(mb[-1] - mb[0]), 1),
+        "window_growth_mb": None if windowed is None else round(windowed, 1),
+        "slope_mb_per_h": None if slope is None else round(slope, 1),
+    }
+
+
 def memory_summary(samples: list[dict[str, Any]]) -> dict[str, Any]:
     t_h = np.array([s["t_s"] for s in samples]) / 3600.0
     out: dict[str, Any] = {"samples": len(samples), "period_s": MEMORY_PERIOD_S}
     for part in ("service", "twin", "total"):
-        mb = np.array([s[f"{part}_mb"] for s in samples])
-        slope = float(np.polyfit(t_h, mb, 1)[0]) if len(samples) > 2 and np.ptp(t_h) > 0 else None
-        out[part] = {
-            "start_mb": round(float(mb[0]), 1),
-            "end_mb": round(float(mb[-1]), 1),
-            "max_mb": round(float(mb.max()), 1),
-            "growth_mb": round(float(mb[-1] - mb[0]), 1),
-            "slope_mb_per_h": None if slope is None else round(slope, 1),
-        }
+        out[part] = _series_summary(t_h, np.array([s[f"{part}_mb"] for s in samples]))
+    names = sorted({n for s in samples for n in s.get("by_process", {})})
+    out["by_process"] = {
+        name: _series_summary(
+            t_h, np.array([s.get("by_process", {}).get(name, 0.0) for s in samples])
+        )  # fmt: skip
+        for name in names
+    }
     out["service_hwm_end_mb"] = samples[-1]["service_hwm_mb"]
     out["load_1min_median"] = _q([s["load_1min"] for s in samples], 50)
     out["load_1min_max"] = max(s["load_1min"] for s in samples)
@@ -802,7 +859,13 @@ def summary_text(r: dict[str, Any]) -> str:
         m = mem[part]
         lines.append(
             f"RSS {part}: start {m['start_mb']} / end {m['end_mb']} / max {m['max_mb']} MB, "
-            f"growth {m['growth_mb']} MB ({m['growth_mb_per_scan']} MB per scan), slope "
+            f"growth {m['growth_mb']} MB ({m['growth_mb_per_scan']} MB per scan), windowed "
+            f"{m['window_growth_mb']} MB, slope {m['slope_mb_per_h']} MB/h"
+        )
+    for name, m in r["memory"].get("by_process", {}).items():
+        lines.append(
+            f"RSS of {name}: start {m['start_mb']} / end {m['end_mb']} / max {m['max_mb']} MB, "
+            f"growth {m['growth_mb']} MB, windowed {m['window_growth_mb']} MB, slope "
             f"{m['slope_mb_per_h']} MB/h"
         )
     gaps = ", ".join(f"{k} {v['seq_gaps_soak']}" for k, v in r["streams"].items())
