@@ -149,15 +149,18 @@ def test_no_motion_command_leaves_the_service_without_the_lease(service, until):
         op.post("/api/path", json={"image_points": POLYLINE})
         scan_id = op.post("/api/scan/start").json()["id"]
 
-        # Tracking, or past its first point (Algorithm 1 alternates tracking and positioning:
-        # a poll may fall between two tracking steps).
-        # (Or over: then the summary says why.)
-        def moving_on_or_over() -> dict[str, Any] | None:
-            s = op.get(f"/api/scans/{scan_id}").json()
-            over = s["state"] in ("tracking", "done", "aborted", "fault")
-            return s if over or (s["k"] >= 1 and s["state"] == "positioning") else None
-
-        scan = until(moving_on_or_over, 40)
+        # Moving: 20 steps commanded, positioning or tracking (where the robot was left by the
+        # tests before decides how long positioning takes: seconds, or more). Or over: then the
+        # summary says why.
+        deadline = time.monotonic() + 40
+        while True:
+            scan = op.get(f"/api/scans/{scan_id}").json()
+            if scan["state"] in ("done", "aborted", "fault"):
+                break
+            if scan["state"] in ("positioning", "tracking") and scan["steps"] >= 20:
+                break
+            assert time.monotonic() < deadline, (scan, runtime_events(op))
+            time.sleep(0.02)
         assert scan["state"] in ("tracking", "positioning"), (scan, runtime_events(op))
         assert op.delete("/api/lease").json()["holder"] is None
         released = time.monotonic()
