@@ -5,9 +5,7 @@ states, endoscope frames, B-scans, heartbeats, status, faults and ground truth.
 
 - **realtime**: on the wall clock. A joint thread runs the low-level loop (``twin.joint_rate_hz``)
   and publishes states; a camera thread renders at ``twin.camera_rate_hz`` and an OCT thread
-  acquires at ``twin.oct_rate_hz``, each on absolute deadlines so that intervals do not drift;
-  a joint tick that comes late runs the periods it missed (``CATCH_UP_TICKS``), so that the
-  robot moves on the wall clock even when the host starves the twin.
+  acquires at ``twin.oct_rate_hz``, each on absolute deadlines so that intervals do not drift.
   The render threads snapshot the true state under the lock and render outside it.
 - **lockstep**: simulated time advances only on a ``sim/step`` query: the twin runs its joint loop
   over the requested time, renders and acquires whatever falls due, publishes it, then replies
@@ -32,12 +30,6 @@ from octscan.realtime import raise_thread_priority
 from octscan.twin.simulator import NS, TruthSnapshot, TwinSimulator, lockstep_ticks
 
 RATE_WINDOW_S = 1.0
-
-CATCH_UP_TICKS = 25
-"""Real time: joint-loop periods one late tick may run (50 ms at 500 Hz). On a starved host the
-joint thread woke at 188 Hz and the twin's robot, ticking once per wake-up, moved at 0.4 x its
-speed while the controller and the stamps went on the wall clock. Longer stalls are dropped (a
-machine that stopped: no burst)."""
 
 
 class _Rate:
@@ -361,18 +353,11 @@ class BridgeSim:
         count = [0]
 
         last_state = [self._status_key()]
-        last_tick = [time.monotonic()]
 
         def joint_tick() -> None:
-            # The robot's physics runs on the wall clock whatever the host does: a tick that
-            # comes late (a starved process) runs the periods it missed, up to CATCH_UP_TICKS.
-            now = time.monotonic()
-            periods = min(CATCH_UP_TICKS, max(1, round((now - last_tick[0]) / joint_dt)))
-            last_tick[0] = now
             with self.lock:
                 self._check_backend_heartbeat()
-                for _ in range(periods):
-                    self.sim.tick(joint_dt)
+                self.sim.tick(joint_dt)
                 state = self._status_key()
             self._rates["joint"].tick(time.monotonic())
             count[0] += 1
