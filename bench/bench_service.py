@@ -58,7 +58,6 @@ import resource
 import select
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -70,7 +69,7 @@ from typing import Any
 import numpy as np
 
 from octscan.client import ApiError, OctscanClient
-from octscan.processes import stop_process
+from octscan.processes import free_loopback_port, stop_process
 
 LOOP_MIN_HZ = 47.5
 LOOP_MIN_OVER_OCT = 0.95
@@ -84,9 +83,8 @@ SCAN_STATES = ("positioning", "tracking")
 
 
 def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A free loopback port, never one given before in this run (two in a row may be equal)."""
+    return free_loopback_port()
 
 
 def _stats_ms(values_ms: list[float] | np.ndarray) -> dict[str, float]:

@@ -8,7 +8,8 @@ its endoscope frames and B-scans (as a backend does: ``open_session`` + ``Stream
 bench only counts them, so its own decoding does not compete with the twin for the CPU), waits
 for the first B-scan and 2 s of warm-up, then measures over ``--seconds``:
 
-- the twin process's CPU time (``utime + stime`` of /proc/PID/stat, all its threads) over the
+- the twin's CPU time (``utime + stime`` of /proc/PID/stat, all its threads, and its child
+  processes': the camera's renders run in one, ``octscan.twin.camera_process``) over the
   window, as a percentage of one core;
 - per stream (camera, OCT, joint states, bridge heartbeat): the achieved rate and the seq gaps
   (messages lost between the first and last received);
@@ -52,11 +53,30 @@ STREAMS = {
 }
 
 
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process (all threads) [s]."""
+def _stat(pid: int) -> list[str]:
     with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _TICKS
+        return f.read().rsplit(")", 1)[1].split()
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process (all threads) and of its live descendants [s]."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                children.setdefault(int(_stat(int(entry))[1]), []).append(int(entry))
+            except OSError:
+                continue  # ended meanwhile
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            fields = _stat(p)
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])
+        todo += children.get(p, [])
+    return total / _TICKS
 
 
 class _Counter:

@@ -24,3 +24,38 @@ def make_scenario() -> Callable[..., Scenario]:
         return build_scenario(load_config(None, list(overrides)))
 
     return make
+
+
+# -- the end of the run ---------------------------------------------------------------------------
+_EXIT_STATUS: list[int] = []
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """End the process once everything is reported, whatever threads a failed test left.
+
+    A test that fails before its clean-up can leave a zenoh session open; zenoh-python delivers
+    its messages on non-daemon threads, and the interpreter then waits for them at exit forever
+    (a fresh clone's test command hung after reporting "2 failed"). The run's result is known
+    and written here: the leftover threads are named on stderr, and the process ends with it.
+    """
+    import os
+    import sys
+    import threading
+
+    if not _EXIT_STATUS:
+        return
+    alive = [t.name for t in threading.enumerate()
+             if t is not threading.main_thread() and not t.daemon and t.is_alive()]  # fmt: skip
+    if alive:
+        print(f"\ntests/conftest.py: {len(alive)} non-daemon thread(s) still running at the "
+              f"end ({', '.join(sorted(set(alive))[:8])}): ending the process without them",
+              file=sys.stderr)  # fmt: skip
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if alive:
+        os._exit(_EXIT_STATUS[-1])

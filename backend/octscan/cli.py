@@ -228,8 +228,7 @@ def _cmd_sim_table1(args: argparse.Namespace) -> int:
 
 
 def _cmd_bridge_sim(args: argparse.Namespace) -> int:
-    import signal
-    import threading
+    import time
 
     from octscan.realtime import TWIN_NICE, set_process_nice
     from octscan.twin.bridge_sim import BridgeSim
@@ -246,24 +245,23 @@ def _cmd_bridge_sim(args: argparse.Namespace) -> int:
     if config.twin.time_mode == "realtime":
         # Before zenoh's threads start: they inherit it (octscan.realtime.TWIN_NICE).
         priority = set_process_nice(TWIN_NICE)
-    done = threading.Event()
+    from octscan.processes import StopSignals
 
-    def stop(_signum: int, _frame: object) -> None:
-        done.set()
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stop = StopSignals()
 
     def log(line: str) -> None:
         print(f"octscan bridge-sim: {line}", file=sys.stderr, flush=True)
 
-    bridge = BridgeSim(config, log=log)
+    bridge = BridgeSim(config, log=log, realtime_threads=True)
     where = config.bridge.zenoh_config or config.bridge.endpoint
     _freeze_heap()
     bridge.start()
+    if bridge.realtime_threads is not None:
+        bridge.realtime_threads.raise_new(time.monotonic())
+        priority += f", {bridge.realtime_threads.describe()}"
     log(f"robot '{config.bridge.robot_id}' on {where}, {bridge.time_mode}, {priority}")
     try:
-        done.wait(args.duration)
+        stop.wait(args.duration)
     finally:
         bridge.stop()
         log("stopped")
@@ -335,20 +333,26 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
 
 
 def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, created: bool) -> int:
+    import threading
+    import time
+
     import uvicorn
 
+    from octscan.realtime import WEB_FIFO_PRIORITY, WEB_ORDINARY_THREADS, RealtimeThreads
     from octscan.service.access import user_token_file
     from octscan.service.app import create_app
 
     s = config.service
     scene = updater = None
+    stop_raising = threading.Event()
     try:
         viser_url = None
         if s.viser_port > 0:
             import cv2
 
             from octscan.twin.simulator import bscan_settings
-            from octscan.viz.scene3d import Scene3D, SceneUpdater
+            from octscan.viz.scene3d import Scene3D
+            from octscan.viz.scene_updater import SceneUpdater
             from octscan.world.tissue_board import BoardSpec
 
             b = config.perception.board
@@ -378,9 +382,17 @@ def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, crea
         elif built and token is not None:
             console += f"  (log in with the token in {user_token_file()})"
         print(f"octscan serve: {console}", file=sys.stderr, flush=True)
+        # Its light threads at a real-time priority, below the controller's and the twin's
+        # (octscan.realtime.WEB_FIFO_PRIORITY): an E-stop is answered with a browser beside it.
+        # The thread pool of the synchronous handlers and the 3D view's updater stay ordinary.
+        realtime = RealtimeThreads(every_s=0.5, priority=WEB_FIFO_PRIORITY,
+                                   ordinary=WEB_ORDINARY_THREADS)  # fmt: skip
+        realtime.raise_new(time.monotonic())
+        realtime.keep_raising(stop_raising)
         line = f"{url}  (API: {url}/docs; robot '{robot}' on {where}; "
         line += f"recordings in {s.recordings_dir}"
-        line += f"; 3D view {viser_url})" if viser_url else ")"
+        line += f"; 3D view {viser_url}" if viser_url else ""
+        line += f"; {realtime.describe()})"
         print(f"octscan serve: {line}", file=sys.stderr, flush=True)
         # No per-message deflate: the frames are JPEGs already, and compressing them again for
         # every viewer took most of the event loop's time with five viewers (bench_service).
@@ -403,6 +415,7 @@ def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, crea
     except OSError as exc:
         raise OctscanError(f"cannot start the service: {exc}") from exc
     finally:
+        stop_raising.set()
         if updater is not None:
             updater.close()
         if scene is not None:

@@ -8,10 +8,12 @@ with its parent (Linux: PR_SET_PDEATHSIG), however the parent dies.
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,11 +23,56 @@ import yaml
 
 from octscan.errors import OctscanError
 
+_handed_out: set[int] = set()
+_handed_out_lock = threading.Lock()
+
 
 def free_loopback_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A loopback TCP port free now, never one this process was given before.
+
+    The kernel may offer a port it just offered again once its socket is closed: two calls in a
+    row (the service's port and the 3D view's) once gave the same port, and the second server
+    could not listen.
+    """
+    with _handed_out_lock:
+        for _ in range(1000):
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                s.bind(("127.0.0.1", 0))
+                port = int(s.getsockname()[1])
+            if port not in _handed_out:
+                _handed_out.add(port)
+                return port
+    raise OctscanError("no free loopback port that this process was not given before")
+
+
+class StopSignals:
+    """SIGTERM and SIGINT as a flag for a process's main thread to wait on (:meth:`wait`).
+
+    The handler only appends to a list: no lock. A handler that set a ``threading.Event`` could
+    deadlock for good: Python runs it in the main thread between two bytecodes, and when that
+    was inside the same Event's ``wait`` (which holds the Event's lock for a moment every time
+    it wakes) the handler waited on a lock its own thread held. Twins and controllers left
+    behind by a demo that died (their SIGTERM from PR_SET_PDEATHSIG) hung so, at a real-time
+    priority, for hours.
+    """
+
+    def __init__(self) -> None:
+        self.received: list[int] = []
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.received.append(signum)
+
+    def wait(self, timeout_s: float | None = None, poll_s: float = 0.1) -> bool:
+        """Until a signal came (True) or ``timeout_s`` passed (False)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self.received:
+            left = poll_s if deadline is None else min(poll_s, deadline - time.monotonic())
+            if left <= 0:
+                return False
+            time.sleep(left)
+        return True
 
 
 def _die_with_parent() -> None:

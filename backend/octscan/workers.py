@@ -64,8 +64,9 @@ loop)."""
 
 def _serve(conn: Connection, nice: int = 0) -> None:  # pragma: no cover - in the worker
     """The worker's loop: run each job it is sent, send back ("ok", value) or ("error", ...)."""
-    from octscan.realtime import set_process_nice
+    from octscan.realtime import normal_scheduling, set_process_nice
 
+    normal_scheduling()  # started by a real-time thread (the controller's, the twin's): not so
     set_process_nice(nice)
     while True:
         try:

@@ -82,7 +82,7 @@ export interface ScanSummary {
   steps: number;
   k: number;
   /** pending (an ended scan's report being written), written, failed, none. */
-  report: "pending" | "written" | "failed" | "none";
+  report: "pending" | "written" | "failed" | "skipped" | "none";
 }
 
 export interface BridgeInfo {
@@ -298,44 +298,61 @@ export class Stream {
 
 /**
  * The dead-man enable signal of a console holding the control lease: a message every
- * `period_ms` on /ws/enable while `on`; the service pauses the scan when they stop.
+ * `period_ms` on /ws/enable while `on`; the service pauses the scan when they stop
+ * (`service.auth.enable_timeout_s`, 0.5 s).
+ *
+ * The messages leave from a worker (enable_worker.ts), not from the page's main thread: there a
+ * long task of drawing on a loaded machine delayed the timer past the service's timeout and the
+ * scan paused with the console open and working. The page posts "alive" to the worker every
+ * ALIVE_PERIOD_MS; a page frozen for `stall_ms` stops the messages, and the scan pauses. A hidden
+ * page stops them at once (an operator who cannot see the view is not watching the scan; a
+ * browser would only slow a hidden page's timers, not a worker's).
  */
+export const ALIVE_PERIOD_MS = 250;
+
 export class EnableSignal {
-  private socket: WebSocket | null = null;
-  private timer = 0;
+  private worker: Worker | null = null;
+  private alive = 0;
+  private ping: (() => void) | null = null;
   on = false;
   /** The service's last answer: true while this console holds the lease. */
   held = false;
 
-  constructor(private period_ms = 100) {}
+  constructor(
+    private period_ms = 100,
+    private stall_ms = 2000,
+  ) {}
 
   start(): void {
     if (this.on) return;
     this.on = true;
-    this.connect();
-    this.timer = window.setInterval(() => {
-      if (this.socket?.readyState === WebSocket.OPEN) this.socket.send("1");
-    }, this.period_ms);
+    if (this.worker === null) {
+      this.worker = new Worker(new URL("./enable_worker.ts", import.meta.url), { type: "module" });
+      this.worker.onmessage = (e: MessageEvent<{ type: "held"; held: boolean }>) => {
+        this.held = this.on && e.data.held;
+      };
+    }
+    this.worker.postMessage({
+      type: "start",
+      url: wsUrl("ws/enable"),
+      period_ms: this.period_ms,
+      stall_ms: this.stall_ms,
+    });
+    const ping = () => this.worker?.postMessage({ type: document.hidden ? "stall" : "alive" });
+    ping();
+    this.alive = window.setInterval(ping, ALIVE_PERIOD_MS);
+    document.addEventListener("visibilitychange", ping);
+    this.ping = ping;
   }
 
   stop(): void {
-    this.on = false;
-    window.clearInterval(this.timer);
-    this.socket?.close();
-    this.socket = null;
-    this.held = false;
-  }
-
-  private connect(): void {
     if (!this.on) return;
-    const socket = new WebSocket(wsUrl("ws/enable"));
-    socket.onmessage = (e: MessageEvent) => (this.held = e.data === "1");
-    socket.onclose = () => {
-      if (this.socket === socket) this.socket = null;
-      if (this.on) window.setTimeout(() => this.connect(), 500);
-    };
-    socket.onerror = () => socket.close();
-    this.socket = socket;
+    this.on = false;
+    window.clearInterval(this.alive);
+    if (this.ping) document.removeEventListener("visibilitychange", this.ping);
+    this.ping = null;
+    this.worker?.postMessage({ type: "stop" });
+    this.held = false;
   }
 }
 

@@ -344,6 +344,7 @@ export class EngineerTab {
       if (s.report === "written") rc.append(report);
       else if (s.ended_at_s == null) rc.textContent = "running";
       else if (s.report === "pending") rc.textContent = "report pending";
+      else if (s.report === "skipped") rc.textContent = "report skipped (worker behind)";
       else rc.textContent = s.report === "failed" ? "report failed" : "no steps";
       const mc = el("td");
       mc.append(recording);

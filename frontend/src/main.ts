@@ -18,7 +18,7 @@ import {
 } from "./api";
 import { EndoscopeView } from "./endoscope";
 import { EngineerTab } from "./engineer";
-import { AlongPathView, BScanView } from "./oct";
+import { AlongPathView, BSCAN_MAX_FPS, BScanView } from "./oct";
 import { PathEditor, type Point, type Rect, type Tool } from "./path_editor";
 import { LivePlots } from "./plots";
 
@@ -342,7 +342,9 @@ async function main(): Promise<void> {
     const { header, image } = unpack<FrameHeader>(data);
     view.showFrame(header, image);
   });
-  new Stream("ws/bscans", (data) => {
+  // Only as many B-scans as the view draws (BSCAN_MAX_FPS): the rest would be received and
+  // dropped, which costs this browser and the web process all the same.
+  new Stream(`ws/bscans?max_hz=${BSCAN_MAX_FPS}`, (data) => {
     if (typeof data === "string") return;
     const { header, image } = unpack<BScanHeader>(data);
     bscans.show(header, image);

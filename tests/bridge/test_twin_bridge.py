@@ -133,6 +133,9 @@ def test_a_hold_ends_commanding_without_a_fault_or_a_latch(lockstep) -> None:  #
     target = x0 + np.array([0.0, 0.0, 20.0, 0.0, 0.0])
     seq = client.send_joint_command(target, velocity_limit=np.array([0, 0, 10.0, 0, 0]))
     client.sim_step(0.02, after_command_seq=seq)
+    # Following first: the status cache may still hold the HOLDING sent before any command, and
+    # a HOLDING seen then would not mean the hold has arrived.
+    _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_OK)
     client.hold("scan done")
     _wait_status(client, lambda s: s.state == msg.BridgeStatus.STATE_HOLDING)
     held = _position(client)
@@ -381,21 +384,33 @@ def test_realtime_streams_come_at_their_rates_and_age_when_the_bridge_stops(twin
     bridge = BridgeSim(config)
     bridge.start()
     client = BridgeClient(session_settings(config, "backend"), subscribe_images=True)
+    stopped = False
     try:
         client.wait_for_bridge(10.0)
-        time.sleep(2.5)  # more than the 1 s rate window after the first messages
-        stats = client.stream_stats()
         tw = config.twin
-        for name, nominal in (
-            ("camera/frame", tw.camera_rate_hz),
-            ("oct/bscan", tw.oct_rate_hz),
-            ("state/joints", tw.state_rate_hz),
-            ("heartbeat/bridge", 1 / config.bridge.heartbeat_period_s),
-            ("status", 10.0),
-        ):
-            s = stats[name]
-            assert 0.7 * nominal <= s.rate_hz <= 1.3 * nominal + 1, (name, s)
-            assert s.age_s < 3.0 / nominal + 0.05, (name, s)
+        nominal_hz = {
+            "camera/frame": tw.camera_rate_hz,
+            "oct/bscan": tw.oct_rate_hz,
+            "state/joints": tw.state_rate_hz,
+            "heartbeat/bridge": 1 / config.bridge.heartbeat_period_s,
+            "status": 10.0,
+        }
+
+        def off_rate(stats: dict) -> list[tuple[str, object]]:
+            return [
+                (name, stats[name])
+                for name, hz in nominal_hz.items()
+                if not 0.7 * hz <= stats[name].rate_hz <= 1.3 * hz + 1
+                or not stats[name].age_s < 3.0 / hz + 0.05
+            ]
+
+        # Each stream at its rate over the 1 s window once it flows (the camera's worker
+        # process starts within seconds: a busy machine's, later).
+        deadline = time.monotonic() + 30.0
+        while off_rate(stats := client.stream_stats()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not off_rate(stats), off_rate(stats)
+        for s in stats.values():
             assert s.rejected_malformed == 0 and s.rejected_version == 0
         frame = client.frames.latest() if client.frames else None
         assert frame is not None and frame.encoding == "jpeg" and frame.width_px == 640
@@ -404,13 +419,15 @@ def test_realtime_streams_come_at_their_rates_and_age_when_the_bridge_stops(twin
         status = client.status.latest()
         assert status is not None and status.time_mode == "realtime" and status.backend_alive
         assert status.joint_loop_hz >= 200
-    finally:
         bridge.stop()
-    try:
+        stopped = True
         time.sleep(0.5)
         assert client.stream_stats()["oct/bscan"].age_s >= 0.45
         assert not client.presence().alive
     finally:
+        # Closed whatever failed: an open session's delivery threads outlive the run.
+        if not stopped:
+            bridge.stop()
         client.close()
 
 

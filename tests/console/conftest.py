@@ -80,9 +80,11 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     log = tmp / "demo.log"
     cmd = [sys.executable, "-m", "octscan", "demo", "--port", str(port),
            "--set", f"service.viser_port={viser}",
-           # Twice the points of the default spacing: scans that last long enough for a busy
-           # machine's browser to pause, watch or E-stop them mid-way.
-           "--set", "path.spacing_mm=0.5",
+           # Four times the points of the default spacing: scans that last long enough (about
+           # 11 s of tracking on the test's polyline) for a busy machine's browser, below the
+           # service's real-time threads, to pause, watch or E-stop them mid-way (at 0.5 mm, a
+           # fresh clone's run once saw its scan done before the pause's click arrived).
+           "--set", "path.spacing_mm=0.25",
            "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}"]  # fmt: skip
     # The demo's local user lives in the test's folder: its token file, its tokens.
     env = os.environ | {"XDG_CONFIG_HOME": str(tmp / "config")}

@@ -363,3 +363,57 @@ def test_a_latched_bridge_fault_blocks_start_until_an_operator_acknowledges(
         assert any(t.startswith("acknowledged by") and "command_timeout" in t for t in events)
     finally:
         session.close()
+
+
+FREEZE_JS = "ms => { const t = performance.now(); while (performance.now() - t < ms) {} }"
+"""Keeps the page's main thread busy for ``ms``: no timer, drawing or message handler runs."""
+
+HIDE_JS = """() => {
+  Object.defineProperty(document, "hidden", { configurable: true, get: () => true });
+  document.dispatchEvent(new Event("visibilitychange"));
+}"""
+"""What the browser does when the operator switches tabs, as far as the page can tell."""
+
+
+def _enable_pauses(demo: Demo, since: int) -> list[str]:
+    return [e["text"] for e in demo.api(f"api/events?since={since}")
+            if "enable signal stopped" in e["text"]]  # fmt: skip
+
+
+def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
+    console: ConsolePage,
+) -> None:
+    """The enable signal leaves from a worker: a main-thread task longer than the service's
+    enable timeout (0.5 s) pauses nothing; a page frozen past its stall bound (2 s) pauses, and
+    so does a hidden one."""
+    demo = console.demo
+    console.open()
+    draw_polyline(console)
+    wait_check(console)
+    page = console.page
+    since = demo.api("api/events?since=0")[-1]["n"]
+    page.click("#btn-start")
+    console.wait_mode("positioning", "tracking", timeout_s=30)
+    t0 = time.monotonic()
+    page.evaluate(FREEZE_JS, 1200)  # a long task, 2.4 x the enable timeout
+    busy_s = time.monotonic() - t0
+    assert busy_s >= 1.2
+    time.sleep(0.3)  # what the service would have done by now
+    assert _enable_pauses(demo, since) == [], "a busy page paused its scan"
+    assert demo.api("api/status")["scan"]["state"] in ("positioning", "tracking", "done")
+    if demo.api("api/status")["scan"]["state"] == "done":
+        pytest.skip("the scan ended before the page could freeze")  # not seen on this path
+    page.evaluate(FREEZE_JS, 3500)  # frozen: past the 2 s stall bound and the 0.5 s timeout
+    deadline = time.monotonic() + 5
+    while not _enable_pauses(demo, since):
+        assert time.monotonic() < deadline, "a frozen page did not pause its scan"
+        time.sleep(0.05)
+    assert demo.api("api/status")["scan"]["state"] == "paused"
+    # A hidden page stops the signal at once (its worker's timers would not slow down).
+    page.click("#btn-resume")
+    console.wait_mode("tracking", "positioning", timeout_s=10)
+    page.evaluate(HIDE_JS)
+    deadline = time.monotonic() + 5
+    while len(_enable_pauses(demo, since)) < 2:
+        assert time.monotonic() < deadline, "a hidden page did not pause its scan"
+        time.sleep(0.05)

@@ -112,8 +112,11 @@ def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_rese
     until(lambda: client.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning",
                                                                           "tracking"))  # fmt: skip
     r = client.post("/api/estop", json={"reason": "test"})
-    # The bridge has it from the web process, and the controller heard it too.
-    assert r.status_code == 200 and r.json() == {"estop_engaged": True, "controller": True}
+    # The bridge has it from the web process, and the controller heard it too; its answer
+    # comes once it has ended the scan, and says so.
+    said = r.json()
+    assert r.status_code == 200 and said["estop_engaged"] is True and said["controller"] is True
+    assert said["scan"]["id"] == scan_id and said["scan"]["state"] == "fault", said
     # Final at once (its files come after it, the report from a low-priority worker: later
     # on a busy machine).
     final = service["wait"](client, scan_id, 5.0, files=False)

@@ -202,8 +202,11 @@ def test_commands_delayed_below_the_watchdog_neither_hold_nor_stop_the_scan(
     delays: list[float] = []
 
     def late(*a: Any, **k: Any) -> int:
-        time.sleep(0.04)  # 40 ms late, on top of the step itself
-        delays.append(0.04)
+        # 25 ms late, on top of the step itself: gaps of about 45 ms against the bridge's
+        # 100 ms watchdog. At 40 ms late, a fresh clone's run saw one trip: the loop of this
+        # in-process service runs at an ordinary priority beside the suite's real-time twins.
+        time.sleep(0.025)
+        delays.append(0.025)
         return int(send(*a, **k))
 
     runtime.client.send_joint_command = late

@@ -199,11 +199,11 @@ def test_a_stale_oct_holds_the_robot_with_a_gap_event_after_two_periods(service)
     sent: list[tuple[float, Any]] = []
     send = runtime.client.send_joint_command
 
-    def late(seq: int, timeout_s: float) -> Any:
+    def late(seq: int, timeout_s: float, until: Any = None) -> Any:
         if time.monotonic() < silent_until:
             time.sleep(timeout_s)
             return None
-        return real(seq, timeout_s)
+        return real(seq, timeout_s, until)
 
     def recorded_send(x: Any, *a: Any, **k: Any) -> Any:
         sent.append((time.monotonic(), np.array(x, dtype=float)))

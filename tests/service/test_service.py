@@ -14,6 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+from starlette.websockets import WebSocketDisconnect
 
 from octscan.bridge import cdr
 from octscan.bridge import messages as msg
@@ -165,6 +166,24 @@ def test_the_streams_send_frames_bscans_and_telemetry(service):
         header, jpeg = unpack(ws.receive_bytes())
         image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
         assert image.shape == (header["depth_samples"], header["a_lines"])
+
+
+def test_an_image_stream_sends_at_most_max_hz_the_newest_each_time(service):
+    client = service["client"]
+    # The B-scans come at 50 Hz: at max_hz=5, five a second, each newer than the last.
+    with client.websocket_connect("/ws/bscans?max_hz=5") as ws:
+        t0, seqs = time.monotonic(), []
+        for _ in range(4):
+            seqs.append(unpack(ws.receive_bytes())[0]["seq"])
+        elapsed_s = time.monotonic() - t0
+    assert elapsed_s >= 3 * 0.2 * 0.9, (elapsed_s, seqs)  # at least 3 intervals of 0.2 s
+    assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False)), seqs
+    assert seqs[-1] - seqs[0] >= 6, seqs  # the newest each time, not the next in line
+    for bad, says in (("fast", "must be a number"), ("0", "must be > 0"), ("nan", "must be > 0")):
+        with client.websocket_connect(f"/ws/frames?max_hz={bad}") as ws:
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_bytes()
+        assert closed.value.code == 1008 and says in closed.value.reason, closed.value.reason
 
 
 def test_scans_of_an_earlier_run_are_listed_from_their_files(service, finished_scan):

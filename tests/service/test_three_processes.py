@@ -102,6 +102,18 @@ def test_twin_controller_and_web_process_scan_through_a_router(tmp_path: Path) -
         )
         # The controller wrote its recording where the web process serves it from.
         assert (scans / scan_id / "scan.mcap").is_file()
+        # An E-stop reaches the controller across the router (its answer, on zenoh's thread,
+        # resolves the request on the web process's event loop) and the bridge latches it.
+        answer = api.estop("three-process test")
+        assert answer == {"estop_engaged": True, "controller": True, "scan": None}, answer
+        deadline = time.monotonic() + 10
+        while api.status()["bridge"]["state"] != 2:  # the bridge's E-stop
+            assert time.monotonic() < deadline, api.status()["bridge"]
+            time.sleep(0.05)
+        api.estop_reset()
+        while api.status()["estop_engaged"]:  # released at the controller and the bridge
+            assert time.monotonic() < deadline + 10, api.status()
+            time.sleep(0.05)
     finally:
         stop_process(web)
         controller.close()

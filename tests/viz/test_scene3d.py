@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from octscan.config import load_config
+from octscan.processes import free_loopback_port
 from octscan.scan.scenario import Scenario, build_scenario
 from octscan.viz.scene3d import (
     Scene3D,
@@ -21,6 +22,7 @@ from octscan.viz.scene3d import (
     thin_polyline,
     wxyz_of,
 )
+from octscan.viz.scene_updater import UNWATCHED_POLL_S
 from octscan.world.oct_settings import BScanSettings
 from octscan.world.tissue_board import BoardSpec, board_pose_c0
 
@@ -29,9 +31,7 @@ SETTINGS = BScanSettings(depth_samples=64, a_lines=128)
 
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_loopback_port()
 
 
 def rotation_of(wxyz: np.ndarray) -> np.ndarray:
@@ -356,8 +356,10 @@ def test_a_failing_update_is_counted_and_the_updater_goes_on() -> None:
         assert isinstance(updater.last_error, ValueError)
 
 
-def test_updater_drives_a_real_scene(sc: Scenario, scene: Scene3D) -> None:
+def test_updater_drives_a_real_scene(sc: Scenario, scene: Scene3D, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     q = q_moved(sc)
+    assert scene.viewers() == 0  # no browser here: one is made up, as if it watched
+    monkeypatch.setattr(scene, "viewers", lambda: 1)
     with SceneUpdater(scene, rate_hz=30.0) as updater:
         updater.publish(SceneState.from_q(sc.q_initial))
         updater.publish(SceneState.from_q(q, bscan_polar=polar()))
@@ -383,3 +385,49 @@ def test_a_dropped_states_bscan_reaches_the_scene_with_a_newer_state() -> None:
     assert applied.bscan_polar is scan
     np.testing.assert_array_equal(applied.q_ins, newest.q_ins)
     assert updater.dropped == 1
+
+
+class Watched(SlowScene):
+    """A fake scene with ``viewers()``: how many watch it is set by the test."""
+
+    def __init__(self) -> None:
+        super().__init__(0.0)
+        self.n_viewers = 0
+
+    def viewers(self) -> int:
+        return self.n_viewers
+
+
+def test_nothing_is_applied_while_nobody_watches_and_the_newest_once_someone_does() -> None:
+    fake = Watched()
+    scan = polar()
+    with SceneUpdater(fake, rate_hz=100.0) as updater:
+        updater.publish(SceneState.from_q(np.zeros(5), bscan_polar=scan))
+        assert updater.wait_idle()
+        newest = SceneState.from_q(np.ones(5))  # no B-scan: "keep the last"
+        updater.publish(newest)
+        assert updater.wait_idle()
+        time.sleep(3 * UNWATCHED_POLL_S)  # the updater looks for a viewer meanwhile
+        assert fake.seen == [] and updater.applied == 0
+        assert updater.unwatched == 2
+        fake.n_viewers = 1  # a browser opens the 3D view
+        deadline = time.monotonic() + 5.0
+        while not fake.seen:
+            assert time.monotonic() < deadline, "a viewer came, the held state was not applied"
+            time.sleep(0.01)
+        assert updater.wait_idle()
+    assert len(fake.seen) == 1
+    np.testing.assert_array_equal(fake.seen[0].q_ins, newest.q_ins)
+    assert fake.seen[0].bscan_polar is scan  # with the newest B-scan, published before it
+    assert updater.applied == 1
+
+
+def test_a_watched_scene_is_updated_as_before() -> None:
+    fake = Watched()
+    fake.n_viewers = 2
+    batch = states(3)
+    with SceneUpdater(fake, rate_hz=100.0) as updater:
+        for s in batch:
+            updater.publish(s)
+            assert updater.wait_idle()
+    assert fake.seen == batch and updater.unwatched == 0

@@ -73,8 +73,12 @@ class BridgeClient:
         on_joint_state: Callable[[JointState], None] | None = None,
         tap: Callable[[str, Any, bytes], None] | None = None,
         observer: bool = False,
+        urgent: bool = False,
     ) -> None:
         """Open the session and subscribe.
+
+        ``urgent``: the B-scans' and the joint states' delivery threads at the real-time priority
+        (a control loop's clock and its measurement; ``StreamCache``'s ``urgent``).
 
         ``tap(suffix, message, payload)`` sees every message received, with its bytes as they
         came (a recorder), on zenoh's threads. ``observer``: a client that only watches (the
@@ -98,7 +102,8 @@ class BridgeClient:
 
         # Measurements are ordered: an old or replayed sample never becomes the latest.
         self.joints = StreamCache(s, robot, keys.STATE_JOINTS, JointState, on_joint_state,
-                                  on_raw=raw(keys.STATE_JOINTS), ordered=True)  # fmt: skip
+                                  on_raw=raw(keys.STATE_JOINTS), ordered=True,
+                                  urgent=urgent)  # fmt: skip
         self.status = StreamCache(s, robot, keys.STATUS, BridgeStatus, on_raw=raw(keys.STATUS))
         self.truth = StreamCache(s, robot, keys.SIM_TRUTH, GroundTruth,
                                  on_raw=raw(keys.SIM_TRUTH))  # fmt: skip
@@ -112,7 +117,7 @@ class BridgeClient:
             self.frames = StreamCache(s, robot, keys.CAMERA_FRAME, EndoscopeFrame,
                                       on_raw=raw(keys.CAMERA_FRAME), ordered=True)  # fmt: skip
             self.bscans = StreamCache(s, robot, keys.OCT_BSCAN, BScan, on_raw=raw(keys.OCT_BSCAN),
-                                      ordered=True)  # fmt: skip
+                                      ordered=True, urgent=urgent)  # fmt: skip
         self._step_seq = 0
         self._presence_lock = threading.Lock()
         self._alive = False

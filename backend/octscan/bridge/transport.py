@@ -28,6 +28,7 @@ from octscan.bridge import cdr, keys
 from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
 from octscan.config import Config
 from octscan.errors import ConfigError
+from octscan.realtime import raise_thread_priority
 
 M = TypeVar("M")
 
@@ -182,8 +183,13 @@ class StreamCache(Generic[M]):
         any_version: bool = False,
         on_raw: Callable[[M, bytes], None] | None = None,
         ordered: bool = False,
+        urgent: bool = False,
     ) -> None:
         """``on_raw(message, payload)`` also gets the bytes as they came (a recorder's).
+
+        ``urgent``: the thread zenoh delivers this stream's messages on (one per subscriber) is
+        raised to the real-time priority at the first message, where allowed
+        (:func:`octscan.realtime.raise_thread_priority`): a control loop's clock.
 
         ``ordered``: a message whose seq is not above the last accepted one's, or whose stamp is
         older, is rejected and counted (``rejected_stale``), except seq 0 (a source that
@@ -191,6 +197,7 @@ class StreamCache(Generic[M]):
         latest measurement.
         """
         self.ordered = ordered
+        self._raise_priority = urgent
         self.rejected_stale = 0
         self._last_stamp_ns = -(2**63)
         self.key = keys.key(robot, suffix)
@@ -211,6 +218,9 @@ class StreamCache(Generic[M]):
         self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._raise_priority:
+            self._raise_priority = False
+            raise_thread_priority()
         version = keys.version_of_key(str(sample.key_expr))
         if version != PROTOCOL_VERSION:
             with self._cond:
@@ -268,16 +278,27 @@ class StreamCache(Generic[M]):
             self.last_seq = -1
             self._last_stamp_ns = -(2**63)
 
-    def wait_for_seq(self, seq: int, timeout_s: float) -> M | None:
-        """Block until a message with header.seq >= seq arrived; the latest one, or None."""
+    def wait_for_seq(
+        self, seq: int, timeout_s: float, until: Callable[[], bool] | None = None
+    ) -> M | None:
+        """Block until a message with header.seq >= seq arrived; the latest one, or None.
+
+        ``until``: a condition that ends the wait early (None returned) when it holds at a
+        :meth:`wake`; whoever makes it true calls :meth:`wake`.
+        """
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while self.last_seq < seq:
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 or (until is not None and until()):
                     return None
                 self._cond.wait(left)
             return self._latest
+
+    def wake(self) -> None:
+        """Wake the threads waiting on this stream, to look at their ``until`` again."""
+        with self._cond:
+            self._cond.notify_all()
 
     def wait_for_next(self, timeout_s: float) -> M | None:
         """Block until a message newer than the current latest arrives."""

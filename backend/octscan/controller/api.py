@@ -145,8 +145,10 @@ class ControllerApi:
     def _estop(self, args: dict[str, Any]) -> dict[str, Any]:
         """Engage, then wait (briefly) for the loop to end the running scan: the answer says it."""
         r = self.runtime
-        r.estop(str(args.get("reason") or "E-stop pressed by the operator"))
         scan = r.active()
+        if scan is not None and scan.state in FINAL_STATES:
+            scan = None  # it had ended before: no scan was running (the answer says null)
+        r.estop(str(args.get("reason") or "E-stop pressed by the operator"))
         deadline = time.monotonic() + ESTOP_WAIT_S
         while scan is not None and scan.state not in FINAL_STATES:
             if time.monotonic() >= deadline:

@@ -75,9 +75,17 @@ class BridgeWatch:
         self._thread.start()
 
     def _offset_s(self, now: float) -> float:
-        while self._offsets and self._offsets[0][0] < now - OFFSET_WINDOW_S:
+        # _offsets keeps only the entries that can still be the window's minimum (each smaller
+        # than every later one): the minimum is the first, in O(1) per check; the newest is
+        # always kept, so the deque is empty only when the window is.
+        while len(self._offsets) > 1 and self._offsets[0][0] < now - OFFSET_WINDOW_S:
             self._offsets.popleft()
-        return min(o for _, o in self._offsets)
+        return self._offsets[0][1]
+
+    def _add_offset(self, now: float, offset_s: float) -> None:
+        while self._offsets and self._offsets[-1][1] >= offset_s:
+            self._offsets.pop()
+        self._offsets.append((now, offset_s))
 
     def _drain(self, now: float) -> None:
         while (sample := self._sub.try_recv()) is not None:
@@ -94,7 +102,7 @@ class BridgeWatch:
                 continue
             stamp_s = beat.header.stamp_ns * 1e-9
             self.beats += 1
-            self._offsets.append((now, now - stamp_s))
+            self._add_offset(now, now - stamp_s)
             if self._newest_stamp_s is None or stamp_s > self._newest_stamp_s:
                 self._newest_stamp_s = stamp_s
 

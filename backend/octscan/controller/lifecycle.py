@@ -214,6 +214,7 @@ class LifecyclePart(ControllerCore):
         )
         plant.on_command.append(lambda seq, x, q: self._record_command(scan, seq, x, q))
         plant.bridge_lost = self.bridge_lost
+        plant.stop_now = self.estop_engaged
         plant.on_gap.append(lambda s: self.event("gap", f"no B-scan for {s * 1e3:.0f} ms: holding"))
         if isinstance(plant, LiveModelPlant):
             sensing = ModelSensing(sc, plant)

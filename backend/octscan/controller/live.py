@@ -51,6 +51,10 @@ class BridgeLost(SensorStale):
     """The bridge's heartbeat stopped (the service's watchdog said so) while a step waited."""
 
 
+class StopNow(OctscanError):
+    """The E-stop was engaged while a step waited for its B-scan: the step ends there."""
+
+
 class LiveBridge:
     """Frames, B-scans, joint states and commands of one bridge, for one scan at a time."""
 
@@ -78,6 +82,9 @@ class LiveBridge:
         self.fault_after_s = max(FAULT_AFTER_S, stale_after_s)
         self.bridge_lost: Callable[[], bool] = lambda: False
         """The service's heartbeat watchdog: a wait for a B-scan ends when it fires."""
+        self.stop_now: Callable[[], bool] = lambda: False
+        """The E-stop: a wait for a B-scan ends when it is engaged (:class:`StopNow`), woken by
+        whoever engages it (``client.bscans.wake()``), not at the next B-scan."""
         self._lock = threading.Lock()
 
     def new_frame(self) -> msg.EndoscopeFrame | None:
@@ -103,7 +110,13 @@ class LiveBridge:
             raise SensorStale("the bridge client receives no B-scans")
         period_s = 1.0 / self.scenario.config.twin.oct_rate_hz
         waited_s, since_gap_s, reported = 0.0, 0.0, False
-        while bscans.wait_for_seq(self._bscans.last_seq + 1, period_s) is None:
+        while True:
+            if self.stop_now():
+                raise StopNow("E-stop engaged")
+            if bscans.wait_for_seq(self._bscans.last_seq + 1, period_s, self.stop_now) is not None:
+                return
+            if self.stop_now():
+                raise StopNow("E-stop engaged")
             if self.bridge_lost():
                 raise BridgeLost("the robot bridge was lost")
             waited_s += period_s

@@ -9,9 +9,8 @@ bridge at ``bridge.endpoint``, or through ``bridge.zenoh_config``'s router), run
 from __future__ import annotations
 
 import gc
-import signal
 import sys
-import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,7 @@ from octscan.controller.api import ControllerApi, LeaseMirror
 from octscan.controller.auth import Verifier, key_file, load_or_create_key
 from octscan.controller.runtime import ControllerRuntime
 from octscan.controller.server import LIVELINESS_CONTROLLER, ControllerServer
-from octscan.processes import ChildProcess
+from octscan.processes import ChildProcess, StopSignals
 from octscan.realtime import CONTROLLER_NICE, set_process_nice
 
 
@@ -65,7 +64,8 @@ def run_controller(config: Config, log: Any = None) -> int:
     session = controller_session(config, "controller")
     lease = LeaseMirror(config.service.auth.enable_timeout_s,
                         config.controller.lease_silent_after_s)  # fmt: skip
-    runtime = ControllerRuntime(config, Path(config.service.recordings_dir), lease, session)
+    runtime = ControllerRuntime(config, Path(config.service.recordings_dir), lease, session,
+                                realtime=True)  # fmt: skip
     warm_up(runtime)
     runtime.wait_workers()  # the report worker's start, before the first scan beside it
     server = ControllerServer(session, ControllerApi(runtime, lease), verifier)
@@ -73,21 +73,17 @@ def run_controller(config: Config, log: Any = None) -> int:
     # of a large heap holds the interpreter lock for hundreds of ms).
     gc.collect()
     gc.freeze()
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = StopSignals()
     where = config.bridge.zenoh_config or (
         f"listening on {config.controller.endpoint}, bridge at {config.bridge.endpoint}"
     )
+    if runtime.realtime_threads is not None:
+        runtime.realtime_threads.raise_new(time.monotonic())
+        priority += f", {runtime.realtime_threads.describe()}, the loop {runtime.loop_priority}"
     say(f"robot '{config.bridge.robot_id}', {where}; recordings in "
         f"{config.service.recordings_dir}; {priority}")  # fmt: skip
     try:
-        while not stop.wait(0.5):
-            pass
+        stop.wait()
     finally:
         server.close()
         runtime.close()

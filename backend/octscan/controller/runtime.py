@@ -35,7 +35,7 @@ from octscan.control.algorithm1 import Mode
 from octscan.controller.bridge_watch import BridgeWatch
 from octscan.controller.core import LeaseView
 from octscan.controller.lifecycle import LifecyclePart, _reads, _return_freed_memory
-from octscan.controller.live import BridgeLost, SensorStale
+from octscan.controller.live import BridgeLost, SensorStale, StopNow
 from octscan.controller.recording import RecordingError
 from octscan.controller.scan_outputs import OutputWriter
 from octscan.controller.scans import FINAL_STATES, Scan, ScanState, jsonable
@@ -43,6 +43,7 @@ from octscan.controller.streams import Latest
 from octscan.controller.supervisor import SupervisorPart
 from octscan.controller.telemetry import TelemetryPart
 from octscan.perception.joint_history import JointHistory
+from octscan.realtime import RealtimeThreads, raise_thread_priority
 from octscan.scan.scan_path import ScanPath
 from octscan.scan.scenario import Scenario, build_scenario
 
@@ -69,8 +70,13 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
         recordings_dir: Path,
         lease: LeaseView | None = None,
         session: zenoh.Session | None = None,
+        realtime: bool = False,
     ) -> None:
         """The runtime, its loop thread started.
+
+        ``realtime``: every thread of this process at a real-time priority where allowed, the
+        loop and the B-scans' and joint states' delivery above the rest (``octscan
+        controller``, a process of its own; not a runtime inside another process, a test's).
 
         ``lease``: who may move the robot, as the web process decides it (a mirror of it in a
         controller process of its own, :mod:`octscan.controller.server`); by default nobody
@@ -118,7 +124,14 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
             session=session,
             on_joint_state=lambda s: self.joints.add(s.header.stamp_ns, s.position),
             tap=self._tap,
+            urgent=realtime,
         )
+        self.realtime = realtime
+        self.loop_priority = "as started"
+        """What the loop thread's scheduling got (octscan.realtime)."""
+        self.realtime_threads = RealtimeThreads() if realtime else None
+        """Every thread of this process at a real-time priority, as they appear (the zenoh
+        server's state thread calls it): :class:`octscan.realtime.RealtimeThreads`."""
         self._latched: dict[str, Any] | None = None
         """The service's own latched fault (the bridge lost mid-scan): no scan starts until an
         operator acknowledges it (POST /api/fault/ack)."""
@@ -210,6 +223,11 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
 
     # -- the loop thread ------------------------------------------------------------------------
     def _loop(self) -> None:
+        if self.realtime:
+            # The loop runs a few ms per period and must get them at once: a thread of a
+            # normal priority is preempted mid-step (its QP solve holding Python's lock) by
+            # whatever else wants the cores, a browser's renderer.
+            self.loop_priority = raise_thread_priority()
         while not self._stop.is_set():
             try:
                 self._tick()
@@ -295,6 +313,9 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
             row = stepper.step()
         except BridgeLost:
             self._bridge_lost_mid_scan(scan)
+            return
+        except StopNow:
+            self._finish(scan, ScanState.FAULT, "E-stop engaged")
             return
         except SensorStale as exc:
             self._finish(scan, ScanState.FAULT, f"sensor stale: {exc}")

@@ -2,9 +2,13 @@
 
 When a scan ends the control loop takes from it what its files need (:class:`ScanOutput`),
 publishes the final state at once and hands the output to :class:`OutputWriter`. The writer's
-thread closes the recording, writes ``metrics.json``, ``timeline.csv`` and ``scan.json``, then has
-the report (matplotlib, PNGs: seconds of CPU) rendered by a worker process within a time budget.
-Meanwhile the scan's summary says ``report: "pending"``; then ``"written"``, ``"failed"`` or
+files thread closes the recording, writes ``metrics.json``, ``timeline.csv`` and ``scan.json``
+and lets the scan's working data go; its reports thread then has the report (matplotlib, PNGs:
+seconds of CPU) rendered by a worker process within a time budget. The files never wait for a
+report: on a machine too busy for the reports to keep up with the scans (the worker runs at an
+ordinary priority, below the real-time controller), the reports fall behind, not the files nor
+the memory; past ``REPORT_BACKLOG`` waiting, the oldest waiting report is skipped. Meanwhile the
+scan's summary says ``report: "pending"``; then ``"written"``, ``"failed"``, ``"skipped"`` or
 ``"none"`` (a scan with no step has no report). The metrics are computed before the end is
 said (a few ms), so a client that sees the final state can read them at once.
 """
@@ -16,6 +20,7 @@ import json
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +34,16 @@ REPORT_PENDING = "pending"
 REPORT_WRITTEN = "written"
 REPORT_FAILED = "failed"
 REPORT_NONE = "none"
+REPORT_SKIPPED = "skipped"
+
+REPORT_BACKLOG = 4
+"""Reports waiting for the worker beyond this many: the oldest waiting one is skipped.
+
+Measured: in a soak of back-to-back circle scans (7 s each) with ten viewers and the console
+open, the report worker (seconds of CPU per report) fell behind the scans; when each scan's
+files waited for its report, the controller's memory grew by about 170 MB a minute and the
+recordings stayed open (bench_soak, 2026-12-21). A waiting report holds its inputs only (the
+first frame, the timeline: under a MB)."""
 
 
 @dataclass
@@ -144,30 +159,79 @@ class OutputWriter:
                                     nice=WORKER_NICE)  # fmt: skip
         self.worker.start()
         self._queue: queue.Queue[tuple[ScanOutput, Callable[[str], None]] | None] = queue.Queue()
+        self._reports: deque[tuple[str, Path, ReportInputs, Callable[[str], None]]] = deque()
+        self._reports_changed = threading.Condition()
+        self._files_done = False
+        self.skipped = 0
+        """Reports skipped so far (the worker fell more than REPORT_BACKLOG behind)."""
         self._thread = threading.Thread(target=self._run, name="octscan-outputs", daemon=True)
         self._thread.start()
+        self._report_thread = threading.Thread(target=self._run_reports, name="octscan-reports",
+                                               daemon=True)  # fmt: skip
+        self._report_thread.start()
 
     def submit(self, output: ScanOutput, done: Callable[[str], None]) -> None:
         """Write ``output``; ``done(report_state)`` once its report is written (or is not)."""
         self._queue.put((output, done))
 
     def _run(self) -> None:
-        while (item := self._queue.get()) is not None:
-            output, done = item
+        try:
+            while (item := self._queue.get()) is not None:
+                output, done = item
+                report: ReportInputs | None = None
+                try:
+                    self._write(output)
+                    report = output.report
+                except Exception as exc:  # the scan's other files are what matters: say it
+                    self._on_event("error", f"scan {output.scan_id}: writing its outputs "
+                                            f"failed: {exc!r}")  # fmt: skip
+                    done(REPORT_FAILED)
+                else:
+                    if report is None:
+                        done(REPORT_NONE)
+                    else:
+                        self._queue_report(output.scan_id, output.directory, report, done)
+                finally:
+                    output.files_ready.set()
+                    del output, item, report
+                    if self._on_freed is not None:
+                        self._on_freed()
+        finally:
+            with self._reports_changed:
+                self._files_done = True
+                self._reports_changed.notify_all()
+
+    def _queue_report(
+        self, scan_id: str, directory: Path, report: ReportInputs, done: Callable[[str], None]
+    ) -> None:
+        skipped = []
+        with self._reports_changed:
+            self._reports.append((scan_id, directory, report, done))
+            while len(self._reports) > REPORT_BACKLOG:
+                skipped.append(self._reports.popleft())
+            self._reports_changed.notify_all()
+        for old_id, _, _, old_done in skipped:
+            self.skipped += 1
+            old_done(REPORT_SKIPPED)
+            self._on_event("report", f"scan {old_id}: report skipped: the report worker is "
+                                     f"over {REPORT_BACKLOG} scans behind")  # fmt: skip
+
+    def _run_reports(self) -> None:
+        while True:
+            with self._reports_changed:
+                while not self._reports and not self._files_done:
+                    self._reports_changed.wait()
+                if not self._reports:
+                    return  # the files thread has stopped and nothing is waiting
+                scan_id, directory, report, done = self._reports.popleft()
             state = REPORT_FAILED
             try:
-                state = self._write(output)
-            except Exception as exc:  # the scan's other files are what matters: say it, go on
-                self._on_event("error", f"scan {output.scan_id}: writing its outputs failed: "
-                                        f"{exc!r}")  # fmt: skip
+                state = self._render(scan_id, directory, report)
             finally:
-                output.files_ready.set()
                 done(state)
-                del output, item
-                if self._on_freed is not None:
-                    self._on_freed()
+                del report
 
-    def _write(self, output: ScanOutput) -> str:
+    def _write(self, output: ScanOutput) -> None:
         try:
             if output.recorder is not None:
                 output.recorder.close()
@@ -185,22 +249,26 @@ class OutputWriter:
         (directory / "metrics.json").write_text(json.dumps(output.metrics or {}, indent=2))
         (directory / "scan.json").write_text(json.dumps(output.summary, indent=2))
         output.files_ready.set()
-        if output.report is None:
-            return REPORT_NONE
+
+    def _render(self, scan_id: str, directory: Path, report: ReportInputs) -> str:
         try:
             took_s = self.worker.run(
-                Job(__name__, "render_report",
-                    {"directory": str(directory), "inputs": output.report}),
+                Job(__name__, "render_report", {"directory": str(directory), "inputs": report}),
                 self.report_timeout_s,
             )  # fmt: skip
         except WorkerError as exc:
-            self._on_event("error", f"scan {output.scan_id}: its report failed: {exc}")
+            self._on_event("error", f"scan {scan_id}: its report failed: {exc}")
             return REPORT_FAILED
-        self._on_event("report", f"scan {output.scan_id}: report written ({took_s:.1f} s)")
+        except Exception as exc:  # the reports thread outlives any one report
+            self._on_event("error", f"scan {scan_id}: its report failed: {exc!r}")
+            return REPORT_FAILED
+        self._on_event("report", f"scan {scan_id}: report written ({took_s:.1f} s)")
         return REPORT_WRITTEN
 
     def close(self, timeout_s: float = 60.0) -> None:
-        """Write what is queued (within ``timeout_s``), then stop the thread and the worker."""
+        """Write what is queued (within ``timeout_s``), then stop the threads and the worker."""
+        deadline = time.monotonic() + timeout_s
         self._queue.put(None)
         self._thread.join(timeout=timeout_s)
+        self._report_thread.join(timeout=max(0.0, deadline - time.monotonic()))
         self.worker.close()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import queue
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -135,9 +136,12 @@ class ControllerServer:
 
     def _states(self) -> None:
         changed = self.api.runtime.state_changed
+        threads = self.api.runtime.realtime_threads
         while not self._stop.is_set():
             changed.wait(self.state_period_s)
             changed.clear()
+            if threads is not None:
+                threads.raise_new(time.monotonic())
             while True:
                 try:
                     self._event.put(_dumps(self._events.get_nowait()))

@@ -110,11 +110,14 @@ class SupervisorPart(ControllerCore):
         """Stop the robot now: the bridge latches its E-stop; a running scan ends in fault.
 
         The E-stop goes to the bridge from the caller's thread, before anything else; the
-        control thread then ends the scan (it sends nothing while the E-stop is engaged).
+        control thread then ends the scan (it sends nothing while the E-stop is engaged), woken
+        from its wait for the next B-scan rather than at it.
         """
         self.client.estop(True, reason)
         with self._lock:
             self._estop_engaged = True
+        if self.client.bscans is not None:
+            self.client.bscans.wake()
         self.event("estop", f"E-stop engaged: {reason}")
 
     def estop_reset(self) -> None:

@@ -9,6 +9,7 @@ runtime), its answers passed through JSON as the remote ones are.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 import time
@@ -38,6 +39,10 @@ class ControllerLink(Protocol):
     overlay: Latest[dict[str, Any]]
 
     def call(self, op: str, args: dict[str, Any] | None = None) -> dict[str, Any]: ...
+
+    async def call_async(self, op: str, args: dict[str, Any] | None = None) -> dict[str, Any]:
+        """:meth:`call` for a coroutine on the event loop, which it does not block."""
+        ...
 
     def state(self) -> dict[str, Any] | None: ...
 
@@ -69,6 +74,9 @@ class LocalController:
     def call(self, op: str, args: dict[str, Any] | None = None) -> dict[str, Any]:
         result = self.api.handle(op, dict(args or {}))
         return dict(json.loads(json.dumps(result)))
+
+    async def call_async(self, op: str, args: dict[str, Any] | None = None) -> dict[str, Any]:
+        return await asyncio.to_thread(self.call, op, args)
 
     def state(self) -> dict[str, Any] | None:
         return dict(json.loads(json.dumps(self.api.state())))
@@ -182,11 +190,57 @@ class RemoteController:
         )  # fmt: skip
         for reply in replies:
             if reply.ok is not None:
-                answer = _answer(op, reply.ok.payload.to_bytes())
-                if answer.get("state") is not None:
-                    self._on_state(answer["state"])
-                return dict(answer.get("result") or {})
-        raise RequestRefused(
+                return self._result(op, reply.ok.payload.to_bytes())
+        raise self._no_answer(op)
+
+    async def call_async(self, op: str, args: dict[str, Any] | None = None) -> dict[str, Any]:
+        """:meth:`call` without a thread: the reply (on zenoh's thread) resolves a future.
+
+        For the E-stop: a blocking call costs the request two more thread hand-offs (to the
+        thread pool and back), each a wait for the CPU when a browser shares it. The reply
+        callback runs on zenoh's own thread (``indirect=False``): by default zenoh-python starts
+        a Python thread for each callback handler, and with a browser beside it that start alone
+        took up to 0.12 s of the E-stop's answer (measured, docs/service.md "Priorities").
+        """
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[bytes | None] = loop.create_future()
+
+        def settle(payload: bytes | None) -> None:
+            if not done.done():
+                done.set_result(payload)
+
+        def to_loop(payload: bytes | None) -> None:
+            try:
+                loop.call_soon_threadsafe(settle, payload)
+            except RuntimeError:
+                pass  # the event loop closed meanwhile (the service stopping): nobody waits
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                to_loop(reply.ok.payload.to_bytes())
+
+        def on_end() -> None:  # every reply in, or the timeout: a no-op after the answer
+            to_loop(None)
+
+        body, signature = sign(self._key, op, dict(args or {}))
+        self.session.get(
+            request_key(self.robot, op), payload=body, attachment=signature,
+            timeout=self.timeout_s,
+            handler=zenoh.handlers.Callback(on_reply, on_end, indirect=False),
+        )  # fmt: skip
+        payload = await done
+        if payload is None:
+            raise self._no_answer(op)
+        return self._result(op, payload)
+
+    def _result(self, op: str, payload: bytes) -> dict[str, Any]:
+        answer = _answer(op, payload)
+        if answer.get("state") is not None:
+            self._on_state(answer["state"])
+        return dict(answer.get("result") or {})
+
+    def _no_answer(self, op: str) -> RequestRefused:
+        return RequestRefused(
             f"the controller did not answer {op} within {self.timeout_s:g} s "
             "(is `octscan controller` running and reachable?)", 503,
         )  # fmt: skip

@@ -1,7 +1,10 @@
 """The routes' dependencies: who calls, the app's runtime and lease, the WebSocket check.
 
 Who calls: ``Viewer``, ``Operator``, ``Admin``, ``Controlling`` (an operator holding the
-control lease); the app's runtime: ``RuntimeDep``; its control lease: ``LeaseDep``.
+control lease); the app's runtime: ``RuntimeDep``; its control lease: ``LeaseDep``. All are
+async: they take microseconds (a stat of the tokens file, a hash, a lock), and a synchronous
+dependency costs each request a hand-off to the thread pool and back, two waits for a CPU when a
+browser shares the machine (the E-stop's time, bench_console_load).
 
 Everything per app lives on ``app.state`` (set by :func:`~octscan.service.app.create_app`):
 ``runtime``, ``config``, ``tokens`` (the :class:`~octscan.service.access.TokenStore`, None with
@@ -86,17 +89,17 @@ def _principal(
     return who
 
 
-def viewer(request: Request, credentials: Credentials) -> Principal:
+async def viewer(request: Request, credentials: Credentials) -> Principal:
     """A caller with a token of any role (401 without one)."""
     return _principal(request, credentials, Role.VIEWER)
 
 
-def operator(request: Request, credentials: Credentials) -> Principal:
+async def operator(request: Request, credentials: Credentials) -> Principal:
     """An operator or an admin (403 for a viewer)."""
     return _principal(request, credentials, Role.OPERATOR)
 
 
-def admin(request: Request, credentials: Credentials) -> Principal:
+async def admin(request: Request, credentials: Credentials) -> Principal:
     """An admin (403 for the others)."""
     return _principal(request, credentials, Role.ADMIN)
 
@@ -124,7 +127,7 @@ async def get_control_lease(request: Request) -> ControlLease:
 LeaseDep = Annotated[ControlLease, Depends(get_control_lease)]
 
 
-def controlling(lease: LeaseDep, who: Operator) -> Principal:
+async def controlling(lease: LeaseDep, who: Operator) -> Principal:
     """An operator who holds the control lease (403 otherwise: LeaseRefused)."""
     lease.require(who)
     return who

@@ -229,11 +229,18 @@ class _RecordedStream(Generic[M]):
     def latest(self) -> M | None:
         return self._latest
 
-    def wait_for_seq(self, seq: int, timeout_s: float) -> M | None:
-        """StreamCache.wait_for_seq in recorded time: the clock runs on until it has arrived."""
+    def wait_for_seq(
+        self, seq: int, timeout_s: float, until: Callable[[], bool] | None = None
+    ) -> M | None:
+        """StreamCache.wait_for_seq in recorded time: the clock runs on until it has arrived.
+
+        ``until`` (the live loop's E-stop) ends the wait early as it would live.
+        """
         if self._bridge.by_reads:  # the step's reads are in already: it is there or never comes
             return self._latest if self.last_seq >= seq else None
-        arrived = self._bridge.run_until(lambda: self.last_seq >= seq, timeout_s)
+        stop = until or (lambda: False)
+        arrived = self._bridge.run_until(lambda: self.last_seq >= seq or stop(), timeout_s)
+        arrived = arrived and self.last_seq >= seq
         return self._latest if arrived else None
 
 

@@ -204,18 +204,28 @@ class WebRuntime:
         except RequestRefused:
             pass  # no controller: no scan to pause (one that runs pauses by the lease's silence)
 
-    def estop(self, reason: str = "E-stop pressed by the operator") -> bool:
+    def estop(self, reason: str = "E-stop pressed by the operator") -> dict[str, Any] | None:
         """Straight to the bridge first (it latches its E-stop), then to the controller.
 
-        Returns whether the controller answered (it ends the running scan, and its answer
-        comes once the scan's state is final); the bridge holds either way.
+        Returns the controller's answer (it ends the running scan and answers once the scan's
+        state is final: ``{"estop_engaged": true, "scan": {...} | null}``), None when it did
+        not answer; the bridge holds either way.
         """
         self.client.estop(True, reason)
         try:
-            self.link.call("estop", {"reason": reason})
+            return self.link.call("estop", {"reason": reason})
         except RequestRefused:
-            return False
-        return True
+            return None
+
+    async def estop_async(
+        self, reason: str = "E-stop pressed by the operator"
+    ) -> dict[str, Any] | None:
+        """:meth:`estop` on the event loop, with no thread hand-off (``POST /api/estop``)."""
+        self.client.estop(True, reason)
+        try:
+            return await self.link.call_async("estop", {"reason": reason})
+        except RequestRefused:
+            return None
 
     def estop_reset(self) -> None:
         self.link.call("estop_reset")

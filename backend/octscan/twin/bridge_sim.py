@@ -26,8 +26,10 @@ from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.transport import TypedPublisher, open_session, session_settings
 from octscan.config import Config
-from octscan.realtime import raise_thread_priority
+from octscan.realtime import RealtimeThreads, raise_thread_priority
+from octscan.twin.camera_process import CameraProcess
 from octscan.twin.simulator import NS, TruthSnapshot, TwinSimulator, lockstep_ticks
+from octscan.workers import WorkerError
 
 RATE_WINDOW_S = 1.0
 
@@ -57,12 +59,21 @@ class BridgeSim:
         config: Config,
         session: zenoh.Session | None = None,
         log: Callable[[str], None] | None = None,
+        realtime_threads: bool = False,
     ) -> None:
+        """The twin's bridge on ``session`` (default: its own, listening on the endpoint).
+
+        ``realtime_threads``: every thread of this process at a real-time priority in real
+        time (``octscan bridge-sim``; not a twin inside another process, a test's).
+        """
         self.config = config
         self.time_mode = config.twin.time_mode
         self.robot = config.bridge.robot_id
         self.sim = TwinSimulator(config, name=f"octscan twin ({self.robot})")
         self.lock = threading.RLock()
+        """The simulation's state: held for a tick or a snapshot, never across a send."""
+        self._state_lock = threading.Lock()
+        """Orders joint-state (and truth) sends: a later seq never carries an older state."""
         self._command_arrived = threading.Condition(self.lock)
         self._log = log or (lambda _line: None)
         self._own_session = session is None
@@ -86,6 +97,17 @@ class BridgeSim:
         """The joint loop saw the state change: the events thread sends the faults and status
         (a fault is sent reliably and may block on a congested link: never in the joint loop)."""
         self._threads: list[threading.Thread] = []
+        self.realtime_threads = (
+            RealtimeThreads() if realtime_threads and self.time_mode == "realtime" else None
+        )
+        """Every thread of this process at a real-time priority, as they appear
+        (``octscan bridge-sim``, a process of its own: :class:`octscan.realtime.RealtimeThreads`);
+        the sensors' messages leave when they are taken, whatever else the host does."""
+        self._camera = CameraProcess(config) if self.time_mode == "realtime" else None
+        """The camera's renders, in real time: in a process of their own
+        (:mod:`octscan.twin.camera_process`), off the interpreter that times the OCT."""
+        """zenoh's I/O threads at the real-time priority as they appear: the sensors' messages
+        leave when they are sent, not when a busy machine next runs zenoh's writer."""
         self._subs = [
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_ESTOP), self._on_estop),
@@ -209,17 +231,34 @@ class BridgeSim:
         return sim_ns if self.time_mode == "lockstep" else time.time_ns()
 
     def _publish_state(self) -> tuple[int, int]:
-        # Snapshot and send under one lock, so that a later seq never carries an older state.
-        with self.lock:
-            state = self.sim.joint_state()
-            truth = self.sim.truth_message()
-            stamp = self._stamp(self.sim.sim_time_ns)
+        # Snapshot and send under one lock of their own, so that a later seq never carries an
+        # older state; the simulation's lock only for the snapshot, so that the sensors' threads
+        # never wait for a send (zenoh's, on a busy machine) to take theirs.
+        with self._state_lock:
+            with self.lock:
+                state = self.sim.joint_state()
+                truth = self.sim.truth_message()
+                stamp = self._stamp(self.sim.sim_time_ns)
             return self.pub_state.publish(state, stamp), self.pub_truth.publish(truth, stamp)
 
     def _acquire_frame(self) -> int:
-        seq = self._acquire(self.sim.endoscope_frame, self.pub_frame, "camera")
+        sense = self.sim.endoscope_frame if self._camera is None else self._render_elsewhere
+        try:
+            seq = self._acquire(sense, self.pub_frame, "camera")
+        except WorkerError as exc:
+            # This frame is lost (the camera's rate says so); the worker starts again with the
+            # next one.
+            self._log(f"camera: a frame was not rendered: {exc}")
+            return self.sim.frame_seq
         self.sim.frame_seq = seq
         return seq
+
+    def _render_elsewhere(self, snapshot: TruthSnapshot) -> msg.EndoscopeFrame:
+        assert self._camera is not None
+        frame, visible = self._camera.frame(snapshot, self.sim.frame_seq)
+        with self.lock:
+            self.sim.last_visible = visible  # the next truth's markers' visible fractions
+        return frame
 
     def _acquire_bscan(self) -> int:
         seq = self._acquire(self.sim.bscan, self.pub_bscan, "oct")
@@ -229,13 +268,16 @@ class BridgeSim:
     def _acquire(
         self, sense: Callable[[TruthSnapshot], Any], publisher: TypedPublisher[Any], rate: str
     ) -> int:
-        """Take a sensor image of the true state now: snapshot under the lock, render outside."""
+        """Take a sensor image of the true state now: snapshot under the lock, the rest outside.
+
+        One thread per sensor (or the lock-step caller) renders and sends: the publisher's own
+        lock keeps its sequence, and no other thread waits on the render or the send.
+        """
         with self.lock:
             snapshot = self.sim.truth()
             stamp = self._stamp(self.sim.sim_time_ns)
         image = sense(snapshot)
-        with self.lock:
-            seq = publisher.publish(image, stamp)
+        seq = publisher.publish(image, stamp)
         self._rates[rate].tick(time.monotonic())
         return seq
 
@@ -373,16 +415,22 @@ class BridgeSim:
                 self._flush_faults()
                 self._publish_status()
 
-        self._periodic("joints", joint_dt, joint_tick)
+        self._periodic("joints", joint_dt, joint_tick, urgent=True)  # the servo's own clock
         self._periodic("events", 0.0, send_changes)
+        if self._camera is not None:
+            self._camera.start()
         self._periodic("camera", 1.0 / tw.camera_rate_hz, self._acquire_frame)
-        self._periodic("oct", 1.0 / tw.oct_rate_hz, self._acquire_bscan)
+        # The OCT is the controller's clock: its thread at a real-time priority where allowed
+        # (octscan.realtime), as an OCT engine's acquisition runs on hardware of its own.
+        self._periodic("oct", 1.0 / tw.oct_rate_hz, self._acquire_bscan, urgent=True)
 
     def _status_key(self) -> tuple[int, bool, frozenset[str]]:
         """What a status is sent at once for when it changes (shared/PROTOCOL.md, BridgeStatus)."""
         return self.sim.state_code(), self.sim.backend_alive, frozenset(self.sim.active_faults)
 
     def _status_tick(self) -> None:
+        if self.realtime_threads is not None:
+            self.realtime_threads.raise_new(time.monotonic())
         if self.time_mode == "lockstep":
             # Between steps nothing changes; repeating the state lets a late client see it.
             self._publish_state()
@@ -393,6 +441,8 @@ class BridgeSim:
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=2.0)
+        if self._camera is not None:
+            self._camera.close()
         try:
             self._token.undeclare()
         finally:

@@ -73,11 +73,17 @@ def status(runtime: RuntimeDep, _: Viewer) -> ServiceStatus:
 
 
 @router.post("/api/estop")
-def estop(runtime: RuntimeDep, who: Viewer, body: EStopRequest | None = None) -> dict[str, Any]:
+async def estop(
+    runtime: RuntimeDep, who: Viewer, body: EStopRequest | None = None
+) -> dict[str, Any]:
     """Stop the robot at once (the bridge latches its E-stop); a running scan ends in fault."""
-    told = runtime.estop(f"{(body or EStopRequest()).reason} ({who.name})")
-    # ``controller``: whether the controller heard it too (the bridge has it either way).
-    return {"estop_engaged": True, "controller": told}
+    # On the event loop, not the thread pool: the fewest hand-offs between threads.
+    told = await runtime.estop_async(f"{(body or EStopRequest()).reason} ({who.name})")
+    # ``controller``: whether the controller heard it too (the bridge has it either way);
+    # ``scan``: the scan that was running, as the controller answered once it had ended it
+    # (its state final, or still ending past the controller's wait), null if none was.
+    scan = None if told is None else told.get("scan")
+    return {"estop_engaged": True, "controller": told is not None, "scan": scan}
 
 
 @router.post("/api/estop/reset")

@@ -3,7 +3,11 @@
 Each checks its Origin and token first (:func:`~octscan.service.deps.admit`). A slow client
 skips messages; nothing here makes the control loop wait. ``/ws/frames`` and ``/ws/bscans``
 send ``[4-byte little-endian n][n bytes of JSON header][JPEG]`` (:func:`_pack`); each B-scan is
-encoded once for all of an app's viewers (``app.state.bscan_jpeg``).
+encoded once for all of an app's viewers (``app.state.bscan_jpeg``). Both take an optional
+``?max_hz=`` (a number > 0): at most that many messages a second, each the newest (the console
+shows B-scans at 25 Hz: the 50 Hz it would drop cost its browser and the web process the
+receiving and the encoding all the same); an invalid one closes the socket with code 1008 and a
+reason naming it.
 """
 
 from __future__ import annotations
@@ -28,6 +32,22 @@ from octscan.service.web import WebRuntime
 router = APIRouter(route_class=_Route)
 
 WS_TOO_BIG = 1009
+WS_POLICY = 1008
+MAX_HZ_LIMIT = 1000.0
+
+
+def _max_hz(ws: WebSocket) -> float | None:
+    """``?max_hz=`` of the socket's URL (None: no limit); ValueError naming what is wrong."""
+    raw = ws.query_params.get("max_hz")
+    if raw is None:
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"max_hz must be a number, got {raw[:40]!r}") from None
+    if not 0 < value <= MAX_HZ_LIMIT:  # NaN fails too
+        raise ValueError(f"max_hz must be > 0 and <= {MAX_HZ_LIMIT:g}, got {raw[:40]!r}")
+    return value
 
 
 class BscanJpeg:
@@ -77,17 +97,33 @@ def _pack_bscan(encoded: BscanJpeg, scan: Any) -> bytes:
 
 
 async def _stream_newest(ws: WebSocket, cache: Any, pack: Callable[[Any], bytes]) -> None:
-    """Send each newest message of a bridge stream once, as ``pack(message)`` bytes."""
+    """Send each newest message of a bridge stream once, as ``pack(message)`` bytes.
+
+    At most ``?max_hz=`` a second when given: a message waits for its turn, and a newer one
+    replaces it meanwhile.
+    """
     if await admit(ws) is None:
         return
+    try:
+        max_hz = _max_hz(ws)
+    except ValueError as exc:
+        await ws.close(WS_POLICY, str(exc))
+        return
+    interval_s = 0.0 if max_hz is None else 1.0 / max_hz
     taker = NewestTaker(cache)
+    next_s = 0.0
+    loop = asyncio.get_running_loop()
     try:
         while cache is not None:
+            wait_s = next_s - loop.time()
+            if wait_s > 0:
+                await asyncio.sleep(wait_s)
             message = taker.take()
             if message is None:
                 await asyncio.sleep(POLL_S)
                 continue
             await ws.send_bytes(pack(message))
+            next_s = loop.time() + interval_s
     except (WebSocketDisconnect, RuntimeError):
         return
 
