@@ -260,17 +260,24 @@ export class Stream {
   connected = false;
   messages = 0;
 
+  /**
+   * `window`: the service's flow control (`?window=N`): at most N messages on their way or
+   * waiting here; each is acknowledged once handled. A page that falls behind (a loaded machine)
+   * then gets fewer, newer messages instead of a queue that makes every task late.
+   */
   constructor(
     private path: string,
     private onMessage: (data: string | ArrayBuffer) => void,
     private onState: (connected: boolean) => void = () => {},
+    private window: number | null = null,
   ) {
     this.open();
   }
 
   private open(): void {
     if (this.closed) return;
-    const socket = new WebSocket(wsUrl(this.path));
+    const flow = this.window === null ? "" : `${this.path.includes("?") ? "&" : "?"}window=${this.window}`;
+    const socket = new WebSocket(wsUrl(this.path + flow));
     socket.binaryType = "arraybuffer";
     socket.onopen = () => {
       this.connected = true;
@@ -278,7 +285,11 @@ export class Stream {
     };
     socket.onmessage = (event: MessageEvent) => {
       this.messages += 1;
-      this.onMessage(event.data as string | ArrayBuffer);
+      try {
+        this.onMessage(event.data as string | ArrayBuffer);
+      } finally {
+        if (this.window !== null && socket.readyState === WebSocket.OPEN) socket.send("1");
+      }
     };
     socket.onclose = () => {
       const was = this.connected;

@@ -335,20 +335,34 @@ async function main(): Promise<void> {
     .catch(() => undefined);
 
   // -- streams ----------------------------------------------------------------------------------
+  // Each with the service's flow control (`?window=`): a page that falls behind gets the newest
+  // messages, not a queue (docs/console.md).
+  const STREAM_WINDOW = 2;
+  const TELEMETRY_WINDOW = 4;
   let telemetryCount = 0;
   let lastScanId: string | null = null;
-  new Stream("ws/frames", (data) => {
-    if (typeof data === "string") return;
-    const { header, image } = unpack<FrameHeader>(data);
-    view.showFrame(header, image);
-  });
+  new Stream(
+    "ws/frames",
+    (data) => {
+      if (typeof data === "string") return;
+      const { header, image } = unpack<FrameHeader>(data);
+      view.showFrame(header, image);
+    },
+    undefined,
+    STREAM_WINDOW,
+  );
   // Only as many B-scans as the view draws (BSCAN_MAX_FPS): the rest would be received and
   // dropped, which costs this browser and the web process all the same.
-  new Stream(`ws/bscans?max_hz=${BSCAN_MAX_FPS}`, (data) => {
-    if (typeof data === "string") return;
-    const { header, image } = unpack<BScanHeader>(data);
-    bscans.show(header, image);
-  });
+  new Stream(
+    `ws/bscans?max_hz=${BSCAN_MAX_FPS}`,
+    (data) => {
+      if (typeof data === "string") return;
+      const { header, image } = unpack<BScanHeader>(data);
+      bscans.show(header, image);
+    },
+    undefined,
+    STREAM_WINDOW,
+  );
   new Stream(
     "ws/telemetry",
     (data) => {
@@ -368,6 +382,7 @@ async function main(): Promise<void> {
       if (!connected) banner("lost the service's telemetry; reconnecting…");
       else $("banner").hidden = true;
     },
+    TELEMETRY_WINDOW,
   );
 
   // The header and text at most once per animation frame.

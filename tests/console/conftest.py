@@ -70,6 +70,10 @@ class Demo:
             return json.loads(r.read())
 
 
+ENABLE_TIMEOUT_S = 1.5
+"""The console tests' dead-man timeout (``service.auth.enable_timeout_s``)."""
+
+
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     """`octscan demo` on free loopback ports with its recordings in a temporary folder."""
@@ -85,6 +89,15 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
            # service's real-time threads, to pause, watch or E-stop them mid-way (at 0.5 mm, a
            # fresh clone's run once saw its scan done before the pause's click arrived).
            "--set", "path.spacing_mm=0.25",
+           # Four times the points take the check four times as long: beside a busy job its
+           # 1.5 s budget ran out and the console said "not checked" where these tests expect a
+           # verdict (the budget itself: tests/service, bench/bench_path_check_load.py).
+           "--set", "service.path_check_budget_s=10",
+           # The dead-man at 1.5 s, not 0.5: beside a CPU-heavy job the browser's enable worker
+           # (an ordinary thread, the service's at a real-time priority) sent its signal up to
+           # 1.1 s late, and every scan paused (docs/console.md). The enable test's figures are
+           # relative to it (tests/console/test_console.py).
+           "--set", f"service.auth.enable_timeout_s={ENABLE_TIMEOUT_S}",
            "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}"]  # fmt: skip
     # The demo's local user lives in the test's folder: its token file, its tokens.
     env = os.environ | {"XDG_CONFIG_HOME": str(tmp / "config")}

@@ -46,7 +46,7 @@ def draw_polyline(console: ConsolePage) -> None:
     assert len(console.drawn()) == 3
 
 
-def wait_check(console: ConsolePage, timeout_ms: float = 30000) -> str:
+def wait_check(console: ConsolePage, timeout_ms: float = 60000) -> str:
     console.page.wait_for_function(
         "() => ['ok', 'unreachable', 'error'].includes("
         "document.querySelector('#check-summary').dataset.state)",
@@ -74,7 +74,8 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     # Paused at once, while it surely still runs (a busy machine takes seconds over a
     # screenshot); what it showed up to here stays on the page.
     scan = console.demo.api("api/status")["scan"]
-    assert scan["state"] in ("positioning", "tracking"), scan
+    events = [e["text"] for e in console.demo.api("api/events?since=0")][-8:]
+    assert scan["state"] in ("positioning", "tracking"), (scan, events)
     page.click("#btn-pause", timeout=5000)
     console.wait_mode("paused", timeout_s=10)
     console.screenshot("tracking-in-contact")
@@ -384,8 +385,8 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     console: ConsolePage,
 ) -> None:
     """The enable signal leaves from a worker: a main-thread task longer than the service's
-    enable timeout (0.5 s) pauses nothing; a page frozen past its stall bound (2 s) pauses, and
-    so does a hidden one."""
+    enable timeout (the tests' 1.5 s) pauses nothing; a page frozen past its stall bound (2 s)
+    pauses, and so does a hidden one."""
     demo = console.demo
     console.open()
     draw_polyline(console)
@@ -394,16 +395,19 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     since = demo.api("api/events?since=0")[-1]["n"]
     page.click("#btn-start")
     console.wait_mode("positioning", "tracking", timeout_s=30)
+    timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
     t0 = time.monotonic()
-    page.evaluate(FREEZE_JS, 1200)  # a long task, 2.4 x the enable timeout
+    busy_ms = 1000 * timeout_s + 300  # a long task, past the enable timeout
+    page.evaluate(FREEZE_JS, busy_ms)  # (and within the 2 s stall bound)
     busy_s = time.monotonic() - t0
-    assert busy_s >= 1.2
+    assert busy_s >= busy_ms / 1000
     time.sleep(0.3)  # what the service would have done by now
     assert _enable_pauses(demo, since) == [], "a busy page paused its scan"
     assert demo.api("api/status")["scan"]["state"] in ("positioning", "tracking", "done")
     if demo.api("api/status")["scan"]["state"] == "done":
         pytest.skip("the scan ended before the page could freeze")  # not seen on this path
-    page.evaluate(FREEZE_JS, 3500)  # frozen: past the 2 s stall bound and the 0.5 s timeout
+    page.evaluate(FREEZE_JS, 2000 + 1000 * timeout_s + 1500)  # frozen: past the 2 s
+    # stall bound and the enable timeout after it
     deadline = time.monotonic() + 5
     while not _enable_pauses(demo, since):
         assert time.monotonic() < deadline, "a frozen page did not pause its scan"

@@ -70,6 +70,17 @@ def _final(client: Any, scan_id: str, timeout_s: float = 20.0) -> dict[str, Any]
     return dict(s)
 
 
+def _wait_gap(client: Any, since: int, starts: str, timeout_s: float = 10.0) -> None:
+    """Wait for a ``gap`` event after the first ``since`` events whose text starts so."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        texts = [e["text"] for e in client.get("/api/events").json()[since:] if e["kind"] == "gap"]
+        if any(t.startswith(starts) for t in texts):
+            return
+        assert time.monotonic() < deadline, f"no gap event {starts!r}; gap events: {texts}"
+        time.sleep(0.02)
+
+
 def _recording(runtime: Any, scan_id: str) -> Path:
     """An ended scan's recording, once closed (just after the scan's end is said)."""
     scan = runtime.scan(scan_id)
@@ -285,13 +296,14 @@ def test_a_stale_camera_holds_the_robot_in_images_mode_with_gap_events(
         scan_id = _start(client, steps=10)
         frames = runtime.client.frames
         real = frames.stats
-        silent_until = time.monotonic() + 0.4
+        silent = threading.Event()
+        silent.set()
         sent: list[tuple[float, Any]] = []
         send = runtime.client.send_joint_command
 
         def stale() -> Any:
             stats = real()
-            if time.monotonic() < silent_until:
+            if silent.is_set():
                 from dataclasses import replace
 
                 return replace(stats, age_s=0.5)  # no frame for 15 camera periods
@@ -305,20 +317,22 @@ def test_a_stale_camera_holds_the_robot_in_images_mode_with_gap_events(
         frames.stats = stale
         runtime.client.send_joint_command = recorded
         try:
+            # From the hold's event on (a step under way when the camera went stale may end
+            # first), the controller steps no more and re-sends one target.
+            _wait_gap(client, n_events, "no endoscope frame for 500 ms (3 frames): holding")
+            held_from = time.monotonic()
             steps = client.get(f"/api/scans/{scan_id}").json()["steps"]
-            time.sleep(0.3)
+            time.sleep(0.4)
             held_steps = client.get(f"/api/scans/{scan_id}").json()["steps"]
-            time.sleep(0.3)
+            held_until = time.monotonic()
         finally:
+            silent.clear()
             frames.stats = real
             runtime.client.send_joint_command = send
-        new_events = client.get("/api/events").json()[n_events:]
-        texts = [e["text"] for e in new_events if e["kind"] == "gap"]
-        assert any(t.startswith("no endoscope frame for 500 ms (3 frames): holding") for t in texts)
-        assert any(t.startswith("endoscope frames again after holding") for t in texts), texts
+        _wait_gap(client, n_events, "endoscope frames again after holding")
         assert held_steps <= steps + 1, "the controller stepped without images"
-        held = [x for t, x in sent if t < silent_until - 0.05]
-        assert len(held) >= 5 and np.ptp(np.array(held), axis=0).max() < 1e-9  # one target
+        held = [x for t, x in sent if held_from <= t <= held_until]
+        assert len(held) >= 3 and np.ptp(np.array(held), axis=0).max() < 1e-9  # one target
         deadline = time.monotonic() + 5
         while client.get(f"/api/scans/{scan_id}").json()["steps"] < held_steps + 10:
             assert time.monotonic() < deadline, "the scan did not go on with frames back"

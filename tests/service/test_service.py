@@ -186,6 +186,34 @@ def test_an_image_stream_sends_at_most_max_hz_the_newest_each_time(service):
         assert closed.value.code == 1008 and says in closed.value.reason, closed.value.reason
 
 
+def test_a_client_that_falls_behind_gets_the_newest_message_not_a_queue(service):
+    """``?window=N``: at most N messages unacknowledged; any text message acknowledges one."""
+    client = service["client"]
+    # Without flow control a slow reader gets the next in line (the stream queues for it).
+    with client.websocket_connect("/ws/bscans") as ws:
+        first = unpack(ws.receive_bytes())[0]["seq"]
+        time.sleep(0.5)  # 25 B-scans at 50 Hz
+        queued = unpack(ws.receive_bytes())[0]["seq"]
+    assert queued - first <= 2, (first, queued)
+    with client.websocket_connect("/ws/bscans?window=2") as ws:
+        first = unpack(ws.receive_bytes())[0]["seq"]
+        second = unpack(ws.receive_bytes())[0]["seq"]  # the window's second
+        time.sleep(0.5)
+        ws.send_text("1")
+        third = unpack(ws.receive_bytes())[0]["seq"]
+    assert second > first and third - second >= 10, (first, second, third)
+    with client.websocket_connect("/ws/telemetry?window=1") as ws:
+        ws.receive_text()
+        ws.send_text("1")
+        assert json.loads(ws.receive_text())  # the next, once acknowledged
+    for bad, says in (("0", "must be >= 1"), ("x", "must be an integer"), ("65", "<= 64")):
+        for path in ("/ws/frames", "/ws/telemetry"):
+            with client.websocket_connect(f"{path}?window={bad}") as ws:
+                with pytest.raises(WebSocketDisconnect) as closed:
+                    ws.receive_bytes() if path == "/ws/frames" else ws.receive_text()
+            assert closed.value.code == 1008 and says in closed.value.reason, closed.value.reason
+
+
 def test_scans_of_an_earlier_run_are_listed_from_their_files(service, finished_scan):
     config = service["config"]
     # Only the loading part of a controller runtime: no second bridge client.

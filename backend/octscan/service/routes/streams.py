@@ -8,6 +8,14 @@ encoded once for all of an app's viewers (``app.state.bscan_jpeg``). Both take a
 shows B-scans at 25 Hz: the 50 Hz it would drop cost its browser and the web process the
 receiving and the encoding all the same); an invalid one closes the socket with code 1008 and a
 reason naming it.
+
+``/ws/telemetry``, ``/ws/frames`` and ``/ws/bscans`` also take ``?window=N`` (an integer, 1 to
+``MAX_WINDOW``): flow control by the client. The service sends at most N messages the client
+has not acknowledged; any text message from the client acknowledges one (:class:`AckWindow`).
+Without it the service sends as fast as the socket takes them, and a browser whose page falls
+behind queues them: on two cores a console's page ran 1-3 s late (its timers, its clicks, its
+dead-man's "alive"), drawing under one frame a second. With it, a slow page gets fewer, newer
+messages and stays on time.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ router = APIRouter(route_class=_Route)
 WS_TOO_BIG = 1009
 WS_POLICY = 1008
 MAX_HZ_LIMIT = 1000.0
+MAX_WINDOW = 64
 
 
 def _max_hz(ws: WebSocket) -> float | None:
@@ -48,6 +57,83 @@ def _max_hz(ws: WebSocket) -> float | None:
     if not 0 < value <= MAX_HZ_LIMIT:  # NaN fails too
         raise ValueError(f"max_hz must be > 0 and <= {MAX_HZ_LIMIT:g}, got {raw[:40]!r}")
     return value
+
+
+def _window(ws: WebSocket) -> int | None:
+    """``?window=`` of the socket's URL (None: no flow control); ValueError naming what is wrong."""
+    raw = ws.query_params.get("window")
+    if raw is None:
+        return None
+    try:
+        value = int(raw)
+    except ValueError:
+        raise ValueError(f"window must be an integer, got {raw[:40]!r}") from None
+    if not 1 <= value <= MAX_WINDOW:
+        raise ValueError(f"window must be >= 1 and <= {MAX_WINDOW}, got {raw[:40]!r}")
+    return value
+
+
+class AckWindow:
+    """Credit-based flow control of one socket: at most ``size`` messages unacknowledged.
+
+    The client acknowledges a message with any text message (once it has handled it). ``size``
+    None: no flow control, and nothing is read from the socket.
+    """
+
+    def __init__(self, ws: WebSocket, size: int | None, max_bytes: int) -> None:
+        self.ws = ws
+        self.size = size
+        self.max_bytes = max_bytes
+        self.outstanding = 0
+        self.closed = False
+        self._acked = asyncio.Event()
+        self._reader: asyncio.Task[None] | None = None
+        if size is not None:
+            self._reader = asyncio.get_running_loop().create_task(self._read())
+
+    async def turn(self) -> bool:
+        """Wait until a message may be sent; False once the socket has closed."""
+        while self.size is not None and self.outstanding >= self.size and not self.closed:
+            self._acked.clear()
+            await self._acked.wait()
+        return not self.closed
+
+    def sent(self) -> None:
+        if self.size is not None:
+            self.outstanding += 1
+
+    def close(self) -> None:
+        if self._reader is not None:
+            self._reader.cancel()
+
+    async def _read(self) -> None:
+        try:
+            while True:
+                message = await self.ws.receive()
+                if message["type"] == "websocket.disconnect":
+                    return
+                text = message.get("text") or message.get("bytes") or b""
+                if len(text) > self.max_bytes:
+                    await self.ws.close(WS_TOO_BIG, "message too big")
+                    return
+                self.outstanding = max(0, self.outstanding - 1)
+                self._acked.set()
+        except (WebSocketDisconnect, RuntimeError):
+            return
+        finally:
+            self.closed = True
+            self._acked.set()
+
+
+def _flow(ws: WebSocket) -> tuple[float, AckWindow] | str:
+    """The socket's ``max_hz`` interval and ack window, or the reason to refuse them."""
+    try:
+        max_hz = _max_hz(ws)
+        window = _window(ws)
+    except ValueError as exc:
+        return str(exc)
+    interval_s = 0.0 if max_hz is None else 1.0 / max_hz
+    return interval_s, AckWindow(ws, window, ws.app.state.config.service.max_ws_message_bytes)
 
 
 class BscanJpeg:
@@ -100,16 +186,15 @@ async def _stream_newest(ws: WebSocket, cache: Any, pack: Callable[[Any], bytes]
     """Send each newest message of a bridge stream once, as ``pack(message)`` bytes.
 
     At most ``?max_hz=`` a second when given: a message waits for its turn, and a newer one
-    replaces it meanwhile.
+    replaces it meanwhile; the same while the client's ``?window=`` is full.
     """
     if await admit(ws) is None:
         return
-    try:
-        max_hz = _max_hz(ws)
-    except ValueError as exc:
-        await ws.close(WS_POLICY, str(exc))
+    flow = _flow(ws)
+    if isinstance(flow, str):
+        await ws.close(WS_POLICY, flow)
         return
-    interval_s = 0.0 if max_hz is None else 1.0 / max_hz
+    interval_s, window = flow
     taker = NewestTaker(cache)
     next_s = 0.0
     loop = asyncio.get_running_loop()
@@ -118,14 +203,19 @@ async def _stream_newest(ws: WebSocket, cache: Any, pack: Callable[[Any], bytes]
             wait_s = next_s - loop.time()
             if wait_s > 0:
                 await asyncio.sleep(wait_s)
+            if not await window.turn():
+                return
             message = taker.take()
             if message is None:
                 await asyncio.sleep(POLL_S)
                 continue
             await ws.send_bytes(pack(message))
+            window.sent()
             next_s = loop.time() + interval_s
     except (WebSocketDisconnect, RuntimeError):
         return
+    finally:
+        window.close()
 
 
 @router.websocket("/ws/enable")
@@ -153,13 +243,29 @@ async def ws_telemetry(ws: WebSocket) -> None:
     if await admit(ws) is None:
         return
     runtime: WebRuntime = ws.app.state.runtime
+    flow = _flow(ws)
+    if isinstance(flow, str):
+        await ws.close(WS_POLICY, flow)
+        return
+    interval_s, window = flow
     version = 0
+    loop = asyncio.get_running_loop()
+    next_s = 0.0
     try:
         while True:
+            wait_s = next_s - loop.time()
+            if wait_s > 0:
+                await asyncio.sleep(wait_s)
+            if not await window.turn():
+                return
             version, value = await runtime.telemetry.newer(version)
             await ws.send_text(json.dumps(value))
+            window.sent()
+            next_s = loop.time() + interval_s
     except (WebSocketDisconnect, RuntimeError):
         return
+    finally:
+        window.close()
 
 
 @router.websocket("/ws/frames")
