@@ -492,10 +492,54 @@ def summarise(service: Service, p: dict[str, Any]) -> dict[str, Any]:
 
 
 # -- the console ----------------------------------------------------------------------------------
+TIMER_JS = """(() => { window.__late = []; let last = performance.now();
+  setInterval(() => { const now = performance.now(); window.__late.push(now - last - 100);
+                      last = now; }, 100); })();"""
+"""A 100 ms timer on the page's main thread, its lateness kept: how far behind the page runs
+(its clicks, its drawing, its dead-man's "alive" wait as long)."""
+
+NO_WINDOW_JS = """(() => { const W = window.WebSocket;
+  window.WebSocket = function (url, protocols) {
+    return new W(String(url).replace(/([?&])window=\\d+&?/, "$1").replace(/[?&]$/, ""), protocols);
+  };
+  window.WebSocket.prototype = W.prototype;
+  Object.assign(window.WebSocket, { CONNECTING: 0, OPEN: 1, CLOSING: 2, CLOSED: 3 }); })();"""
+"""``--no-window``: the console's sockets without their flow control (``?window=``), as the
+console was before it (the baseline of the page's figures)."""
+
+
+class EnableSampler:
+    """``GET /api/lease`` every 50 ms in a thread of its own: the dead-man enable's age."""
+
+    def __init__(self, url: str, token: str) -> None:
+        import threading
+
+        self.ages_s: list[float] = []
+        self._stop = threading.Event()
+        self._api = OctscanClient(url, timeout_s=10.0, token=token)
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.05):
+            try:
+                age = self._api._call("GET", "/api/lease").get("enable_age_s")
+            except ApiError:
+                continue
+            if age is not None:
+                self.ages_s.append(float(age))
+
+    def close(self) -> list[float]:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._api.close()
+        return self.ages_s
+
+
 class Console:
     """Chromium on the console, Operate tab, frames flowing; closed by :meth:`close`."""
 
-    def __init__(self, url: str, token: str) -> None:
+    def __init__(self, url: str, token: str, window: bool = True) -> None:
         from playwright.sync_api import sync_playwright
 
         self.errors: list[str] = []
@@ -507,6 +551,9 @@ class Console:
                                                     timeout=60000)  # fmt: skip
             context = self.browser.new_context(viewport={"width": VIEWPORT[0],
                                                          "height": VIEWPORT[1]})  # fmt: skip
+            if not window:
+                context.add_init_script(NO_WINDOW_JS)
+            context.add_init_script(TIMER_JS)
             self.page = context.new_page()
             self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error"
                          else None)  # fmt: skip
@@ -523,6 +570,10 @@ class Console:
 
     def stats(self) -> dict[str, Any]:
         return dict(self.page.evaluate("() => window.octscan.stats()"))
+
+    def timer_late_ms(self) -> list[float]:
+        """How late each 100 ms timer of the page's main thread fired since the last call."""
+        return [float(x) for x in self.page.evaluate("() => window.__late.splice(0)")]
 
     def close(self) -> None:
         try:
@@ -574,7 +625,7 @@ def connect(tmp: Path, port: int, demo: subprocess.Popen) -> OctscanClient:
             time.sleep(0.3)
 
 
-def bench(scans: int, trials: int, warmup: int) -> dict[str, Any]:
+def bench(scans: int, trials: int, warmup: int, window: bool = True) -> dict[str, Any]:
     port, viser = _free_port(), _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="octscan-bench-console-load-"))
     demo = log = api = console = service = None
@@ -587,15 +638,25 @@ def bench(scans: int, trials: int, warmup: int) -> dict[str, Any]:
                                "path": "preset circle", "viewport": f"{VIEWPORT[0]}x{VIEWPORT[1]}",
                                "cpus": os.cpu_count()}  # fmt: skip
         raw = {"quiet": phase(service, "quiet", scans, trials, warmup)}
-        console = Console(f"http://127.0.0.1:{port}", api.token or "")
+        console = Console(f"http://127.0.0.1:{port}", api.token or "", window)
         before = console.stats()
+        console.timer_late_ms()
+        sampler = EnableSampler(f"http://127.0.0.1:{port}", api.token or "")
         t0 = time.monotonic()
         raw["console"] = phase(service, "console", scans, trials, 0)
         after = console.stats()
         dt = time.monotonic() - t0
+        ages = sampler.close()
+        late = console.timer_late_ms()
+        timeout_s = float(api._call("GET", "/api/lease")["enable_timeout_s"])
         out["browser"] = {
+            "flow_control": window,
             "frames_drawn_per_s": _r((after["frames"] - before["frames"]) / dt),
             "telemetry_per_s": _r((after["telemetry"] - before["telemetry"]) / dt),
+            "timer_late": _stats_ms(late),
+            "enable_age": _stats_ms([1000 * a for a in ages]),
+            "enable_samples_over_timeout": sum(1 for a in ages if a > timeout_s),
+            "enable_timeout_s": timeout_s,
             "errors": console.errors,
         }  # fmt: skip
         console.close()
@@ -713,6 +774,8 @@ def main() -> int:
         "--warmup", type=int, default=1, help="scans not counted before the quiet phase"
     )
     ap.add_argument("--max-minutes", type=float, default=40.0)
+    ap.add_argument("--no-window", action="store_true",
+                    help="the console's sockets without flow control (?window=): the baseline")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     signal.signal(signal.SIGALRM, _on_alarm)
@@ -720,7 +783,7 @@ def main() -> int:
     signal.signal(signal.SIGHUP, _on_term)
     signal.alarm(max(1, int(args.max_minutes * 60)))
     try:
-        result = bench(args.scans, args.estop_trials, args.warmup)
+        result = bench(args.scans, args.estop_trials, args.warmup, window=not args.no_window)
     finally:
         signal.alarm(0)
     checks = targets(result)
@@ -729,6 +792,12 @@ def main() -> int:
     b = result["browser"]
     print(f"\nbrowser: {b['frames_drawn_per_s']} frames drawn/s, {b['telemetry_per_s']} telemetry "
           f"messages/s, {len(b['errors'])} console errors")  # fmt: skip
+    late, age = b["timer_late"], b["enable_age"]
+    print(f"page (flow control {'on' if b['flow_control'] else 'off'}): its 100 ms timer late "
+          f"p50 {late['p50_ms']} / p99 {late['p99_ms']} / max {late['max_ms']} ms; dead-man "
+          f"enable age p50 {age['p50_ms']} / p99 {age['p99_ms']} / max {age['max_ms']} ms, "
+          f"{b['enable_samples_over_timeout']} of {age['n']} samples over its "
+          f"{b['enable_timeout_s']:g} s timeout")  # fmt: skip
     if result["faults_acknowledged"]:
         print(f"faults acknowledged: {result['faults_acknowledged']}")
     for name in ("quiet", "console"):

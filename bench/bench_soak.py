@@ -11,7 +11,8 @@ a failed scan does not send the next one into alpha's limit, a latched fault ack
 :class:`SoakDriver`; the last scan runs to its end), after a warm-up scan (up to three, until one
 is done), with ``--viewers`` viewers connected the whole time. A viewer holds ``/ws/frames``,
 ``/ws/bscans`` and ``/ws/telemetry`` (a child process, asyncio, one task per socket, with the
-bearer token and the service's own Origin, as the console's page would); unlike bench_service's
+bearer token and the service's own Origin and its flow control, ``?window=2``, each message
+acknowledged once read, as the console's page does); unlike bench_service's
 viewers it keeps running counts (seq gaps, latency) rather than every message, so that half an
 hour of ten viewers stays small.
 
@@ -160,6 +161,12 @@ class _SocketStats:
         }  # fmt: skip
 
 
+VIEWER_WINDOW = 2
+"""Each viewer's sockets with the service's flow control, as the console's: at most two
+messages unacknowledged. Without it (a soak before it) the service sent as fast as the sockets
+took them, ten viewers in one process fell 12-25 s behind, and every image socket failed."""
+
+
 async def _soak_socket(url: str, kind: str, stats: _SocketStats, origin: str,
                        ready: asyncio.Event) -> None:  # fmt: skip
     from websockets.asyncio.client import connect
@@ -187,6 +194,7 @@ async def _soak_socket(url: str, kind: str, stats: _SocketStats, origin: str,
                     header, _ = unpack(message if isinstance(message, bytes) else message.encode())
                     stats.seq(int(header["seq"]))
                     stats.latency_ms.append((t_ns - int(header["stamp_ns"])) * 1e-6)
+                await ws.send("1")  # acknowledged: the service's flow control (?window=)
     except asyncio.CancelledError:
         raise
     except Exception as exc:  # the socket closed or failed: counted as such in the summary
@@ -204,7 +212,8 @@ async def _soak_viewers_main(base_ws: str, n: int) -> None:
         for kind in kinds:
             ev = asyncio.Event()
             events.append(ev)
-            coro = _soak_socket(f"{base_ws}/ws/{kind}", kind, stats[i][kind], origin, ev)
+            url = f"{base_ws}/ws/{kind}?window={VIEWER_WINDOW}"
+            coro = _soak_socket(url, kind, stats[i][kind], origin, ev)
             tasks.append(asyncio.create_task(coro))
     await asyncio.wait_for(asyncio.gather(*(e.wait() for e in events)), 60.0)
     print("ready", flush=True)

@@ -82,6 +82,22 @@ def _serve(conn: Connection, nice: int = 0) -> None:  # pragma: no cover - in th
             conn.send(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
 
 
+_HELD: list[bytearray] = []
+
+
+def hold_mb(mb: int) -> None:
+    """Keep ``mb`` MB in the worker until it ends (tests: a job that leaves its worker grown)."""
+    block = bytearray(mb << 20)
+    block[:: 1 << 12] = b"\1" * len(block[:: 1 << 12])  # touched: resident, not only reserved
+    _HELD.append(block)
+
+
+DEFAULT_MAX_RSS_MB = 500.0
+"""A worker above this after a job is replaced (:class:`WorkerProcess`, ``max_rss_mb``). The
+report worker measured 214 MB after its first report and 286 MB after its sixth (``octscan
+demo``, circle scans, VmRSS), the path-check worker 231 MB: about twice their settled size."""
+
+
 class WorkerProcess:
     """One spawned worker process; :meth:`run` sends it a job and waits within a budget.
 
@@ -96,10 +112,15 @@ class WorkerProcess:
         warm_job: Job | None = None,
         start_timeout_s: float = 60.0,
         nice: int = 0,
+        max_rss_mb: float | None = DEFAULT_MAX_RSS_MB,
     ) -> None:
         """A worker that imports ``warm_modules``, then runs ``warm_job``, as it starts.
 
         ``nice``: its scheduling niceness (absolute; :data:`WORKER_NICE` for background work).
+        ``max_rss_mb``: after a job that leaves the worker's resident memory above this, the
+        worker is replaced by a fresh one (started at once, warmed in the background), as
+        Celery's ``worker_max_memory_per_child`` does: what a job's libraries keep (matplotlib's
+        caches, a fragmented heap) does not pile up over a day of scans. None: never.
 
         Both within ``start_timeout_s``, which is no job's budget: start the worker early
         (:meth:`start`) to keep its start off any caller's clock. The warm job prepares what
@@ -115,9 +136,12 @@ class WorkerProcess:
         self._conn: Connection | None = None
         self._warming = 0
         """Warm-up jobs sent whose answers are not read yet."""
+        self.max_rss_mb = max_rss_mb
         self.jobs = 0
         self.timeouts = 0
         self.restarts = 0
+        self.recycled = 0
+        """Workers replaced for their memory (``max_rss_mb``)."""
 
     def _ensure(self) -> Connection:
         if self._process is not None and self._process.is_alive() and self._conn is not None:
@@ -187,9 +211,24 @@ class WorkerProcess:
             except (EOFError, OSError, BrokenPipeError) as exc:
                 self._kill()
                 raise WorkerFailed(f"{self.name}: the worker process died ({exc!r})") from exc
+            self._recycle_if_big()
             if answer[0] == "ok":
                 return answer[1]
             raise WorkerFailed(f"{self.name}: {answer[1]}", answer[2])
+
+    def rss_mb(self) -> float | None:
+        """The worker process's resident memory (VmRSS), None without one (or off Linux)."""
+        process = self._process
+        return None if process is None or process.pid is None else process_rss_mb(process.pid)
+
+    def _recycle_if_big(self) -> None:
+        if self.max_rss_mb is None:
+            return
+        rss = self.rss_mb()
+        if rss is not None and rss > self.max_rss_mb:
+            self.recycled += 1
+            self.close_locked()
+            self._ensure()  # the next one starts (and warms) now, off the next job's clock
 
     def _kill(self) -> None:
         process, self._process = self._process, None
@@ -203,10 +242,26 @@ class WorkerProcess:
 
     def close(self) -> None:
         with self._lock:
-            if self._conn is not None and self._process is not None and self._process.is_alive():
-                try:
-                    self._conn.send(None)
-                    self._process.join(timeout=2.0)
-                except (OSError, BrokenPipeError):
-                    pass
-            self._kill()
+            self.close_locked()
+
+    def close_locked(self) -> None:
+        """:meth:`close` with the lock held: ask the worker to end, kill it past 2 s."""
+        if self._conn is not None and self._process is not None and self._process.is_alive():
+            try:
+                self._conn.send(None)
+                self._process.join(timeout=2.0)
+            except (OSError, BrokenPipeError):
+                pass
+        self._kill()
+
+
+def process_rss_mb(pid: int) -> float | None:
+    """VmRSS of process ``pid`` in MB (2^20 bytes); None if it cannot be read."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None

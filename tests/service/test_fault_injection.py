@@ -132,6 +132,7 @@ def test_a_bridge_lost_mid_scan_is_seen_within_100_ms_and_comes_back_in_fault(
             os.kill(bridge.proc.pid, signal.SIGKILL)
         bridge.proc.wait(timeout=10)
         # Restart it on the same endpoint: it comes back holding, the service stays in fault.
+        restarted_ns = time.time_ns()
         again = BridgeProcess(config.model_dump(mode="json"))
         try:
             deadline = time.monotonic() + 30
@@ -143,7 +144,12 @@ def test_a_bridge_lost_mid_scan_is_seen_within_100_ms_and_comes_back_in_fault(
             refused = client.post("/api/scan/start")
             assert refused.status_code == 409 and "acknowledge" in refused.json()["detail"]
             joints = runtime.client.joints
-            first = joints.latest()
+            # The restarted bridge's own joint states (the cache may still hold the last one of
+            # the bridge that was killed, whose seq is higher than the new one's first).
+            deadline = time.monotonic() + 10
+            while (first := joints.latest()) is None or first.header.stamp_ns < restarted_ns:
+                assert time.monotonic() < deadline, "no joint state from the restarted bridge"
+                time.sleep(0.02)
             time.sleep(0.5)
             later = joints.latest()
             assert first is not None and later is not None and later.header.seq > first.header.seq

@@ -37,6 +37,22 @@ def test_a_job_past_its_budget_is_killed_and_the_next_one_gets_a_fresh_worker(
     assert worker.run(Job("os", "getpid", {}), timeout_s=30) != first
 
 
+def test_a_worker_grown_past_its_memory_bound_is_replaced_after_its_job() -> None:
+    """What a job leaves behind in its worker (caches, a fragmented heap) does not pile up: past
+    ``max_rss_mb`` the worker is replaced, the answer still given."""
+    worker = WorkerProcess("octscan-test-rss", max_rss_mb=200)
+    try:
+        first = worker.run(Job("os", "getpid", {}), timeout_s=30)
+        assert worker.recycled == 0
+        # 300 MB kept in the worker (as a library's cache would be).
+        assert worker.run(Job("octscan.workers", "hold_mb", {"mb": 300}), timeout_s=60) is None
+        assert worker.recycled == 1
+        assert worker.run(Job("os", "getpid", {}), timeout_s=30) != first
+        assert (worker.rss_mb() or 0) < 200
+    finally:
+        worker.close()
+
+
 def test_a_job_that_raises_names_the_error_and_the_worker_goes_on(worker: WorkerProcess) -> None:
     with pytest.raises(WorkerFailed, match="ModuleNotFoundError") as info:
         worker.run(Job("octscan.workers", "import_modules",

@@ -75,6 +75,7 @@ class CameraProcess:
             warm_modules=(__name__,),
             warm_job=Job(__name__, "start_camera", {"config": config}),
             nice=TWIN_NICE,
+            max_rss_mb=None,  # a steady renderer: a restart would be a gap in the frames
         )
 
     def start(self) -> None:
