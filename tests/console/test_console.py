@@ -76,8 +76,13 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     scan = console.demo.api("api/status")["scan"]
     events = [e["text"] for e in console.demo.api("api/events?since=0")][-8:]
     assert scan["state"] in ("positioning", "tracking"), (scan, events)
-    page.click("#btn-pause", timeout=5000)
-    console.wait_mode("paused", timeout_s=10)
+    # The click as a DOM event, without Playwright's wait for a "stable" button (two animation
+    # frames alike): beside a CPU-heavy job the page drew a few frames a second and the click
+    # came after the scan had ended (5 s were not enough). The handler is the button's own.
+    pause = page.locator("#btn-pause")
+    assert pause.is_enabled()
+    pause.dispatch_event("click")
+    console.wait_mode("paused", timeout_s=20)
     console.screenshot("tracking-in-contact")
     # The scan follows the service: the covered part grows, the plots get samples.
     stats = console.stats()
@@ -224,11 +229,14 @@ def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> Non
     assert endoscope["y"] + endoscope["height"] <= height  # the whole view without scrolling
     assert page.evaluate("() => document.documentElement.scrollWidth") <= width
     # Frames and B-scans keep coming while the telemetry updates; the browser's rate is shown.
+    # (A count of frames in 2 s would measure the machine: beside a CPU-heavy job the page drew
+    # 9. Waited for instead; the frame rate is bench/bench_console.py's.)
     before = console.stats()
-    page.wait_for_timeout(2000)
-    after = console.stats()
-    assert after["frames"] - before["frames"] >= 10
-    assert after["telemetry"] > before["telemetry"]
+    page.wait_for_function(
+        f"() => window.octscan.stats().frames >= {before['frames'] + 10}"
+        f" && window.octscan.stats().telemetry > {before['telemetry']}",
+        timeout=30000,
+    )
     assert float(page.locator("#fps").get_attribute("data-fps")) > 0
     assert "fps" in page.locator("#bscan-fps").inner_text()
     console.screenshot(f"operate-{width}x{height}")
