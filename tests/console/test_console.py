@@ -97,7 +97,9 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     assert console.demo.api("api/status")["scan"]["k"] == k_paused  # the probe holds
     page.click("#btn-resume")
     console.wait_mode("tracking", "positioning", "done", timeout_s=10)
-    page.click("#btn-abort") if page.locator("#btn-abort").is_enabled() else None
+    abort = page.locator("#btn-abort")
+    if abort.is_enabled():  # (a scan that ends meanwhile disables it: the event then does nothing)
+        abort.dispatch_event("click")
     final = console.wait_mode("aborted", "done", timeout_s=20)[-1]
     assert final in ("aborted", "done")
     scan = console.demo.api("api/scans")[-1]
