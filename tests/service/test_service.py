@@ -28,8 +28,13 @@ POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory, twin_service, scan_end) -> Any:
-    """The twin, a controller process of its own, the web runtime here."""
-    with twin_service(tmp_path_factory.mktemp("scans"), split=True) as (client, web, config):
+    """The twin, a controller process of its own, the web runtime here.
+
+    Its path checks get 10 s, not 1.5: the checks here are about what the model reaches, and a
+    slow run's 1.5 s ran out before the first point (every point "not checked"; the budget is
+    tests/service/test_workers.py's and test_path_check.py's)."""
+    scans = tmp_path_factory.mktemp("scans")
+    with twin_service(scans, "service.path_check_budget_s=10", split=True) as (client, web, config):
         yield {"client": client, "runtime": web, "config": config, "wait": scan_end}
 
 
