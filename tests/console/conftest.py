@@ -142,6 +142,9 @@ def browser() -> Iterator[Any]:
 class ConsolePage:
     """A page on the console, with the console errors it logged."""
 
+    polyline = [(200.0, 300.0), (320.0, 200.0), (450.0, 280.0)]
+    """The tests' path: three points clicked on the endoscope view (frame pixels)."""
+
     def __init__(self, page: Any, demo: Demo) -> None:
         self.page = page
         self.demo = demo
@@ -171,6 +174,22 @@ class ConsolePage:
     def click_frame(self, u_px: float, v_px: float, button: str = "left") -> None:
         x, y = self.frame_to_page(u_px, v_px)
         self.page.mouse.click(x, y, button=button)
+
+    def draw_polyline(self) -> None:
+        """Click ``polyline`` on the endoscope view with the Points tool."""
+        self.page.click("#tool-points")
+        for u, v in self.polyline:
+            self.click_frame(u, v)
+        assert len(self.drawn()) == len(self.polyline)
+
+    def wait_check(self, timeout_ms: float = 60000) -> str:
+        """Wait for the path check's verdict: ok, unreachable or error."""
+        self.page.wait_for_function(
+            "() => ['ok', 'unreachable', 'error'].includes("
+            "document.querySelector('#check-summary').dataset.state)",
+            timeout=timeout_ms,
+        )
+        return str(self.page.locator("#check-summary").get_attribute("data-state"))
 
     def drawn(self) -> list[list[float]]:
         return list(self.page.evaluate("() => window.octscan.editor.points"))

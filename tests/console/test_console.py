@@ -19,8 +19,6 @@ import pytest
 if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
 
-POLYLINE = [(200.0, 300.0), (320.0, 200.0), (450.0, 280.0)]
-
 
 @pytest.fixture(autouse=True)
 def idle_between_tests(demo: Demo) -> Any:
@@ -39,31 +37,15 @@ def idle_between_tests(demo: Demo) -> Any:
         demo.post("api/estop/reset")
 
 
-def draw_polyline(console: ConsolePage) -> None:
-    console.page.click("#tool-points")
-    for u, v in POLYLINE:
-        console.click_frame(u, v)
-    assert len(console.drawn()) == 3
-
-
-def wait_check(console: ConsolePage, timeout_ms: float = 60000) -> str:
-    console.page.wait_for_function(
-        "() => ['ok', 'unreachable', 'error'].includes("
-        "document.querySelector('#check-summary').dataset.state)",
-        timeout=timeout_ms,
-    )
-    return str(console.page.locator("#check-summary").get_attribute("data-state"))
-
-
 def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_contact(
     console: ConsolePage,
 ) -> None:
     console.open()
-    draw_polyline(console)
+    console.draw_polyline()
     drawn = console.drawn()
-    for (u, v), (du, dv) in zip(drawn, POLYLINE, strict=True):
+    for (u, v), (du, dv) in zip(drawn, console.polyline, strict=True):
         assert abs(u - du) < 1.5 and abs(v - dv) < 1.5  # the canvas maps clicks to frame pixels
-    assert wait_check(console) == "ok"
+    assert console.wait_check() == "ok"
     console.screenshot("drawn-and-checked")
     page = console.page
     assert page.locator("#btn-start").is_enabled()
@@ -166,12 +148,12 @@ def test_visibility_rectangle_is_drawn_and_sent_with_the_path(console: ConsolePa
         return r.url.endswith("/api/path/check") and len(r.post_data_json["image_points"]) == 3
 
     with page.expect_request(whole) as request:
-        draw_polyline(console)
+        console.draw_polyline()
     body = request.value.post_data_json
     assert body["visibility_rect_px"] == pytest.approx(rect, abs=1e-9)
     sent = [c for point in body["image_points"] for c in point]
-    assert sent == pytest.approx([c for point in POLYLINE for c in point], abs=1.5)
-    wait_check(console)
+    assert sent == pytest.approx([c for point in console.polyline for c in point], abs=1.5)
+    console.wait_check()
 
 
 def test_unreachable_stretches_are_shaded_with_their_reason(console: ConsolePage) -> None:
@@ -181,7 +163,7 @@ def test_unreachable_stretches_are_shaded_with_their_reason(console: ConsolePage
     # Far to the left and down: beyond the endoscope's reach (its tendon range).
     for u, v in [(320.0, 240.0), (60.0, 440.0)]:
         console.click_frame(u, v)
-    assert wait_check(console, 60000) == "unreachable"
+    assert console.wait_check() == "unreachable"
     text = page.locator("#check-summary").inner_text()
     assert "reachable" in text and ":" in text
     check = page.evaluate("() => window.octscan.view.check")
@@ -193,8 +175,8 @@ def test_unreachable_stretches_are_shaded_with_their_reason(console: ConsolePage
 
 def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> None:
     console.open()
-    draw_polyline(console)
-    wait_check(console)
+    console.draw_polyline()
+    console.wait_check()
     page = console.page
     page.click("#btn-start")
     console.wait_mode("positioning", "tracking", timeout_s=20)
@@ -260,8 +242,8 @@ def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage)
     console.open()
     page = console.page
     if not [s for s in console.demo.api("api/scans") if s["steps"] > 0]:
-        draw_polyline(console)  # this test alone: a scan of its own
-        wait_check(console)
+        console.draw_polyline()  # this test alone: a scan of its own
+        console.wait_check()
         page.click("#btn-start")
         console.wait_mode("positioning", "tracking", timeout_s=20)
         console.wait_mode("done", "aborted", "fault", timeout_s=60)
@@ -320,7 +302,7 @@ def test_a_viewer_sees_the_scan_but_cannot_start_it(console: ConsolePage) -> Non
     console.open(out.stdout.strip())
     page = console.page
     assert page.locator("#btn-control").is_hidden()
-    draw_polyline(console)
+    console.draw_polyline()
     page.wait_for_function(
         "() => document.querySelector('#check-summary').textContent.includes('viewer')"
     )
@@ -361,8 +343,8 @@ def test_a_latched_bridge_fault_blocks_start_until_an_operator_acknowledges(
         ack = page.locator("#btn-ack")
         assert ack.is_visible() and ack.text_content() == "Acknowledge command_timeout"
         assert "fault latched" in (page.locator("#why").text_content() or "")
-        draw_polyline(console)
-        wait_check(console)
+        console.draw_polyline()
+        console.wait_check()
         assert not page.locator("#btn-start").is_enabled()
         console.screenshot("fault_latched")
         ack.click()
@@ -374,60 +356,3 @@ def test_a_latched_bridge_fault_blocks_start_until_an_operator_acknowledges(
         assert any(t.startswith("acknowledged by") and "command_timeout" in t for t in events)
     finally:
         session.close()
-
-
-FREEZE_JS = "ms => { const t = performance.now(); while (performance.now() - t < ms) {} }"
-"""Keeps the page's main thread busy for ``ms``: no timer, drawing or message handler runs."""
-
-HIDE_JS = """() => {
-  Object.defineProperty(document, "hidden", { configurable: true, get: () => true });
-  document.dispatchEvent(new Event("visibilitychange"));
-}"""
-"""What the browser does when the operator switches tabs, as far as the page can tell."""
-
-
-def _enable_pauses(demo: Demo, since: int) -> list[str]:
-    return [e["text"] for e in demo.api(f"api/events?since={since}")
-            if "enable signal stopped" in e["text"]]  # fmt: skip
-
-
-def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
-    console: ConsolePage,
-) -> None:
-    """The enable signal leaves from a worker: a main-thread task longer than the service's
-    enable timeout (the tests' 1.5 s) pauses nothing; a page frozen past its stall bound (2 s)
-    pauses, and so does a hidden one."""
-    demo = console.demo
-    console.open()
-    draw_polyline(console)
-    wait_check(console)
-    page = console.page
-    since = demo.api("api/events?since=0")[-1]["n"]
-    page.click("#btn-start")
-    console.wait_mode("positioning", "tracking", timeout_s=30)
-    timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
-    t0 = time.monotonic()
-    busy_ms = 1000 * timeout_s + 300  # a long task, past the enable timeout
-    page.evaluate(FREEZE_JS, busy_ms)  # (and within the 2 s stall bound)
-    busy_s = time.monotonic() - t0
-    assert busy_s >= busy_ms / 1000
-    time.sleep(0.3)  # what the service would have done by now
-    assert _enable_pauses(demo, since) == [], "a busy page paused its scan"
-    assert demo.api("api/status")["scan"]["state"] in ("positioning", "tracking", "done")
-    if demo.api("api/status")["scan"]["state"] == "done":
-        pytest.skip("the scan ended before the page could freeze")  # not seen on this path
-    page.evaluate(FREEZE_JS, 2000 + 1000 * timeout_s + 1500)  # frozen: past the 2 s
-    # stall bound and the enable timeout after it
-    deadline = time.monotonic() + 5
-    while not _enable_pauses(demo, since):
-        assert time.monotonic() < deadline, "a frozen page did not pause its scan"
-        time.sleep(0.05)
-    assert demo.api("api/status")["scan"]["state"] == "paused"
-    # A hidden page stops the signal at once (its worker's timers would not slow down).
-    page.click("#btn-resume")
-    console.wait_mode("tracking", "positioning", timeout_s=10)
-    page.evaluate(HIDE_JS)
-    deadline = time.monotonic() + 5
-    while len(_enable_pauses(demo, since)) < 2:
-        assert time.monotonic() < deadline, "a hidden page did not pause its scan"
-        time.sleep(0.05)

@@ -1,0 +1,73 @@
+"""The dead-man in Chromium: the console's enable signal and what stops it.
+
+A module of its own, so its demo starts with the robot where the twin puts it: the scans of
+tests/console/test_console.py leave it wherever their paths took it, at times against joint
+limits where no scan can start (a scan refused there is not what this test is about).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+import pytest
+
+if TYPE_CHECKING:
+    from tests.console.conftest import ConsolePage, Demo
+
+
+FREEZE_JS = "ms => { const t = performance.now(); while (performance.now() - t < ms) {} }"
+"""Keeps the page's main thread busy for ``ms``: no timer, drawing or message handler runs."""
+
+HIDE_JS = """() => {
+  Object.defineProperty(document, "hidden", { configurable: true, get: () => true });
+  document.dispatchEvent(new Event("visibilitychange"));
+}"""
+"""What the browser does when the operator switches tabs, as far as the page can tell."""
+
+
+def _enable_pauses(demo: Demo, since: int) -> list[str]:
+    return [e["text"] for e in demo.api(f"api/events?since={since}")
+            if "enable signal stopped" in e["text"]]  # fmt: skip
+
+
+def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
+    console: ConsolePage,
+) -> None:
+    """The enable signal leaves from a worker: a main-thread task longer than the service's
+    enable timeout (the tests' 1.5 s) pauses nothing; a page frozen past its stall bound (2 s)
+    pauses, and so does a hidden one."""
+    demo = console.demo
+    console.open()
+    console.draw_polyline()
+    console.wait_check()
+    page = console.page
+    since = demo.api("api/events?since=0")[-1]["n"]
+    page.click("#btn-start")
+    console.wait_mode("positioning", "tracking", timeout_s=30)
+    timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
+    t0 = time.monotonic()
+    busy_ms = 1000 * timeout_s + 300  # a long task, past the enable timeout
+    page.evaluate(FREEZE_JS, busy_ms)  # (and within the 2 s stall bound)
+    busy_s = time.monotonic() - t0
+    assert busy_s >= busy_ms / 1000
+    time.sleep(0.3)  # what the service would have done by now
+    assert _enable_pauses(demo, since) == [], "a busy page paused its scan"
+    assert demo.api("api/status")["scan"]["state"] in ("positioning", "tracking", "done")
+    if demo.api("api/status")["scan"]["state"] == "done":
+        pytest.skip("the scan ended before the page could freeze")  # not seen on this path
+    page.evaluate(FREEZE_JS, 2000 + 1000 * timeout_s + 1500)  # frozen: past the 2 s
+    # stall bound and the enable timeout after it
+    deadline = time.monotonic() + 5
+    while not _enable_pauses(demo, since):
+        assert time.monotonic() < deadline, "a frozen page did not pause its scan"
+        time.sleep(0.05)
+    assert demo.api("api/status")["scan"]["state"] == "paused"
+    # A hidden page stops the signal at once (its worker's timers would not slow down).
+    page.click("#btn-resume")
+    console.wait_mode("tracking", "positioning", timeout_s=10)
+    page.evaluate(HIDE_JS)
+    deadline = time.monotonic() + 5
+    while len(_enable_pauses(demo, since)) < 2:
+        assert time.monotonic() < deadline, "a hidden page did not pause its scan"
+        time.sleep(0.05)
