@@ -62,8 +62,14 @@ the web process (its jobs have time budgets; a loaded machine makes them slower,
 loop)."""
 
 
-def _serve(conn: Connection, nice: int = 0) -> None:  # pragma: no cover - in the worker
-    """The worker's loop: run each job it is sent, send back ("ok", value) or ("error", ...)."""
+def _serve(
+    conn: Connection, nice: int = 0, release_memory: bool = False
+) -> None:  # pragma: no cover - in the worker
+    """The worker's loop: run each job it is sent, send back ("ok", value) or ("error", ...).
+
+    ``release_memory``: the job's garbage collected and the free heap handed back first.
+    """
+    from octscan.heap import return_freed_memory
     from octscan.realtime import normal_scheduling, set_process_nice
 
     normal_scheduling()  # started by a real-time thread (the controller's, the twin's): not so
@@ -75,11 +81,18 @@ def _serve(conn: Connection, nice: int = 0) -> None:  # pragma: no cover - in th
             return
         if job is None:
             return
+        answer: tuple[Any, ...]
         try:
             function = getattr(importlib.import_module(job.module), job.function)
-            conn.send(("ok", function(**job.kwargs)))
+            answer = ("ok", function(**job.kwargs))
         except Exception as exc:
-            conn.send(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+            answer = ("error", f"{type(exc).__name__}: {exc}", traceback.format_exc())
+        del job
+        if release_memory:
+            # Before the answer, so that the memory the caller measures then (max_rss_mb) is
+            # what the worker holds, not the job's garbage that glibc would keep resident.
+            return_freed_memory(collect=True)
+        conn.send(answer)
 
 
 _HELD: list[bytearray] = []
@@ -90,6 +103,19 @@ def hold_mb(mb: int) -> None:
     block = bytearray(mb << 20)
     block[:: 1 << 12] = b"\1" * len(block[:: 1 << 12])  # touched: resident, not only reserved
     _HELD.append(block)
+
+
+def churn_mb(mb: int) -> None:
+    """Allocate ``mb`` MB in small blocks and free all but one in 64 (tests: a job's garbage).
+
+    As a report's figures and B-scans are freed beside what it keeps: blocks under glibc's mmap
+    threshold, in its heap, which cannot shrink from its top past a kept one.
+    """
+    blocks = [bytearray(64 << 10) for _ in range(mb * 16)]
+    for block in blocks:
+        block[::4096] = b"\1" * len(block[::4096])
+    _HELD.extend(blocks[::64])
+    del blocks
 
 
 DEFAULT_MAX_RSS_MB = 500.0
@@ -113,6 +139,7 @@ class WorkerProcess:
         start_timeout_s: float = 60.0,
         nice: int = 0,
         max_rss_mb: float | None = DEFAULT_MAX_RSS_MB,
+        release_memory: bool = False,
     ) -> None:
         """A worker that imports ``warm_modules``, then runs ``warm_job``, as it starts.
 
@@ -121,6 +148,10 @@ class WorkerProcess:
         worker is replaced by a fresh one (started at once, warmed in the background), as
         Celery's ``worker_max_memory_per_child`` does: what a job's libraries keep (matplotlib's
         caches, a fragmented heap) does not pile up over a day of scans. None: never.
+        ``release_memory``: after each job, a full garbage collection and ``malloc_trim``
+        before the answer (:func:`octscan.heap.return_freed_memory`): for jobs seconds long that
+        free tens of MB (a report). Not for a job answered against a clock: a collection of a
+        warmed worker took 120-220 ms (a path check's worker, on a loaded machine).
 
         Both within ``start_timeout_s``, which is no job's budget: start the worker early
         (:meth:`start`) to keep its start off any caller's clock. The warm job prepares what
@@ -137,6 +168,7 @@ class WorkerProcess:
         self._warming = 0
         """Warm-up jobs sent whose answers are not read yet."""
         self.max_rss_mb = max_rss_mb
+        self.release_memory = release_memory
         self.jobs = 0
         self.timeouts = 0
         self.restarts = 0
@@ -149,7 +181,8 @@ class WorkerProcess:
         self._kill()
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
-        process = ctx.Process(target=_serve, args=(child, self.nice), name=self.name, daemon=True)
+        process = ctx.Process(target=_serve, args=(child, self.nice, self.release_memory),
+                              name=self.name, daemon=True)  # fmt: skip
         process.start()
         child.close()
         self._process, self._conn = process, parent

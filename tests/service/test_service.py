@@ -84,6 +84,14 @@ def test_the_scan_leaves_a_report_and_a_recording_that_replays(finished_scan, se
     assert report.status_code == 200, report.text
     directory = runtime.scan(scan_id).directory
     assert (directory / "report" / "report.html").is_file()
+    # Its along-path image drawn from the B-scans the tracking steps used, which the report's
+    # worker reads back from the recording: one per tracking step, none missing.
+    along = json.loads((directory / "report" / "report.json").read_text())["along_path"]
+    timeline = (directory / "timeline.csv").read_text().splitlines()
+    mode = timeline[0].split(",").index("mode")
+    tracking = sum(row.split(",")[mode] == "tracking" for row in timeline[1:])
+    assert along is not None and tracking > 0
+    assert tracking - 2 <= along["bscans"] <= tracking, (along["bscans"], tracking)
     recording = directory / "scan.mcap"
     summary = recording_summary(recording)
     topics = {t for t in summary["topics"]}

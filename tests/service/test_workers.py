@@ -53,6 +53,22 @@ def test_a_worker_grown_past_its_memory_bound_is_replaced_after_its_job() -> Non
         worker.close()
 
 
+def test_a_job_s_garbage_goes_back_to_the_system_before_its_answer() -> None:
+    """300 MB allocated in small blocks by a job, which keeps one in 64 (5 MB) and frees the
+    rest: glibc would keep them resident around the kept ones (measured: +300 MB); the worker
+    hands the free pages back after the job, so its RSS is what it holds."""
+    worker = WorkerProcess("octscan-test-release", release_memory=True)
+    try:
+        worker.run(Job("os", "getpid", {}), timeout_s=30)
+        before = worker.rss_mb() or 0.0
+        assert worker.run(Job("octscan.workers", "churn_mb", {"mb": 300}), timeout_s=60) is None
+        after = worker.rss_mb() or 0.0
+        assert after < before + 50, (before, after)  # the 5 MB it keeps, not the 300
+        assert worker.recycled == 0  # not replaced: trimmed
+    finally:
+        worker.close()
+
+
 def test_a_job_that_raises_names_the_error_and_the_worker_goes_on(worker: WorkerProcess) -> None:
     with pytest.raises(WorkerFailed, match="ModuleNotFoundError") as info:
         worker.run(Job("octscan.workers", "import_modules",

@@ -40,27 +40,6 @@ FIRST_FRAME_TIMEOUT_S = 5.0
 """How long a scan's start waits for the bridge's first endoscope frame."""
 
 
-def _return_freed_memory() -> None:
-    """Give the heap's freed pages back to the system (glibc's malloc_trim; elsewhere nothing).
-
-    A scan frees tens of MB of arrays; glibc keeps freed memory in its arenas, and over hundreds
-    of scans that shows as a slowly growing RSS although Python holds no more objects
-    (tracemalloc: +0.1 MB per scan) - the soak benchmark's memory figure.
-    """
-    import ctypes
-    import ctypes.util
-
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return
-    try:
-        trim = ctypes.CDLL(name).malloc_trim
-    except (OSError, AttributeError):
-        return
-    trim.argtypes = [ctypes.c_size_t]
-    trim(0)
-
-
 def _reads(sensing: Sensing | None) -> dict[str, Any]:
     """What a step's sensing read (joint state stamp, frame and B-scan seq), for the recording."""
     owner = sensing if hasattr(sensing, "reads") else getattr(sensing, "plant", None)
@@ -325,6 +304,7 @@ class LifecyclePart(ControllerCore):
                 spacing_mm=sc.config.path.spacing_mm,
                 control_period_s=sc.config.twin.control_period_s,
                 metadata={"scan_id": scan.id, "state": state.value, "reason": scan.reason},
+                recording=None if recorder is None else str(scan.directory / "scan.mcap"),
             )
         summary = scan.summary() | {"state": state.value, "report": REPORT_PENDING}
         return ScanOutput(

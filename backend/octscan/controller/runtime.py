@@ -34,7 +34,7 @@ from octscan.config import Config
 from octscan.control.algorithm1 import Mode
 from octscan.controller.bridge_watch import BridgeWatch
 from octscan.controller.core import LeaseView
-from octscan.controller.lifecycle import LifecyclePart, _reads, _return_freed_memory
+from octscan.controller.lifecycle import LifecyclePart, _reads
 from octscan.controller.live import BridgeLost, SensorStale, StopNow
 from octscan.controller.recording import RecordingError
 from octscan.controller.scan_outputs import OutputWriter
@@ -42,6 +42,7 @@ from octscan.controller.scans import FINAL_STATES, Scan, ScanState, jsonable
 from octscan.controller.streams import Latest
 from octscan.controller.supervisor import SupervisorPart
 from octscan.controller.telemetry import TelemetryPart
+from octscan.heap import return_freed_memory
 from octscan.perception.joint_history import JointHistory
 from octscan.realtime import RealtimeThreads, raise_thread_priority
 from octscan.scan.scan_path import ScanPath
@@ -143,7 +144,7 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
             config.service.bridge_lost_after_s, self._on_bridge_watch,
         )  # fmt: skip
         self.outputs = OutputWriter(
-            config.service.report_timeout_s, self.event, on_freed=_return_freed_memory
+            config.service.report_timeout_s, self.event, on_freed=return_freed_memory
         )
         """Writes ended scans' files; their reports in a worker process (never on the loop)."""
         self._load_finished_scans()
@@ -328,7 +329,7 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
             tracking = mode == Mode.TRACKING.value
             scan.state = ScanState.TRACKING if tracking else ScanState.POSITIONING
             if mode == Mode.TRACKING.value and self._latest_bscan is not None:
-                scan.tracked.append((self._latest_bscan, dict(row)))
+                scan.tracked.append((int(self._latest_bscan.header.seq), dict(row)))
             recorder = scan.recorder
             if recorder is not None:
                 reads = _reads(scan.sensing)

@@ -43,7 +43,8 @@ Measured: in a soak of back-to-back circle scans (7 s each) with ten viewers and
 open, the report worker (seconds of CPU per report) fell behind the scans; when each scan's
 files waited for its report, the controller's memory grew by about 170 MB a minute and the
 recordings stayed open (bench_soak, 2026-12-21). A waiting report holds its inputs only (the
-first frame, the timeline: under a MB)."""
+first frame, the timeline, the B-scans' numbers: under a MB); its B-scans stay in the recording
+until the worker reads them."""
 
 
 @dataclass
@@ -57,12 +58,17 @@ class ReportInputs:
     axis_c0_mm: Any
     visibility_rect_px: Any
     timeline: dict[str, list[Any]]
-    tracked: list[tuple[Any, dict[str, Any]]]
-    """(BScan message, timeline row) of every tracking step."""
+    tracked: list[tuple[int, dict[str, Any]]]
+    """(B-scan seq, timeline row) of every tracking step: the seq of the B-scan the step used,
+    read back from ``recording`` by the worker. A scan's B-scans are tens of MB; held here, a
+    few reports waiting for the worker made the controller's memory swing by hundreds of MB
+    (bench_soak, 2026-12-21), and the copy to the worker doubled it."""
     thresholds: tuple[float, float]
     spacing_mm: float
     control_period_s: float
     metadata: dict[str, Any]
+    recording: str | None = None
+    """The scan's ``scan.mcap`` (closed before the report is rendered): its ``/oct/bscan``."""
 
 
 @dataclass
@@ -107,6 +113,24 @@ def tracked_bscan(
     )  # fmt: skip
 
 
+def recorded_bscans(recording: str | None, seqs: set[int]) -> dict[int, Any]:
+    """The B-scan messages numbered ``seqs`` in a recording, by seq (those it holds)."""
+    from octscan.bridge import keys, messages
+    from octscan.controller.recording import read_recording
+
+    if recording is None or not seqs:
+        return {}
+    wanted = {seq % 2**32: seq for seq in seqs}  # MCAP keeps a message's sequence in 32 bits
+    topic = f"/{keys.OCT_BSCAN}"
+    out: dict[int, Any] = {}
+    for message in read_recording(Path(recording)):
+        if message.topic == topic and message.sequence in wanted:
+            bscan = message.bridge_message()
+            if isinstance(bscan, messages.BScan) and int(bscan.header.seq) in seqs:
+                out[int(bscan.header.seq)] = bscan
+    return out
+
+
 def render_report(directory: str, inputs: ReportInputs) -> float:
     """Write ``directory/report`` from ``inputs``; seconds it took. Runs in a worker process."""
     from octscan.perception.estimator import decode_frame
@@ -114,8 +138,11 @@ def render_report(directory: str, inputs: ReportInputs) -> float:
 
     t0 = time.perf_counter()
     axis = np.asarray(inputs.axis_c0_mm, dtype=float)
-    bscans = [tracked_bscan(message, row, axis, inputs.control_period_s)
-              for message, row in inputs.tracked]  # fmt: skip
+    recorded = recorded_bscans(inputs.recording, {seq for seq, _ in inputs.tracked})
+    # A B-scan the recorder dropped (its queue full: an event said so) leaves a gap in the
+    # along-path image, filled from its neighbours within max_gap_mm like any other.
+    bscans = [tracked_bscan(recorded[seq], row, axis, inputs.control_period_s)
+              for seq, row in inputs.tracked if seq in recorded]  # fmt: skip
     timeline = inputs.timeline
     orientation, image_px = inputs.thresholds
     ok = (
@@ -155,8 +182,9 @@ class OutputWriter:
         self.report_timeout_s = report_timeout_s
         self._on_event = on_event
         self._on_freed = on_freed
+        # Each report frees its figures and B-scans (tens of MB): handed back before the next.
         self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.scan.report",),
-                                    nice=WORKER_NICE)  # fmt: skip
+                                    nice=WORKER_NICE, release_memory=True)  # fmt: skip
         self.worker.start()
         self._queue: queue.Queue[tuple[ScanOutput, Callable[[str], None]] | None] = queue.Queue()
         self._reports: deque[tuple[str, Path, ReportInputs, Callable[[str], None]]] = deque()

@@ -61,7 +61,9 @@ class Scan:
     stepper: ScanStepper | None = None
     sensing: Sensing | None = None
     recorder: Any = None
-    tracked: list[tuple[msg.BScan, dict[str, Any]]] = field(default_factory=list)
+    tracked: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
+    """(seq of the B-scan it used, timeline row) of each tracking step: the report's index into
+    the recording, which holds the B-scans themselves."""
     dropped: int = 0
     """Messages the recorder could not take (its queue full)."""
     behind_reported_s: float = -1e9
