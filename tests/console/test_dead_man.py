@@ -63,11 +63,19 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
         assert time.monotonic() < deadline, "a frozen page did not pause its scan"
         time.sleep(0.05)
     assert demo.api("api/status")["scan"]["state"] == "paused"
-    # A hidden page stops the signal at once (its worker's timers would not slow down).
-    page.click("#btn-resume")
-    console.wait_mode("tracking", "positioning", timeout_s=10)
+    # A hidden page stops the signal at once (its worker's timers would not slow down). On a
+    # scan of its own: what is left of the first one may end before the pause (a fresh clone's
+    # full run once saw no second pause within 5 s of the page hidden).
+    demo.post("api/scan/abort")
+    console.wait_mode("aborted", "done", timeout_s=20)
+    page.wait_for_selector("#btn-start:enabled", timeout=20000)
+    page.click("#btn-start")
+    console.wait_mode("tracking", "positioning", timeout_s=30)
     page.evaluate(HIDE_JS)
     deadline = time.monotonic() + 5
     while len(_enable_pauses(demo, since)) < 2:
-        assert time.monotonic() < deadline, "a hidden page did not pause its scan"
+        assert time.monotonic() < deadline, (
+            f"a hidden page did not pause its scan: {demo.api('api/status')['scan']}, events "
+            f"{[e['text'] for e in demo.api(f'api/events?since={since}')]}"
+        )
         time.sleep(0.05)
