@@ -84,6 +84,10 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
         abort.dispatch_event("click")
     final = console.wait_mode("aborted", "done", timeout_s=20)[-1]
     assert final in ("aborted", "done")
+    if final == "done":
+        # The scan ended between the page's look at Abort and the service getting it: the
+        # service answers 409 (no scan running), which the browser logs. Seen beside a busy loop.
+        console.expected.append("status of 409 (Conflict)")
     scan = console.demo.api("api/scans")[-1]
     assert scan["state"] == final
 
