@@ -774,8 +774,11 @@ def main() -> int:
         "--warmup", type=int, default=1, help="scans not counted before the quiet phase"
     )
     ap.add_argument("--max-minutes", type=float, default=40.0)
-    ap.add_argument("--no-window", action="store_true",
-                    help="the console's sockets without flow control (?window=): the baseline")
+    ap.add_argument(
+        "--no-window",
+        action="store_true",
+        help="the console's sockets without flow control (?window=): the baseline",
+    )
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     signal.signal(signal.SIGALRM, _on_alarm)

@@ -29,7 +29,11 @@ a sixth of the soak: 5 min of 30), the last window's median over the first's bei
 descendants ("twin": the twin, the controller, the workers; also each kind apart) every 10 s
 from the end of the warm-up scan; start, end, max, growth (end - start), the windowed growth
 (the last sixth's median less the first's) and the least-squares slope in MB/hour (MB = 2^20
-bytes), for the service, the twin and both.
+bytes), for the service, the twin and both. The target is the windowed growth: what the
+processes keep from one end of the soak to the other. A single sample holds the work in progress
+as well (a report being rendered: the report worker 83 -> 240 MB and back within minutes; the
+running scan's B-scans in the web process), and end - start, two such samples, swung by
+hundreds of MB between runs of the same code (reported beside it, with the slope).
 
 **Sequence gaps**: ``GET /api/streams``'s ``seq_gaps`` per bridge stream at the start and the
 end (messages the twin numbered that never reached the service); and each viewer's own gaps in
@@ -43,7 +47,7 @@ client, not losses: reported, not a target.
 with B-scans in it (the last one decoded as a protocol message); read after the soak, off the
 clock. A recording missing, unreadable or without B-scans is *lost*.
 
-**Targets**, exit status 1 if one is missed: memory growth (service + twin) < 50 MB; no
+**Targets**, exit status 1 if one is missed: memory growth (service + twin, windowed) < 50 MB; no
 ``oct/bscan`` gap at the service over the soak; no recording lost; the last window's loop
 median >= 0.95 x the first window's. Exit status 1 as well if the soak stopped early (the service
 refused ``MAX_CONSECUTIVE_ERRORS`` scans in a row, each after a wait for its bridge). Reported
@@ -392,7 +396,7 @@ def _series_summary(t_h: np.ndarray, mb: np.ndarray) -> dict[str, Any]:
     """Start, end, max, growth (end - start), the slope, and the windowed growth: the median
     of the last sixth of the samples (at least 3) less that of the first sixth. RSS swings by
     tens of MB within a minute (a report rendered, a scan's B-scans let go), so two single
-    samples make a noisy growth; the windowed one is reported beside it (not a target)."""
+    samples make a noisy growth; the windowed one is the target's (see the module's doc)."""
     slope = float(np.polyfit(t_h, mb, 1)[0]) if len(mb) > 2 and np.ptp(t_h) > 0 else None
     w = max(3, len(mb) // 6)
     windowed = float(np.median(mb[-w:]) - np.median(mb[:w])) if len(mb) >= 2 * w else None
@@ -783,7 +787,10 @@ def bench(
     event_kinds = Counter(str(e.get("kind")) for e in events)
     ratio = loop.get("last_over_first_window")
     checks = {
-        "memory_growth": mem["total"]["growth_mb"] < GROWTH_MAX_MB,
+        "memory_growth": (
+            mem["total"]["window_growth_mb"] is not None
+            and mem["total"]["window_growth_mb"] < GROWTH_MAX_MB
+        ),
         "bscan_stream_gaps": bscan_gaps == 0,
         "recordings_lost": recordings["lost"] == 0,
         "loop_steady": ratio is not None and ratio >= LOOP_LAST_OVER_FIRST_MIN,

@@ -27,6 +27,7 @@ from typing import Any
 
 from octscan.config import Config, load_config
 from octscan.errors import OctscanError
+from octscan.heap import limit_arenas
 
 EXIT_USAGE = 2
 
@@ -565,6 +566,7 @@ def _cmd_config_show(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``octscan`` console script."""
+    limit_arenas()  # before the command's threads (octscan.heap: what a long run keeps)
     args = _parser().parse_args(argv)
     handlers = {
         ("sim", "run"): _cmd_sim_run,

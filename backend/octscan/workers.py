@@ -69,9 +69,10 @@ def _serve(
 
     ``release_memory``: the job's garbage collected and the free heap handed back first.
     """
-    from octscan.heap import return_freed_memory
+    from octscan.heap import limit_arenas, return_freed_memory
     from octscan.realtime import normal_scheduling, set_process_nice
 
+    limit_arenas()
     normal_scheduling()  # started by a real-time thread (the controller's, the twin's): not so
     set_process_nice(nice)
     while True:

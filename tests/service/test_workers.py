@@ -114,3 +114,24 @@ def test_a_check_that_could_not_run_leaves_every_point_not_checked() -> None:
     check = not_checked(7, "not checked (the worker died)", 0.1)
     assert [(s.first, s.last, s.reachable) for s in check.stretches] == [(0, 6, False)]
     assert check.reachable_fraction == 0.0 and len(check.per_point) == 7
+
+
+def test_malloc_arenas_are_capped_unless_the_environment_says_otherwise(monkeypatch):
+    import platform
+
+    from octscan.heap import limit_arenas
+
+    monkeypatch.setenv("MALLOC_ARENA_MAX", "4")
+    assert limit_arenas() is False  # the operator's choice stands
+    monkeypatch.delenv("MALLOC_ARENA_MAX")
+    assert limit_arenas() is (platform.libc_ver()[0] == "glibc")
+
+
+def test_the_report_worker_warms_up_with_a_figure_drawn():
+    """Its warm-up's answer is dropped, so a warm-up that fails would go unseen: run it here."""
+    import sys
+
+    from octscan.scan.report import warm_figures
+
+    warm_figures()
+    assert "matplotlib.pyplot" in sys.modules

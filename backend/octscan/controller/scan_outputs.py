@@ -183,7 +183,10 @@ class OutputWriter:
         self._on_event = on_event
         self._on_freed = on_freed
         # Each report frees its figures and B-scans (tens of MB): handed back before the next.
+        # Warmed with a figure drawn: it starts at the size it keeps (a worker restarted after a
+        # report past its budget grew 44 -> 190 MB over its next reports: a swing in RSS).
         self.worker = WorkerProcess("octscan-report", warm_modules=("octscan.scan.report",),
+                                    warm_job=Job("octscan.scan.report", "warm_figures", {}),
                                     nice=WORKER_NICE, release_memory=True)  # fmt: skip
         self.worker.start()
         self._queue: queue.Queue[tuple[ScanOutput, Callable[[str], None]] | None] = queue.Queue()

@@ -600,6 +600,22 @@ def _pyplot() -> Any:
     return plt
 
 
+def warm_figures() -> None:
+    """Import matplotlib and draw one small figure to a PNG in memory: a report worker's warm-up.
+
+    Its fonts, its Agg renderer and their caches are then loaded before the first report (seconds
+    of CPU and ~100 MB), not during it: the worker starts near the size it keeps.
+    """
+    import io
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(2, 1.5))
+    ax.plot([0.0, 1.0], [0.0, 1.0])
+    ax.set_title("warm-up")
+    fig.savefig(io.BytesIO(), format="png", dpi=60)
+    plt.close(fig)
+
+
 def plot_along_path(image: AlongPathImage, path: Path, title: str = "") -> Path:
     """PNG of the flattened and unflattened images over s [mm], gaps hatched, states below."""
     plt = _pyplot()
