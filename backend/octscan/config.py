@@ -92,22 +92,28 @@ class RobotConfig(_Model):
         return self
 
 
+WEIGHT_MAX = 1e9
+"""A task weight of eq. (6) above this (or not finite) is refused: the QP's data stay finite."""
+ETA_MAX_MM = 10.0
+"""|eta| above this [mm per step] is refused: five times d's own step bound at the paper's 2 mm."""
+
+
 class WeightsConfig(_Model):
     """chi of eq. (6)."""
 
-    orientation: float = Field(1.0, ge=0)
-    image: float = Field(1.0, ge=0)
-    depth: float = Field(1.0, ge=0)
-    camera: float = Field(1e-5, ge=0)
-    regularization: float = Field(1e-6, gt=0)
+    orientation: float = Field(1.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    image: float = Field(1.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    depth: float = Field(1.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    camera: float = Field(1e-5, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    regularization: float = Field(1e-6, gt=0, le=WEIGHT_MAX, allow_inf_nan=False)
 
 
 class EtaConfig(_Model):
     """eta_1, eta_2, eta_3 of Section IV-D [mm per step]."""
 
-    no_object_mm: float = 2.0
-    near_mm: float = 0.2
-    contact_mm: float | None = None
+    no_object_mm: float = Field(2.0, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    near_mm: float = Field(0.2, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    contact_mm: float | None = Field(None, ge=-ETA_MAX_MM, lt=0, allow_inf_nan=False)
     """eta_3, the retraction of a contact step. null: the mode's default, Section V's -0.1 with
     perception.mode model, -0.005 with images (docs/interpretations.md: the chattering trade-off
     of Section V, Fig. 4 (d))."""

@@ -176,7 +176,9 @@ export class ApiError extends Error {
 }
 
 async function request<T>(method: string, url: string, body?: unknown): Promise<T> {
-  const init: RequestInit = { method, headers: {} };
+  // The header makes every request non-simple: a page of another origin cannot send it
+  // without a CORS preflight, which the service refuses (service/same_origin.py).
+  const init: RequestInit = { method, headers: { "x-octscan-request": "1" } };
   if (body !== undefined) {
     init.body = JSON.stringify(body);
     (init.headers as Record<string, string>)["content-type"] = "application/json";
@@ -199,6 +201,8 @@ async function request<T>(method: string, url: string, body?: unknown): Promise<
 
 export interface LeaseState {
   holder: string | null;
+  /** The holder's identity (its token's, not its name): what "mine" compares. */
+  holder_id: string | null;
   deadman: boolean;
   enable_age_s: number | null;
   enable_timeout_s: number;
@@ -206,6 +210,7 @@ export interface LeaseState {
 
 export interface WhoAmI {
   name: string;
+  id: string;
   role: "viewer" | "operator" | "admin";
   lease: LeaseState;
 }

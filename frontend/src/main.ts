@@ -11,6 +11,7 @@ import {
   unpack,
   type BScanHeader,
   type FrameHeader,
+  type LeaseState,
   type PathCheck,
   type ServiceStatus,
   type Telemetry,
@@ -152,6 +153,25 @@ async function main(): Promise<void> {
         editor.points.length === 0 ? "Draw the scan path on the image." : "Add a second point.";
       return;
     }
+    // The check needs the control lease (bounded work per holder): take it when it is free,
+    // as Start does; held by someone else, say so rather than check.
+    if (!mine()) {
+      if (holder !== null) {
+        view.setCheck(null);
+        summary.dataset.state = "none";
+        summary.textContent = `control is held by ${holder}: Take over to check and scan this path`;
+        updateButtons();
+        return;
+      }
+      try {
+        await takeControl(false);
+      } catch (e) {
+        if (version !== checkVersion) return;
+        summary.dataset.state = "error";
+        summary.textContent = `path not checked: ${errorText(e)}`;
+        return;
+      }
+    }
     summary.dataset.state = "checking";
     summary.textContent = "checking the path…";
     try {
@@ -218,7 +238,13 @@ async function main(): Promise<void> {
   // -- the control lease: this console's while it holds it, with the enable signal ----------
   const enable = new EnableSignal(100);
   let holder: string | null = me.lease.holder;
-  const mine = () => holder === me.name;
+  let holderId: string | null = me.lease.holder_id;
+  // Who holds it is the token's identity: a token of the same name is someone else.
+  const mine = () => holderId !== null && holderId === me.id;
+  const heldAs = (l: LeaseState) => {
+    holder = l.holder;
+    holderId = l.holder_id;
+  };
   const renderLease = () => {
     const el = $("lease");
     el.dataset.lease = holder === null ? "free" : mine() ? "you" : "other";
@@ -231,12 +257,12 @@ async function main(): Promise<void> {
     else enable.stop();
   };
   const takeControl = async (takeover: boolean) => {
-    holder = (await api.takeLease(takeover)).holder;
+    heldAs(await api.takeLease(takeover));
     renderLease();
   };
   $("btn-control").addEventListener("click", () =>
     act("control", async () => {
-      if (mine()) holder = (await api.releaseLease()).holder;
+      if (mine()) heldAs(await api.releaseLease());
       else if (holder !== null && !window.confirm(`Take control from ${holder}? Their scan pauses.`)) return;
       else await takeControl(holder !== null);
       renderLease();
@@ -246,8 +272,8 @@ async function main(): Promise<void> {
     api
       .lease()
       .then((l) => {
-        if (l.holder !== holder) {
-          holder = l.holder;
+        if (l.holder_id !== holderId || l.holder !== holder) {
+          heldAs(l);
           renderLease();
         }
       })

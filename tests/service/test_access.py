@@ -225,7 +225,7 @@ def test_the_console_logs_in_with_a_cookie(service):
     assert browser.get("/api/whoami").json()["name"] == "cookie user"
     with browser.websocket_connect("/ws/telemetry") as ws:  # the cookie admits it
         assert "mode" in json.loads(ws.receive_text())
-    browser.post("/api/logout")
+    browser.post("/api/logout", headers={"x-octscan-request": "1"})  # as the console does
     assert browser.get("/api/status").status_code == 401
 
 

@@ -258,7 +258,7 @@ def test_the_path_check_shades_what_the_model_cannot_reach(service):
 def test_controller_options_come_with_the_path(service):
     client = service["client"]
     for options, word in (({"contact_mm": 0.5}, "contact_mm"),
-                          ({"weights": {"nope": 1.0}}, "control.weights.nope"),
+                          ({"weights": {"nope": 1.0}}, "nope"),
                           ({"speed": 2}, "speed")):  # fmt: skip
         r = client.post("/api/path", json={"image_points": POLYLINE, "options": options})
         assert r.status_code == 422 and word in r.text, r.text

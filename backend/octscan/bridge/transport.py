@@ -26,6 +26,7 @@ import zenoh
 
 from octscan.bridge import cdr, keys
 from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
+from octscan.bridge.ordering import Ordering
 from octscan.config import Config
 from octscan.errors import ConfigError
 from octscan.realtime import raise_thread_priority
@@ -191,15 +192,16 @@ class StreamCache(Generic[M]):
         raised to the real-time priority at the first message, where allowed
         (:func:`octscan.realtime.raise_thread_priority`): a control loop's clock.
 
-        ``ordered``: a message whose seq is not above the last accepted one's, or whose stamp is
-        older, is rejected and counted (``rejected_stale``), except seq 0 (a source that
-        restarted numbers from 0): a replayed, duplicated or reordered sample never becomes the
-        latest measurement.
+        ``ordered``: a message is taken only in a window after the last one taken (seq above it
+        by at most ``SEQ_WINDOW``, stamp not older and at most ``STAMP_WINDOW_NS`` newer:
+        :class:`~octscan.bridge.ordering.Ordering`), else rejected and counted
+        (``rejected_stale``): a replayed, duplicated, reordered or forged sample (one with a
+        seq far ahead) never becomes the latest measurement, nor keeps the real ones out.
         """
         self.ordered = ordered
         self._raise_priority = urgent
         self.rejected_stale = 0
-        self._last_stamp_ns = -(2**63)
+        self._ordering = Ordering()
         self.key = keys.key(robot, suffix)
         self.suffix = suffix
         self.message_type = message_type
@@ -243,18 +245,10 @@ class StreamCache(Generic[M]):
             return
         t = time.monotonic()
         with self._cond:
-            if (
-                self.ordered
-                and header.seq != 0
-                and (header.seq <= self.last_seq or header.stamp_ns < self._last_stamp_ns)
-            ):
+            if self.ordered and (why := self._ordering.offer(header.seq, header.stamp_ns)):
                 self.rejected_stale += 1
-                self.last_error = (
-                    f"out of order: seq {header.seq} stamp {header.stamp_ns} after seq "
-                    f"{self.last_seq} stamp {self._last_stamp_ns}"
-                )
+                self.last_error = why
                 return
-            self._last_stamp_ns = header.stamp_ns
             self._latest = msg
             self.received += 1
             self.last_seq = header.seq
@@ -272,11 +266,16 @@ class StreamCache(Generic[M]):
         with self._cond:
             return self._latest
 
+    def age_s(self) -> float:
+        """Seconds since the last accepted message (inf before the first): cheap, per step."""
+        with self._cond:
+            return time.monotonic() - self._last_time if self._last_time >= 0 else float("inf")
+
     def source_restarted(self) -> None:
         """The source (re)appeared: it numbers from 0 again and its order starts over."""
         with self._cond:
             self.last_seq = -1
-            self._last_stamp_ns = -(2**63)
+            self._ordering.reset()
 
     def wait_for_seq(
         self, seq: int, timeout_s: float, until: Callable[[], bool] | None = None

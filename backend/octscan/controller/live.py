@@ -80,6 +80,8 @@ class LiveBridge:
         self.on_gap: list[Callable[[float], None]] = []
         """Callbacks (seconds without a B-scan so far) at each ``stale_after_s`` of silence."""
         self.fault_after_s = max(FAULT_AFTER_S, stale_after_s)
+        self.joints_stale_after_s = scenario.config.service.bridge_lost_after_s
+        """No joint state accepted this long, at a step: the scan stops (check_joint_state)."""
         self.bridge_lost: Callable[[], bool] = lambda: False
         """The service's heartbeat watchdog: a wait for a B-scan ends when it fires."""
         self.stop_now: Callable[[], bool] = lambda: False
@@ -114,6 +116,7 @@ class LiveBridge:
             if self.stop_now():
                 raise StopNow("E-stop engaged")
             if bscans.wait_for_seq(self._bscans.last_seq + 1, period_s, self.stop_now) is not None:
+                self.check_joint_state()
                 return
             if self.stop_now():
                 raise StopNow("E-stop engaged")
@@ -132,6 +135,21 @@ class LiveBridge:
                 reported, since_gap_s = True, 0.0
                 for callback in self.on_gap:
                     callback(waited_s)
+
+    def check_joint_state(self) -> None:
+        """Raise :class:`SensorStale` when no joint state came for ``bridge_lost_after_s``.
+
+        The measurements are then not the robot's (a stream that stopped, or one whose real
+        messages are all refused after a forged one), and a scan must not go on moving the
+        robot from them, exactly as with a stale OCT (``service.bridge_lost_after_s``).
+        """
+        joints = self.client.joints
+        age_s = joints.age_s()
+        if age_s > self.joints_stale_after_s:
+            raise SensorStale(
+                f"no joint state accepted for {age_s * 1e3:.0f} ms: the joint-state stream is "
+                f"stale ({joints.rejected_stale} refused as out of order)"
+            )
 
     def command(self, q_cmd: FloatArray) -> None:
         """Send q_cmd as joints x, then wait for the next B-scan."""

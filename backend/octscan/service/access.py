@@ -15,7 +15,12 @@ file (``service.auth.tokens_file``): ``{"tokens": [{"name": "...", "role": "oper
 it in the user's config directory (:func:`user_token_file`), where the CLI and the Python client
 find it.
 
-The lease: one holder at a time (a token's name). Taking a lease another holds needs
+Names are unique in a store (a second token of a name is refused): a name is what people see.
+Identities are the tokens': a principal's ``id`` is the first hex digits of its token's SHA-256,
+and the lease and the dead-man are keyed by it, so a viewer named like the operator holds
+nothing of the operator's.
+
+The lease: one holder at a time (a token's identity). Taking a lease another holds needs
 ``takeover``. A console takes it with its dead-man enable signal: a running scan pauses when
 the signal stops for ``service.auth.enable_timeout_s`` (the runtime).
 """
@@ -53,10 +58,12 @@ class Role(IntEnum):
 
 @dataclass(frozen=True)
 class Principal:
-    """An authenticated client: the token's name and role."""
+    """An authenticated client: the token's name, role and identity (its hash's first digits)."""
 
     name: str
     role: Role
+    id: str = ""
+    """:func:`token_id` of its token (what the lease is keyed by); unique per token."""
 
 
 TOKEN_BYTES = 24
@@ -69,6 +76,16 @@ def new_token() -> str:
 
 def token_hash(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
+
+
+ID_HEX_DIGITS = 16
+"""A principal's id: this many hex digits of its token's SHA-256 (64 bits: no collisions among
+a lab's tokens; the token itself stays 192 random bits, the id tells nothing usable of it)."""
+
+
+def token_id(sha256: str) -> str:
+    """The identity of the token whose SHA-256 (hex) is ``sha256``."""
+    return sha256[:ID_HEX_DIGITS]
 
 
 def user_token_file() -> Path:
@@ -133,19 +150,35 @@ class TokenStore:
             try:
                 data = json.loads(self.path.read_text())
                 entries = {
-                    str(e["sha256"]): Principal(str(e["name"]), Role.parse(str(e["role"])))
+                    str(e["sha256"]): Principal(str(e["name"]), Role.parse(str(e["role"])),
+                                                token_id(str(e["sha256"])))
                     for e in data.get("tokens", [])
-                }
+                }  # fmt: skip
             except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
                 raise OctscanError(f"{self.path}: not a tokens file ({exc})") from None
         with self._lock:
             self._entries = entries
 
-    def add(self, name: str, role: Role) -> str:
-        """Create a token for ``name``; the token itself (only its hash is kept)."""
+    def add(self, name: str, role: Role, replace: bool = False) -> str:
+        """Create a token for ``name``; the token itself (only its hash is kept).
+
+        Names are unique: a name already given is refused (OctscanError), unless ``replace``,
+        which revokes the token that had it (the local user's lost token, say).
+        """
+        name = name.strip()
+        if not name:
+            raise OctscanError("a token needs a name (who holds it)")
         token = new_token()
+        h = token_hash(token)
+        self._reload_if_changed()
         with self._lock:
-            self._entries[token_hash(token)] = Principal(name, role)
+            taken = [k for k, p in self._entries.items() if p.name == name]
+            if taken and not replace:
+                raise OctscanError(f"a token named {name!r} exists already: names are unique "
+                                   f"(choose another, or revoke that one first)")  # fmt: skip
+            for k in taken:
+                del self._entries[k]
+            self._entries[h] = Principal(name, role, token_id(h))
             data = {"tokens": [{"name": p.name, "role": p.role.name.lower(), "sha256": h}
                                for h, p in self._entries.items()]}  # fmt: skip
         _write_private(self.path, json.dumps(data, indent=2) + "\n")
@@ -181,7 +214,7 @@ def ensure_user_token(store: TokenStore, name: str = "local operator") -> tuple[
         principal = store.check(existing)
         if principal is not None and principal.role >= Role.OPERATOR:
             return existing, False
-    token = store.add(name, Role.OPERATOR)
+    token = store.add(name, Role.OPERATOR, replace=True)  # the lost one no longer admits
     _write_private(path, token + "\n")
     return token, True
 
@@ -195,7 +228,7 @@ class LeaseRefused(OctscanError):
 
 
 class ControlLease:
-    """The single control lease: who may move the robot now.
+    """The single control lease: who may move the robot now (keyed by the token's identity).
 
     A lease taken with ``deadman`` (the console's) expects the holder's enable signal; the
     runtime pauses a running scan when the last one is older than ``enable_timeout_s``. A
@@ -206,6 +239,9 @@ class ControlLease:
         self.enable_timeout_s = enable_timeout_s
         self._lock = threading.Lock()
         self._holder: str | None = None
+        """The holder's name (what people see)."""
+        self._holder_key: str | None = None
+        """The holder's identity (:func:`_key`): what every check compares."""
         self._deadman = False
         self._enabled_at = 0.0
         self.takeovers = 0
@@ -214,29 +250,30 @@ class ControlLease:
         self, who: Principal, takeover: bool = False, deadman: bool = False
     ) -> dict[str, Any]:
         with self._lock:
-            holder = self._holder
-            if holder is not None and holder != who.name and not takeover:
+            holder, key = self._holder, _key(who)
+            held_by_other = self._holder_key is not None and self._holder_key != key
+            if held_by_other and not takeover:
                 raise LeaseRefused(
                     f"the control lease is held by {holder!r}: take it over explicitly "
                     '(POST /api/lease {"takeover": true})'
                 )
-            if holder is not None and holder != who.name:
+            if held_by_other:
                 self.takeovers += 1
-            self._holder = who.name
+            self._holder, self._holder_key = who.name, key
             self._deadman = deadman
             self._enabled_at = time.monotonic()
             return self._state()
 
     def release(self, who: Principal) -> dict[str, Any]:
         with self._lock:
-            if self._holder == who.name:
-                self._holder = None
+            if self._holder_key == _key(who):
+                self._holder = self._holder_key = None
             return self._state()
 
     def enable(self, who: Principal) -> bool:
         """The holder's enable signal; False if ``who`` does not hold the lease."""
         with self._lock:
-            if self._holder != who.name:
+            if self._holder_key != _key(who):
                 return False
             self._enabled_at = time.monotonic()
             return True
@@ -244,13 +281,19 @@ class ControlLease:
     def require(self, who: Principal) -> None:
         """Raise unless ``who`` holds the lease now."""
         with self._lock:
-            holder = self._holder
-        if holder is None:
+            holder, key = self._holder, self._holder_key
+        if key is None:
             raise LeaseRefused("take the control lease first (POST /api/lease)", 403)
-        if holder != who.name:
+        if key != _key(who):
             raise LeaseRefused(f"the control lease is held by {holder!r}", 403)
 
+    def holds(self, who: Principal) -> bool:
+        """``who`` (this token, not this name) holds the lease now."""
+        with self._lock:
+            return self._holder_key is not None and self._holder_key == _key(who)
+
     def holder(self) -> str | None:
+        """The holder's name (None: nobody)."""
         with self._lock:
             return self._holder
 
@@ -269,5 +312,10 @@ class ControlLease:
 
     def _state(self) -> dict[str, Any]:
         age = None if self._holder is None else time.monotonic() - self._enabled_at
-        return {"holder": self._holder, "deadman": self._deadman, "enable_age_s": age,
-                "enable_timeout_s": self.enable_timeout_s}  # fmt: skip
+        return {"holder": self._holder, "holder_id": self._holder_key, "deadman": self._deadman,
+                "enable_age_s": age, "enable_timeout_s": self.enable_timeout_s}  # fmt: skip
+
+
+def _key(who: Principal) -> str:
+    """What the lease compares: the token's identity (a principal without one: its name)."""
+    return who.id or f"name:{who.name}"

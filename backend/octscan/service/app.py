@@ -31,6 +31,7 @@ import json
 import struct
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -43,12 +44,14 @@ from octscan.service.access import LeaseRefused, TokenStore
 from octscan.service.deps import TOKEN_COOKIE as TOKEN_COOKIE
 from octscan.service.deps import _bearer as _bearer
 from octscan.service.deps import allowed_origins, tokens_path
+from octscan.service.headers import SecurityHeaders
 from octscan.service.routes import _Request as _Request
 from octscan.service.routes import _Route, auth, control, scans, streams
 from octscan.service.routes.control import _finite as _finite
 from octscan.service.routes.streams import BscanJpeg
 from octscan.service.routes.streams import _jpeg_of_frame as _jpeg_of_frame
 from octscan.service.routes.streams import _pack as _pack
+from octscan.service.same_origin import SameOrigin
 from octscan.service.schemas import API_VERSION
 from octscan.service.web import WebRuntime
 
@@ -76,6 +79,8 @@ def create_app(
     app.state.viser_url = viser_url
     app.state.bscan_jpeg = BscanJpeg()
     app.add_middleware(BodyLimit, max_bytes=config.service.max_body_bytes)
+    app.add_middleware(SameOrigin, allowed_origins=app.state.origins)
+    app.add_middleware(SecurityHeaders, viser_origin=_origin_of(viser_url))  # outermost
 
     @app.exception_handler(LeaseRefused)
     async def _lease(_request: Request, exc: LeaseRefused) -> JSONResponse:
@@ -84,7 +89,10 @@ def create_app(
     @app.exception_handler(RequestValidationError)
     async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
         # FastAPI's own handler echoes each bad input back, and a NaN in it is not JSON (500).
-        errors = [{k: v for k, v in e.items() if k in ("type", "loc", "msg")} for e in exc.errors()]
+        # Never a long input back either: a key or a message from a request is cut short.
+        errors = [{"type": e.get("type"), "loc": [_short(part, 80) for part in e.get("loc", ())],
+                   "msg": _short(e.get("msg", ""), 300)}
+                  for e in exc.errors()[:MAX_REPORTED_ERRORS]]  # fmt: skip
         return JSONResponse({"detail": errors}, status_code=422)
 
     @app.exception_handler(RequestRefused)
@@ -103,6 +111,26 @@ def create_app(
         app.include_router(router)
     _mount_console(app, console_dir(config.service.console_dir))
     return app
+
+
+MAX_REPORTED_ERRORS = 20
+"""A 422 names at most this many errors (a 20,000-point path may have as many)."""
+
+
+def _short(value: Any, n: int) -> Any:
+    """``value`` itself, or a string cut to ``n`` characters (with an ellipsis)."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return value
+    text = str(value)
+    return text if len(text) <= n else text[: n - 1] + "…"
+
+
+def _origin_of(url: str | None) -> str | None:
+    """``scheme://host:port`` of a URL (the 3D view's, which the console frames)."""
+    if not url:
+        return None
+    parts = urlsplit(url)
+    return f"{parts.scheme}://{parts.netloc}" if parts.scheme and parts.netloc else None
 
 
 def console_dir(configured: str | None) -> Path:

@@ -13,6 +13,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from octscan.config import ETA_MAX_MM, WEIGHT_MAX
 from octscan.scan.scan_path import PRESETS
 
 API_VERSION = "1"
@@ -22,16 +23,37 @@ class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+def _bounded(low: float | None, high: float, description: str, low_open: bool = True) -> Any:
+    """An optional finite number within the config's own bounds (:mod:`octscan.config`)."""
+    lows = {} if low is None else ({"gt": low} if low_open else {"ge": low})
+    return Field(None, le=high, allow_inf_nan=False, description=description, **lows)
+
+
+class ScanWeights(_Body):
+    """chi of eq. (6) for this scan: only these five names (any other key is refused)."""
+
+    orientation: float | None = _bounded(0.0, WEIGHT_MAX, "chi_o", low_open=False)
+    image: float | None = _bounded(0.0, WEIGHT_MAX, "chi_i", low_open=False)
+    depth: float | None = _bounded(0.0, WEIGHT_MAX, "chi_d", low_open=False)
+    camera: float | None = _bounded(0.0, WEIGHT_MAX, "chi_c", low_open=False)
+    regularization: float | None = _bounded(0.0, WEIGHT_MAX, "the regularization weight")
+
+
 class ScanOptions(_Body):
-    """Controller options for the scan of this path (the config's values where absent)."""
+    """Controller options for the scan of this path (the config's values where absent).
+
+    An allow-list: each field maps to one config key, with the config's own bounds; no name or
+    value of a request becomes part of an override's key.
+    """
 
     use_thresholds: bool | None = Field(None, description="control.use_thresholds (Algorithm 1)")
-    orientation_threshold: float | None = Field(None, gt=0, description="e_o,t")
-    image_threshold_px: float | None = Field(None, gt=0, description="e_i,t [px]")
+    orientation_threshold: float | None = _bounded(0.0, 10.0, "e_o,t")
+    image_threshold_px: float | None = _bounded(0.0, 1000.0, "e_i,t [px]")
     max_steps: int | None = Field(None, ge=1, le=100000, description="control.max_steps")
-    near_mm: float | None = Field(None, gt=0, description="eta_2 [mm per step]")
-    contact_mm: float | None = Field(None, lt=0, description="eta_3 [mm per step]")
-    weights: dict[str, float] | None = Field(
+    near_mm: float | None = _bounded(0.0, ETA_MAX_MM, "eta_2 [mm per step]")
+    contact_mm: float | None = Field(None, ge=-ETA_MAX_MM, lt=0, allow_inf_nan=False,
+                                     description="eta_3 [mm per step]")  # fmt: skip
+    weights: ScanWeights | None = Field(
         None, description="control.weights: orientation, image, depth, camera, regularization"
     )
 
@@ -47,8 +69,11 @@ class ScanOptions(_Body):
         }
         out = [f"{key}={json.dumps(getattr(self, name))}" for name, key in keys.items()
                if getattr(self, name) is not None]  # fmt: skip
-        for name, value in (self.weights or {}).items():
-            out.append(f"control.weights.{name}={json.dumps(value)}")
+        if self.weights is not None:
+            for name in ScanWeights.model_fields:
+                value = getattr(self.weights, name)
+                if value is not None:
+                    out.append(f"control.weights.{name}={json.dumps(value)}")
         return out
 
 

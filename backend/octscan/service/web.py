@@ -141,6 +141,9 @@ class WebRuntime:
                          {"config": self._base_config_json, "path": None, "time_budget_s": 1.0}),
         )  # fmt: skip
         """Runs the path checks' dry runs (seconds of CPU) in a process of its own."""
+        self._checks_lock = threading.Lock()
+        self._checks_running: set[str] = set()
+        """Whose checks run now (tokens' identities): one each."""
         self.path_checker.start()
         self._threads = [threading.Thread(target=self._follow, name="octscan-web-follow",
                                           daemon=True)]  # fmt: skip
@@ -273,12 +276,24 @@ class WebRuntime:
             self._path = None if data is None else ScanPath.from_json(data)
         return self._path
 
-    def check(self, path: ScanPath) -> dict[str, Any]:
+    def check(self, path: ScanPath, who: str = "") -> dict[str, Any]:
         """The path check (:func:`octscan.scan.path_check.check_path`) as JSON.
 
         It runs in the path-check worker process, within ``service.path_check_budget_s``: the
-        points not decided by then come back "not checked".
+        points not decided by then come back "not checked". ``who`` (a token's identity) may
+        have one check running at a time: a second one is refused (429), not queued.
         """
+        with self._checks_lock:
+            if who in self._checks_running:
+                raise RequestRefused("a path check of yours is running: wait for its answer", 429)
+            self._checks_running.add(who)
+        try:
+            return self._check(path)
+        finally:
+            with self._checks_lock:
+                self._checks_running.discard(who)
+
+    def _check(self, path: ScanPath) -> dict[str, Any]:
         from octscan.scan.path_check import not_checked
 
         budget_s = self.config.service.path_check_budget_s

@@ -31,7 +31,8 @@ def logout(response: Response) -> dict[str, Any]:
 
 @router.get("/api/whoami")
 def whoami(lease: LeaseDep, who: Viewer) -> dict[str, Any]:
-    return {"name": who.name, "role": who.role.name.lower(), "lease": lease.state()}
+    return {"name": who.name, "role": who.role.name.lower(), "id": who.id or f"name:{who.name}",
+            "lease": lease.state()}  # fmt: skip
 
 
 @router.get("/api/lease")
@@ -46,17 +47,23 @@ def take_lease(
 ) -> dict[str, Any]:
     """Take the control lease (409 if another holds it, unless ``takeover``)."""
     b = body or LeaseRequest()
-    before = lease.holder()
+    before = lease.state()
     state = lease.acquire(who, takeover=b.takeover, deadman=b.deadman)
-    if before is not None and before != who.name:
-        runtime.lease_lost(f"control taken over by {who.name!r} from {before!r}")
-    runtime.event("lease", f"control lease taken by {who.name!r}")
+    if before["holder_id"] is not None and before["holder_id"] != state["holder_id"]:
+        runtime.lease_lost(f"control taken over by {who.name!r} from {before['holder']!r}")
+    elif before["holder_id"] is not None and before["deadman"] and not b.deadman:
+        # Never silently: the scan that ran under the dead-man pauses, as on a takeover.
+        reason = f"the dead-man was switched off by {who.name!r}"
+        runtime.event("lease", reason)
+        runtime.lease_lost(reason)
+    runtime.event("lease", f"control lease taken by {who.name!r}"
+                           + ("" if b.deadman else " (no dead-man)"))  # fmt: skip
     return state
 
 
 @router.delete("/api/lease")
 def drop_lease(runtime: RuntimeDep, lease: LeaseDep, who: Operator) -> dict[str, Any]:
-    held = lease.holder() == who.name
+    held = lease.holds(who)
     state = lease.release(who)
     if held:
         runtime.lease_lost(f"control lease released by {who.name!r}")

@@ -12,7 +12,7 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
 from octscan.scan.scan_path import ScanPath
-from octscan.service.deps import Admin, Controlling, Operator, RuntimeDep, Viewer
+from octscan.service.deps import Admin, Controlling, RuntimeDep, Viewer
 from octscan.service.routes import _Route, _summary
 from octscan.service.schemas import (
     API_VERSION,
@@ -127,11 +127,13 @@ def set_path(runtime: RuntimeDep, body: PathRequest, _: Controlling) -> PathResp
 
 
 @router.post("/api/path/check")
-def check(runtime: RuntimeDep, _: Operator, body: PathRequest | None = None) -> dict[str, Any]:
+def check(runtime: RuntimeDep, who: Controlling, body: PathRequest | None = None) -> dict[str, Any]:
     """Which stretches of a path the model reaches within the joint and visibility limits.
 
     A dry run of the controller on the ideal model from the current configuration, faster
     than real time; the body's path, or the one set (no body). Stretches carry the reason.
+    Bounded work: it needs the control lease, runs in a worker process within
+    ``service.path_check_budget_s``, one check at a time per token (429 while one runs).
     """
     if body is not None and (body.image_points is not None or body.preset is not None):
         path = runtime.preview_path(body.image_points, body.preset, body.visibility_rect_px)
@@ -140,7 +142,7 @@ def check(runtime: RuntimeDep, _: Operator, body: PathRequest | None = None) -> 
         if current is None:
             raise HTTPException(404, "no path set and none in the body")
         path = current
-    return runtime.check(path)
+    return runtime.check(path, who=who.id or who.name)
 
 
 @router.get("/api/path", response_model=PathResponse)

@@ -40,6 +40,8 @@ from octscan.service.web import WebRuntime
 router = APIRouter(route_class=_Route)
 
 WS_TOO_BIG = 1009
+WS_UNSUPPORTED = 1003
+"""WebSocket close code: a message of a kind the endpoint does not take (RFC 6455)."""
 WS_POLICY = 1008
 MAX_HZ_LIMIT = 1000.0
 MAX_WINDOW = 64
@@ -220,7 +222,10 @@ async def _stream_newest(ws: WebSocket, cache: Any, pack: Callable[[Any], bytes]
 
 @router.websocket("/ws/enable")
 async def ws_enable(ws: WebSocket) -> None:
-    """The console's dead-man signal: any text message renews the holder's enable."""
+    """The console's dead-man signal: any text message renews the holder's enable.
+
+    A binary message is refused (closed with 1003, unsupported data): the enable is text.
+    """
     who = await admit(ws)
     if who is None:
         return
@@ -228,7 +233,13 @@ async def ws_enable(ws: WebSocket) -> None:
     max_bytes = state.config.service.max_ws_message_bytes
     try:
         while True:
-            text = await ws.receive_text()
+            message = await ws.receive()
+            if message.get("type") == "websocket.disconnect":
+                return
+            text = message.get("text")
+            if text is None:
+                await ws.close(WS_UNSUPPORTED, "the enable signal is a text message")
+                return
             if len(text) > max_bytes:
                 await ws.close(WS_TOO_BIG, "message too big")
                 return
