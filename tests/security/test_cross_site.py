@@ -12,6 +12,7 @@ import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
+from octscan.service.deps import TOKEN_COOKIE
 from octscan.service.same_origin import SameOrigin, refusal
 
 OWN = "http://127.0.0.1:8000"
@@ -23,7 +24,7 @@ ALLOWED = {OWN, "http://localhost:8000"}
     "headers",
     [
         # no-cors fetch, bodiless, from another port
-        {"origin": OTHER_PORT, "sec-fetch-site": "same-site", "cookie": "t=x"},
+        {"origin": OTHER_PORT, "sec-fetch-site": "same-site", "cookie": f"{TOKEN_COOKIE}=x"},
         # a form post from another port
         {"origin": OTHER_PORT, "content-type": "application/x-www-form-urlencoded"},
         # text/plain, the third simple content type, with a JSON-looking body
@@ -34,9 +35,9 @@ ALLOWED = {OWN, "http://localhost:8000"}
         {"sec-fetch-site": "cross-site", "content-type": "application/json"},
         {"sec-fetch-site": "same-site", "x-octscan-request": "1"},
         # the cookie alone, no JSON body, no header (an old browser, a plain form)
-        {"cookie": "t=x"},
-        {"cookie": "t=x", "content-type": "multipart/form-data; boundary=x"},
-        {"origin": "null", "cookie": "t=x"},  # a sandboxed iframe, a file:// page
+        {"cookie": f"{TOKEN_COOKIE}=x"},
+        {"cookie": f"a=b; {TOKEN_COOKIE}=x", "content-type": "multipart/form-data; boundary=x"},
+        {"origin": "null", "cookie": f"{TOKEN_COOKIE}=x"},  # a sandboxed iframe, a file:// page
     ],
 )
 def test_forged_requests_are_refused(headers):
@@ -55,6 +56,9 @@ def test_forged_requests_are_refused(headers):
         {"authorization": "Bearer abc", "content-type": "application/x-www-form-urlencoded"},
         # typed into the address bar or a bookmark (no site), JSON body
         {"sec-fetch-site": "none", "content-type": "application/json"},
+        # no credentials at all: the route answers 401 and names the missing token
+        {"content-type": "application/x-www-form-urlencoded"},
+        {"cookie": "someone_else=1"},
     ],
 )
 def test_the_console_and_scripts_pass(headers):
@@ -79,7 +83,8 @@ def test_a_refused_request_never_reaches_the_route():
                                                  "sec-fetch-site": "same-site"})  # fmt: skip
     assert r.status_code == 403 and "Origin" in r.json()["detail"]
     r = client.post("/api/estop/reset", content=b"a=1",
-                    headers={"content-type": "application/x-www-form-urlencoded"})  # fmt: skip
+                    headers={"content-type": "application/x-www-form-urlencoded",
+                             "cookie": f"{TOKEN_COOKIE}=x"})  # fmt: skip
     assert r.status_code == 403 and "X-Octscan-Request" in r.json()["detail"]
     assert calls == []
     # Reads are not state-changing: a GET from anywhere gets the route's own answer (401

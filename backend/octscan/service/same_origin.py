@@ -14,7 +14,7 @@ saw that it came from elsewhere.
    by default the URL it serves: :func:`~octscan.service.deps.allowed_origins`), or
 2. says ``Sec-Fetch-Site: same-site`` or ``cross-site`` without such an allowed ``Origin``
    (another port of the same host is *same-site*; the console itself is *same-origin*), or
-3. authenticates with the cookie (no ``Authorization`` header) and carries neither a JSON body
+3. carries the login cookie and no ``Authorization`` header, and neither a JSON body
    (``Content-Type: application/json``) nor the ``X-Octscan-Request`` header. Both make the
    request non-simple: a page of another origin cannot send them without a CORS preflight,
    which the service does not answer. The console sends the header on every request.
@@ -29,6 +29,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from octscan.service.deps import TOKEN_COOKIE
+
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 REQUEST_HEADER = "x-octscan-request"
 """The custom header the console sends with every request (any value)."""
@@ -36,10 +38,16 @@ SAFE_FETCH_SITES = frozenset({"same-origin", "none"})
 """``Sec-Fetch-Site`` values of the console's own requests ("none": typed in, a bookmark)."""
 
 
-def refusal(headers: dict[str, str], allowed: set[str]) -> str | None:
+def _has_cookie(headers: dict[str, str], name: str) -> bool:
+    return any(part.strip().startswith(name + "=") for part in headers.get("cookie", "").split(";"))
+
+
+def refusal(headers: dict[str, str], allowed: set[str], cookie: str = TOKEN_COOKIE) -> str | None:
     """Why a request of an unsafe method with these headers (lower-case names) is refused, or None.
 
-    ``allowed``: the origins the console is served from (``scheme://host:port``, no slash).
+    ``allowed``: the origins the console is served from (``scheme://host:port``, no slash);
+    ``cookie``: the login cookie's name. A request with no credentials at all passes (the
+    routes answer it 401, naming the token it lacks).
     """
     origin = headers.get("origin")
     if origin is not None and origin.rstrip("/") not in allowed:
@@ -47,7 +55,7 @@ def refusal(headers: dict[str, str], allowed: set[str]) -> str | None:
     site = headers.get("sec-fetch-site")
     if site is not None and site not in SAFE_FETCH_SITES and origin is None:
         return f"cross-site request refused: Sec-Fetch-Site {site[:20]!r} and no Origin"
-    if "authorization" not in headers:
+    if "authorization" not in headers and _has_cookie(headers, cookie):
         content_type = headers.get("content-type", "").split(";")[0].strip().lower()
         if content_type != "application/json" and REQUEST_HEADER not in headers:
             return (

@@ -25,8 +25,11 @@ class _Body(BaseModel):
 
 def _bounded(low: float | None, high: float, description: str, low_open: bool = True) -> Any:
     """An optional finite number within the config's own bounds (:mod:`octscan.config`)."""
-    lows = {} if low is None else ({"gt": low} if low_open else {"ge": low})
-    return Field(None, le=high, allow_inf_nan=False, description=description, **lows)
+    if low is None:
+        return Field(None, le=high, allow_inf_nan=False, description=description)
+    if low_open:
+        return Field(None, gt=low, le=high, allow_inf_nan=False, description=description)
+    return Field(None, ge=low, le=high, allow_inf_nan=False, description=description)
 
 
 class ScanWeights(_Body):
