@@ -140,7 +140,27 @@ async function main(): Promise<void> {
   let checkVersion = 0;
   let checkTimer = 0;
   const summary = $("check-summary");
+  // One check in flight at a time (the service refuses a second one of the same token, 429):
+  // a path changed meanwhile is checked when the answer comes.
+  let checking = false;
+  let recheck = false;
   const runCheck = async (version: number) => {
+    if (checking) {
+      recheck = true;
+      return;
+    }
+    checking = true;
+    try {
+      await checkOnce(version);
+    } finally {
+      checking = false;
+      if (recheck) {
+        recheck = false;
+        void runCheck(checkVersion);
+      }
+    }
+  };
+  const checkOnce = async (version: number) => {
     if (me.role === "viewer") {
       summary.dataset.state = "none";
       summary.textContent = "logged in as a viewer: an operator draws and checks paths";

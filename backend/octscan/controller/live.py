@@ -144,6 +144,8 @@ class LiveBridge:
         robot from them, exactly as with a stale OCT (``service.bridge_lost_after_s``).
         """
         joints = self.client.joints
+        if not hasattr(joints, "age_s"):
+            return  # a replay's client: its joint states come from the file, in its order
         age_s = joints.age_s()
         if age_s > self.joints_stale_after_s:
             raise SensorStale(
