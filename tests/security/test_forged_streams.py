@@ -18,6 +18,7 @@ import pytest
 from octscan.bridge import cdr, keys
 from octscan.bridge import messages as msg
 from octscan.bridge.ordering import RESYNC_RUN, SEQ_WINDOW, Ordering
+from twin_service import wait_final
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 MS = 1_000_000
@@ -84,13 +85,7 @@ def _forge_joint_state(runtime: Any, config: Any, seq: int, stamp_ns: int) -> No
 
 
 def _final(client: Any, scan_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while (s := client.get(f"/api/scans/{scan_id}").json())["state"] not in (
-        "done", "aborted", "fault"
-    ):  # fmt: skip
-        assert time.monotonic() < deadline, s
-        time.sleep(0.05)
-    return dict(s)
+    return dict(wait_final(client, scan_id, timeout_s, files=False))
 
 
 def test_one_forged_joint_state_mid_scan_changes_nothing(own_service):
