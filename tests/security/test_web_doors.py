@@ -8,6 +8,7 @@ console, a huge key echoed back in a 422, a binary frame on the dead-man's socke
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from starlette.websockets import WebSocketDisconnect
 from octscan.errors import OctscanError
 from octscan.service.access import ControlLease, Principal, Role, TokenStore
 from octscan.service.app import create_app
+from octscan.service.schemas import MAX_PATH_POINTS
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 OTHER_PORT = "http://127.0.0.1:19050"
@@ -154,3 +156,37 @@ def test_switching_the_dead_man_off_is_never_silent(service):
     assert r.status_code == 200 and r.json()["deadman"] is False
     texts = [e["text"] for e in client.get("/api/events").json()]
     assert any("dead-man was switched off" in t for t in texts), texts[-5:]
+
+
+def _zigzag(n: int) -> list[list[float]]:
+    """``n`` drawn points over the image, row after row (200 to a row, 2 px apart)."""
+    points = []
+    for i in range(n):
+        row, col = divmod(i, 200)
+        u = 100.0 + 2.0 * (col if row % 2 == 0 else 199 - col)
+        points.append([u, 100.0 + 2.5 * row])
+    return points
+
+
+def test_a_20000_point_path_check_during_a_scan_answers_and_the_scan_ends_done(service, scan_end):
+    """The path check as a denial of service: 20,000 points (320 KB) once took 61 s on the
+    loop's own process, the loop fell to 36 steps/s and the running scan faulted."""
+    client, _ = service
+    assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
+    scan_id = client.post("/api/scan/start").json()["id"]
+    deadline = time.monotonic() + 20
+    while client.get(f"/api/scans/{scan_id}").json()["steps"] < 10:
+        assert time.monotonic() < deadline, "the scan never stepped"
+        time.sleep(0.02)
+    t0 = time.monotonic()
+    r = client.post("/api/path/check", json={"image_points": _zigzag(MAX_PATH_POINTS)})
+    took_s = time.monotonic() - t0
+    assert r.status_code == 200, r.text[:300]
+    # Answered within its budget (service.path_check_budget_s, 1.5 s) and the resampling; the
+    # points it had no time for come back "not checked". Loosely here: the 2 s figure is
+    # bench/bench_path_check_load.py's.
+    assert took_s < 6.0, took_s
+    one_more = client.post("/api/path/check", json={"image_points": _zigzag(MAX_PATH_POINTS + 1)})
+    assert one_more.status_code == 422 and str(MAX_PATH_POINTS) in one_more.text
+    final = scan_end(client, scan_id, files=False)
+    assert final["state"] == "done", final
