@@ -314,7 +314,7 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
     s = config.service
     _check_port_free(s.host, s.port, "service.port")
     if s.viser_port > 0:
-        _check_port_free(s.host, s.viser_port, "service.viser_port")
+        _check_port_free("127.0.0.1", s.viser_port, "service.viser_port")
     store = None
     token, created = None, False
     if s.auth.enabled:
@@ -359,13 +359,14 @@ def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, crea
             b = config.perception.board
             board = BoardSpec(b.squares_x, b.squares_y, b.square_mm, b.marker_mm,
                               getattr(cv2.aruco, b.dictionary))  # fmt: skip
-            scene = Scene3D(runtime.base.model, runtime.base.plane, host=s.host,
+            # On loopback whatever service.host says: browsers reach it through the web
+            # process's /viewer/, behind the token and the Origin check (viewer_proxy).
+            scene = Scene3D(runtime.base.model, runtime.base.plane, host="127.0.0.1",
                             port=s.viser_port, board=board,
                             bscan_settings=bscan_settings(config))  # fmt: skip
             updater = SceneUpdater(scene)
             runtime.scene_listeners.append(updater.publish)
-            # Listening on all interfaces (a container) is not an address a browser can open.
-            viser_url = scene.url.replace("//0.0.0.0:", "//127.0.0.1:")
+            viser_url = scene.url
         app = create_app(runtime, viser_url=viser_url, tokens=store)
         url = f"http://{s.host}:{s.port}"
         where = config.bridge.zenoh_config or config.bridge.endpoint
@@ -392,7 +393,7 @@ def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, crea
         realtime.keep_raising(stop_raising)
         line = f"{url}  (API: {url}/docs; robot '{robot}' on {where}; "
         line += f"recordings in {s.recordings_dir}"
-        line += f"; 3D view {viser_url}" if viser_url else ""
+        line += f"; 3D view {url}/viewer/ (viser on {viser_url})" if viser_url else ""
         line += f"; {realtime.describe()})"
         print(f"octscan serve: {line}", file=sys.stderr, flush=True)
         # No per-message deflate: the frames are JPEGs already, and compressing them again for

@@ -40,6 +40,7 @@ from fastapi.staticfiles import StaticFiles
 
 from octscan.controller.scans import RequestRefused
 from octscan.errors import ConfigError, OctscanError
+from octscan.service import viewer_proxy
 from octscan.service.access import LeaseRefused, TokenStore
 from octscan.service.deps import TOKEN_COOKIE as TOKEN_COOKIE
 from octscan.service.deps import _bearer as _bearer
@@ -76,11 +77,12 @@ def create_app(
     app.state.tokens = store
     app.state.lease = runtime.lease
     app.state.origins = allowed_origins(config)
-    app.state.viser_url = viser_url
+    # The 3D view: viser on loopback (``viser_url``), reached through /viewer (viewer_proxy).
+    app.state.viser_upstream = _host_port_of(viser_url)
     app.state.bscan_jpeg = BscanJpeg()
     app.add_middleware(BodyLimit, max_bytes=config.service.max_body_bytes)
     app.add_middleware(SameOrigin, allowed_origins=app.state.origins)
-    app.add_middleware(SecurityHeaders, viser_origin=_origin_of(viser_url))  # outermost
+    app.add_middleware(SecurityHeaders)  # outermost
 
     @app.exception_handler(LeaseRefused)
     async def _lease(_request: Request, exc: LeaseRefused) -> JSONResponse:
@@ -107,7 +109,7 @@ def create_app(
     async def _octscan(_request: Request, exc: OctscanError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=400)
 
-    for router in (auth.router, control.router, scans.router, streams.router):
+    for router in (auth.router, control.router, scans.router, streams.router, viewer_proxy.router):
         app.include_router(router)
     _mount_console(app, console_dir(config.service.console_dir))
     return app
@@ -125,12 +127,12 @@ def _short(value: Any, n: int) -> Any:
     return text if len(text) <= n else text[: n - 1] + "…"
 
 
-def _origin_of(url: str | None) -> str | None:
-    """``scheme://host:port`` of a URL (the 3D view's, which the console frames)."""
+def _host_port_of(url: str | None) -> str | None:
+    """``host:port`` of a URL (where the 3D view's viser listens), None without one."""
     if not url:
         return None
     parts = urlsplit(url)
-    return f"{parts.scheme}://{parts.netloc}" if parts.scheme and parts.netloc else None
+    return parts.netloc or None
 
 
 def console_dir(configured: str | None) -> Path:

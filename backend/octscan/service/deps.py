@@ -9,7 +9,8 @@ browser shares the machine (the E-stop's time, bench_console_load).
 Everything per app lives on ``app.state`` (set by :func:`~octscan.service.app.create_app`):
 ``runtime``, ``config``, ``tokens`` (the :class:`~octscan.service.access.TokenStore`, None with
 auth disabled and none given), ``lease``, ``origins`` (the WebSocket Origin allow-list),
-``viser_url`` and ``bscan_jpeg`` (the B-scan JPEG cache of ``/ws/bscans``). A token comes as
+``viser_upstream`` (the 3D view's ``host:port``) and ``bscan_jpeg`` (the B-scan JPEG cache of
+``/ws/bscans``). A token comes as
 ``Authorization: Bearer``, else the login cookie; a WebSocket may also pass it as ``?token=``
 (:func:`admit`).
 """
@@ -136,13 +137,15 @@ async def controlling(lease: LeaseDep, who: Operator) -> Principal:
 Controlling = Annotated[Principal, Depends(controlling)]
 
 
-async def admit(ws: WebSocket) -> Principal | None:
+async def admit(ws: WebSocket, subprotocol: str | None = None) -> Principal | None:
     """Accept a WebSocket, then check its Origin and token; close with 1008 if they fail.
 
     CORS does not cover WebSockets: a page of any origin may open one with the user's
     cookie, hence the Origin allow-list (a client that is not a browser sends none).
+    ``subprotocol``: the one to accept with (a browser that offered one fails the handshake
+    without it).
     """
-    await ws.accept()
+    await ws.accept(subprotocol=subprotocol)
     state = ws.app.state
     origin = ws.headers.get("origin")
     if origin is not None and origin.rstrip("/") not in state.origins:

@@ -9,12 +9,14 @@ The policies, by what is served:
 - the console (``/`` and its assets): scripts and styles from the service only (no inline
   script: Vite's build has none), images from the service, ``blob:`` (the B-scan and frame
   JPEGs) and ``data:``, connections to the service (its WebSockets included), its module
-  worker (the dead-man's enable timer), and frames of the service and the 3D view
-  (``viser_origin``);
+  worker (the dead-man's enable timer), and frames of the service (the 3D view, proxied at
+  ``/viewer/``);
 - a scan's report (``/api/scans/<id>/report/...``): no script at all, its inline stylesheet
   and images;
 - ``/docs`` and ``/redoc`` (FastAPI's pages load their scripts from a public CDN, with an
   inline script): only ``frame-ancestors 'none'`` (a stricter policy would blank them);
+- the 3D view (``/viewer/``, viser's own page, proxied: inline scripts, WebGL, blob workers):
+  only ``frame-ancestors 'self'`` (the console frames it; no other page may);
 - everything else (JSON, recordings): ``default-src 'none'``.
 """
 
@@ -34,15 +36,16 @@ REPORT_CSP = (
 )
 NONE_CSP = "default-src 'none'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 DOCS_CSP = "frame-ancestors 'none'"
+VIEWER_PATH = "/viewer"
+VIEWER_CSP = "frame-ancestors 'self'"
 
 
-def console_csp(viser_origin: str | None) -> str:
-    """The console's policy; ``viser_origin`` (``http://host:port``) may be framed (the 3D view)."""
-    frames = "'self'" + ("" if not viser_origin else f" {viser_origin}")
+def console_csp() -> str:
+    """The console's policy (it frames only the service's own pages: the 3D view's proxy)."""
     return (
         "default-src 'self'; script-src 'self'; style-src 'self'; "
         "img-src 'self' blob: data:; connect-src 'self'; worker-src 'self'; "
-        f"frame-src {frames}; object-src 'none'; base-uri 'none'; form-action 'self'; "
+        "frame-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; "
         "frame-ancestors 'none'"
     )
 
@@ -51,6 +54,8 @@ def policy_for(path: str, console: str) -> str:
     """The Content-Security-Policy of the response to ``path``."""
     if path.startswith(DOCS_PATHS):
         return DOCS_CSP
+    if path == VIEWER_PATH or path.startswith(VIEWER_PATH + "/"):
+        return VIEWER_CSP
     if path.startswith("/api/scans/") and "/report/" in path:
         return REPORT_CSP
     if path.startswith(("/api/", "/ws/")):
@@ -61,9 +66,9 @@ def policy_for(path: str, console: str) -> str:
 class SecurityHeaders:
     """Add :data:`COMMON` and the path's Content-Security-Policy to every HTTP response."""
 
-    def __init__(self, app: Any, viser_origin: str | None = None) -> None:
+    def __init__(self, app: Any) -> None:
         self.app = app
-        self.console = console_csp(viser_origin)
+        self.console = console_csp()
 
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
         if scope["type"] != "http":

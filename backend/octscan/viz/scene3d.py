@@ -319,6 +319,11 @@ class Scene3D:
             bound = self._server.get_port()
             self._server.stop()
             raise OSError(f"port {port} on {host} is in use (viser would have moved to {bound})")
+        # No share URL, whoever asks: viser would open a tunnel to its public share service on
+        # any client's request (the web process's proxy drops those requests too).
+        sockets = self._server._websock_server
+        for message in (viser._messages.ShareUrlRequest, viser._messages.ShareUrlDisconnect):
+            sockets.unregister_handler(message)
         self._closed = False
         self._lock = threading.Lock()
         self._last_pose: tuple[bytes, bytes] | None = None

@@ -86,6 +86,11 @@ def report_file(runtime: RuntimeDep, scan_id: str, name: str, _: Viewer) -> File
 
 @router.get("/api/viewer")
 def viewer_url_of(request: Request, _: Viewer) -> dict[str, str | None]:
-    """Where the 3D view (viser) is served."""
-    url: str | None = request.app.state.viser_url
-    return {"url": url}
+    """Where the 3D view (viser) is served, or null without one.
+
+    ``/viewer/`` of this service, behind its token and Origin checks
+    (:mod:`octscan.service.viewer_proxy`).
+    """
+    if not request.app.state.viser_upstream:
+        return {"url": None}
+    return {"url": f"{str(request.base_url).rstrip('/')}/viewer/"}

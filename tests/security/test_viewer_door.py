@@ -1,0 +1,86 @@
+"""The 3D view behind the web process's door (service/viewer_proxy.py).
+
+viser itself had none: a page of another site opened its WebSocket and received the B-scan, the
+paths, the instrument's pose and the tissue mesh, and any client could ask it for a public share
+URL. Here viser listens on loopback and the browser reaches it through ``/viewer/``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import msgpack
+import pytest
+import viser
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from octscan.processes import free_loopback_port
+from octscan.service.access import Role
+from octscan.service.app import create_app
+from octscan.viz.scene3d import Scene3D
+
+PROTOCOL = f"viser-v{viser.__version__}"
+OTHER_PORT = "http://127.0.0.1:19050"
+
+
+@pytest.fixture(scope="module")
+def door(tmp_path_factory: pytest.TempPathFactory, twin_service: Any) -> Iterator[dict[str, Any]]:
+    """The service on the twin with a 3D view, and a viewer's and a stranger's clients."""
+    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
+        web = client.web  # type: ignore[attr-defined]
+        scene = Scene3D(web.base.model, web.base.plane, host="127.0.0.1", port=free_loopback_port())
+        try:
+            app = create_app(web, viser_url=scene.url, tokens=client.tokens)  # type: ignore[attr-defined]
+            token = client.tokens.add("a viewer of the 3D view", Role.VIEWER)  # type: ignore[attr-defined]
+            viewer = TestClient(app, headers={"authorization": f"Bearer {token}"})
+            stranger = TestClient(app)
+            yield {"viewer": viewer, "stranger": stranger, "scene": scene, "token": token}
+        finally:
+            scene.close()
+
+
+def test_the_page_and_its_socket_need_a_token(door):
+    assert door["stranger"].get("/viewer/").status_code == 401
+    with door["stranger"].websocket_connect("/viewer", subprotocols=[PROTOCOL]) as ws:
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_bytes()
+    assert closed.value.code == 1008
+    page = door["viewer"].get("/viewer/")
+    assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+    # The console frames it; no other page may.
+    assert page.headers["content-security-policy"] == "frame-ancestors 'self'"
+
+
+def test_a_page_of_another_origin_cannot_open_the_socket(door):
+    headers = {"origin": OTHER_PORT}
+    with door["viewer"].websocket_connect("/viewer", subprotocols=[PROTOCOL],
+                                          headers=headers) as ws:  # fmt: skip
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_bytes()
+    assert closed.value.code == 1008 and "origin" in closed.value.reason
+
+
+def test_a_viewer_gets_the_scene_through_the_proxy(door):
+    with door["viewer"].websocket_connect("/viewer", subprotocols=[PROTOCOL]) as ws:
+        assert ws.accepted_subprotocol == PROTOCOL
+        first = msgpack.unpackb(ws.receive_bytes(), raw=False, strict_map_key=False)
+    assert isinstance(first, (dict, list))  # viser's own messages, relayed
+
+
+def test_no_share_url_whoever_asks(door):
+    sockets = door["scene"].server._websock_server
+    assert viser._messages.ShareUrlRequest not in sockets._incoming_handlers
+    from octscan.service.viewer_proxy import dropped
+
+    request = msgpack.packb({"type": "ShareUrlRequest"})
+    assert dropped(request)
+    assert not dropped(msgpack.packb({"type": "ViewerCameraMessage"}))
+    assert not dropped(b"\x00not msgpack at all")
+
+
+def test_the_api_points_the_console_at_the_proxy(door):
+    url = door["viewer"].get("/api/viewer").json()["url"]
+    assert url is not None and url.endswith("/viewer/")
+    assert str(door["scene"].url) not in url
