@@ -46,3 +46,13 @@ def test_configs_are_frozen():
     c = load_config()
     with pytest.raises(Exception):  # noqa: B017 - pydantic raises its own frozen error
         c.sim.seed = 3  # type: ignore[misc]
+
+
+def test_the_trusted_hosts_are_the_services_names_unless_configured(make_config):
+    from octscan.service.deps import trusted_hosts
+
+    assert trusted_hosts(make_config()) == ["127.0.0.1", "::1", "localhost"]
+    assert trusted_hosts(make_config('service.host="0.0.0.0"')) == ["*"]
+    assert trusted_hosts(make_config('service.host="ws01.lab"')) == ["ws01.lab"]
+    named = make_config('service.allowed_hosts=["ws01.lab", "*.lab"]')
+    assert trusted_hosts(named) == ["ws01.lab", "*.lab"]

@@ -72,7 +72,7 @@ def service_on_twin(
     tokens = TokenStore(recordings / "tokens.json")
     token = tokens.add("test operator", Role.OPERATOR)
     try:
-        client = TestClient(create_app(web, tokens=tokens),
+        client = local_client(create_app(web, tokens=tokens),
                             headers={"authorization": f"Bearer {token}"})  # fmt: skip
         client.tokens = tokens  # type: ignore[attr-defined]
         client.web = web  # type: ignore[attr-defined]
@@ -99,6 +99,16 @@ def service_on_twin(
             controller.close()
         bridge.close()
         gc.unfreeze()
+
+
+LOCAL_BASE_URL = "http://127.0.0.1"
+"""What a browser on the service's machine sends as its Host (the app checks it: TestClient's
+own "testserver" is no host of the service's)."""
+
+
+def local_client(app: Any, **kwargs: Any) -> TestClient:
+    """A TestClient of ``app`` as a local client reaches it (``Host: 127.0.0.1``)."""
+    return TestClient(app, base_url=LOCAL_BASE_URL, **kwargs)
 
 
 def wait_final(

@@ -489,7 +489,13 @@ class ServiceConfig(_Model):
     """Loopback by default: other hosts only when asked for."""
     port: int = Field(8000, ge=1, le=65535)
     viser_port: int = Field(8081, ge=0, le=65535)
-    """The 3D view's port (0: no 3D view)."""
+    """The 3D view's port (0: no 3D view). viser listens on 127.0.0.1 whatever ``host`` says;
+    browsers reach it through the service's ``/viewer/``."""
+    allowed_hosts: list[str] | None = None
+    """Host names a request's ``Host`` header may carry (``*.example.org`` for a domain's
+    hosts, ``*`` for any); others get 400. Default: the names of ``host`` (127.0.0.1 and
+    localhost for loopback); any when it listens on every interface (0.0.0.0 or ::), where the
+    deployment must name its hosts."""
     recordings_dir: str = "out/scans"
     """Each scan's folder: its MCAP recording, metrics, timeline and report."""
     sensor_timeout_s: float = Field(0.2, gt=0, le=10)

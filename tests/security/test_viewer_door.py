@@ -13,13 +13,13 @@ from typing import Any
 import msgpack
 import pytest
 import viser
-from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from octscan.processes import free_loopback_port
 from octscan.service.access import Role
 from octscan.service.app import create_app
 from octscan.viz.scene3d import Scene3D
+from twin_service import local_client
 
 PROTOCOL = f"viser-v{viser.__version__}"
 OTHER_PORT = "http://127.0.0.1:19050"
@@ -34,8 +34,8 @@ def door(tmp_path_factory: pytest.TempPathFactory, twin_service: Any) -> Iterato
         try:
             app = create_app(web, viser_url=scene.url, tokens=client.tokens)  # type: ignore[attr-defined]
             token = client.tokens.add("a viewer of the 3D view", Role.VIEWER)  # type: ignore[attr-defined]
-            viewer = TestClient(app, headers={"authorization": f"Bearer {token}"})
-            stranger = TestClient(app)
+            viewer = local_client(app, headers={"authorization": f"Bearer {token}"})
+            stranger = local_client(app)
             yield {"viewer": viewer, "stranger": stranger, "scene": scene, "token": token}
         finally:
             scene.close()

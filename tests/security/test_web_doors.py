@@ -21,6 +21,7 @@ from octscan.errors import OctscanError
 from octscan.service.access import ControlLease, Principal, Role, TokenStore
 from octscan.service.app import create_app
 from octscan.service.schemas import MAX_PATH_POINTS
+from twin_service import local_client
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 OTHER_PORT = "http://127.0.0.1:19050"
@@ -37,7 +38,7 @@ def service(tmp_path_factory: pytest.TempPathFactory, twin_service: Any) -> Iter
 def _cookie_browser(client: TestClient, role: Role, name: str) -> TestClient:
     """A browser logged in with the cookie (the console's way), no Authorization header."""
     token = client.tokens.add(name, role)  # type: ignore[attr-defined]
-    browser = TestClient(create_app(client.web, tokens=client.tokens))  # type: ignore[attr-defined]
+    browser = local_client(create_app(client.web, tokens=client.tokens))  # type: ignore[attr-defined]
     r = browser.post("/api/login", json={"token": token})
     assert r.status_code == 200, r.text
     return browser
@@ -190,3 +191,12 @@ def test_a_20000_point_path_check_during_a_scan_answers_and_the_scan_ends_done(s
     assert one_more.status_code == 422 and str(MAX_PATH_POINTS) in one_more.text
     final = scan_end(client, scan_id, files=False)
     assert final["state"] == "done", final
+
+
+def test_a_host_that_is_not_the_services_gets_400(service):
+    """DNS rebinding: a page of evil.example whose name now points at 127.0.0.1."""
+    client, _ = service
+    assert client.get("/api/status").status_code == 200
+    r = client.get("/api/status", headers={"host": "evil.example:8000"})
+    assert r.status_code == 400
+    assert client.get("/", headers={"host": "localhost:8000"}).status_code == 200

@@ -23,6 +23,7 @@ from octscan.bridge import messages as msg
 from octscan.bridge.transport import SessionSettings, StreamCache, open_session
 from octscan.service.access import Role
 from octscan.service.app import create_app
+from twin_service import local_client
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
@@ -37,11 +38,11 @@ def service(
 
         def as_role(role: Role, name: str) -> TestClient:
             token = tokens.add(name, role)
-            return TestClient(app, headers={"authorization": f"Bearer {token}"})
+            return local_client(app, headers={"authorization": f"Bearer {token}"})
 
         yield {
             "operator": client, "runtime": runtime, "config": config, "wait": scan_end,
-            "anonymous": TestClient(app), "viewer": as_role(Role.VIEWER, "a viewer"),
+            "anonymous": local_client(app), "viewer": as_role(Role.VIEWER, "a viewer"),
             "operator2": as_role(Role.OPERATOR, "second operator"),
             "admin": as_role(Role.ADMIN, "an admin"),
         }  # fmt: skip
@@ -82,7 +83,7 @@ def test_an_unauthenticated_client_can_do_nothing(service):
         assert "token" in r.json()["detail"]
     for path in ("/ws/telemetry", "/ws/frames", "/ws/bscans", "/ws/enable"):
         assert _ws_close_code(anon, path) == 1008, path
-    bad = TestClient(anon.app, headers={"authorization": "Bearer not-a-token"})
+    bad = local_client(anon.app, headers={"authorization": "Bearer not-a-token"})
     assert bad.get("/api/status").status_code == 401
     assert _ws_close_code(anon, "/ws/telemetry?token=not-a-token") == 1008
 
@@ -217,7 +218,7 @@ def test_websockets_from_a_foreign_origin_are_refused(service):
 
 def test_the_console_logs_in_with_a_cookie(service):
     token = service["operator"].tokens.add("cookie user", Role.VIEWER)
-    browser = TestClient(service["anonymous"].app)
+    browser = local_client(service["anonymous"].app)
     assert browser.post("/api/login", json={"token": "wrong"}).status_code == 401
     r = browser.post("/api/login", json={"token": token})
     assert r.status_code == 200 and r.json() == {"name": "cookie user", "role": "viewer"}

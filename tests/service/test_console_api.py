@@ -12,10 +12,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
 from octscan.bridge.messages import BridgeStatus
 from octscan.service.app import create_app
+from twin_service import local_client
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
@@ -150,20 +150,20 @@ def test_the_console_is_served_at_the_root_or_says_how_to_build_it(service, tmp_
     )
     try:
         client = service["client"]
-        served = TestClient(create_app(runtime, tokens=client.tokens), headers=client.headers)
+        served = local_client(create_app(runtime, tokens=client.tokens), headers=client.headers)
         r = served.get("/")
         assert r.status_code == 200 and "octscan console" in r.text
         assert served.get("/api/status").status_code == 200  # the API still answers
         # The page itself needs no token (it asks for one); the API does.
-        assert TestClient(create_app(runtime, tokens=client.tokens)).get("/").status_code == 200
+        assert local_client(create_app(runtime, tokens=client.tokens)).get("/").status_code == 200
         assert (
-            TestClient(create_app(runtime, tokens=client.tokens)).get("/api/status").status_code
+            local_client(create_app(runtime, tokens=client.tokens)).get("/api/status").status_code
             == 401
         )
         runtime.config = cfg.model_copy(
             update={"service": cfg.service.model_copy(update={"console_dir": str(tmp_path / "no")})}
         )
-        r = TestClient(create_app(runtime, tokens=client.tokens)).get("/")
+        r = local_client(create_app(runtime, tokens=client.tokens)).get("/")
         assert r.status_code == 503 and "scripts/demo.sh" in r.text
     finally:
         runtime.config = cfg

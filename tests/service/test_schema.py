@@ -12,13 +12,13 @@ from typing import Any
 
 import pytest
 import schemathesis
-from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import ignored_auth, negative_data_rejection
 
 from octscan.service.access import Role
 from octscan.service.app import create_app
+from twin_service import local_client
 
 EXAMPLES_PER_OPERATION = 40
 
@@ -30,7 +30,7 @@ def live(tmp_path_factory: pytest.TempPathFactory, twin_service: Any) -> Iterato
         token = client.tokens.add("schemathesis", Role.ADMIN)
         app = create_app(client.web, tokens=client.tokens)
         headers = {"Authorization": f"Bearer {token}"}
-        lease = TestClient(app, headers=headers).post("/api/lease", json={"takeover": True})
+        lease = local_client(app, headers=headers).post("/api/lease", json={"takeover": True})
         assert lease.status_code == 200
         yield {"app": app, "headers": headers}
 

@@ -37,6 +37,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from octscan.controller.scans import RequestRefused
 from octscan.errors import ConfigError, OctscanError
@@ -44,7 +45,7 @@ from octscan.service import viewer_proxy
 from octscan.service.access import LeaseRefused, TokenStore
 from octscan.service.deps import TOKEN_COOKIE as TOKEN_COOKIE
 from octscan.service.deps import _bearer as _bearer
-from octscan.service.deps import allowed_origins, tokens_path
+from octscan.service.deps import allowed_origins, tokens_path, trusted_hosts
 from octscan.service.headers import SecurityHeaders
 from octscan.service.routes import _Request as _Request
 from octscan.service.routes import _Route, auth, control, scans, streams
@@ -82,6 +83,8 @@ def create_app(
     app.state.bscan_jpeg = BscanJpeg()
     app.add_middleware(BodyLimit, max_bytes=config.service.max_body_bytes)
     app.add_middleware(SameOrigin, allowed_origins=app.state.origins)
+    # A Host header that is not the service's own (DNS rebinding) gets 400.
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=trusted_hosts(config))
     app.add_middleware(SecurityHeaders)  # outermost
 
     @app.exception_handler(LeaseRefused)

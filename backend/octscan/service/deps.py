@@ -51,6 +51,20 @@ def allowed_origins(config: Any) -> set[str]:
     return {f"http://{h}:{s.port}" for h in {s.host} | local}
 
 
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
+ANY_INTERFACE = ("0.0.0.0", "::", "")
+
+
+def trusted_hosts(config: Any) -> list[str]:
+    """``service.allowed_hosts``, or the names the service is reached by (see the config)."""
+    s = config.service
+    if s.allowed_hosts is not None:
+        return list(s.allowed_hosts)
+    if s.host in ANY_INTERFACE:
+        return ["*"]
+    return sorted({s.host, *LOOPBACK_NAMES}) if s.host in LOOPBACK_NAMES else [s.host]
+
+
 def _bearer(headers: Any, cookies: Any, query: Any | None = None) -> str | None:
     value = headers.get("authorization", "")
     if value.lower().startswith("bearer "):
