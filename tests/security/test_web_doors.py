@@ -200,3 +200,18 @@ def test_a_host_that_is_not_the_services_gets_400(service):
     r = client.get("/api/status", headers={"host": "evil.example:8000"})
     assert r.status_code == 400
     assert client.get("/", headers={"host": "localhost:8000"}).status_code == 200
+
+
+def test_the_api_pages_load_nothing_from_elsewhere(service):
+    """/docs and /redoc once loaded their scripts from a public CDN."""
+    import re
+
+    client, _ = service
+    for path in ("/docs", "/redoc"):
+        page = client.get(path)
+        assert page.status_code == 200, path
+        sources = re.findall(r'(?:src|href)="([^"]+)"', page.text)
+        assert sources and all(s.startswith("/") for s in sources), (path, sources)
+        for source in sources:
+            assert client.get(source).status_code == 200, source
+        assert "https://" not in page.headers["content-security-policy"]

@@ -37,6 +37,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from octscan.controller.scans import RequestRefused
@@ -46,7 +47,7 @@ from octscan.service.access import LeaseRefused, TokenStore
 from octscan.service.deps import TOKEN_COOKIE as TOKEN_COOKIE
 from octscan.service.deps import _bearer as _bearer
 from octscan.service.deps import allowed_origins, tokens_path, trusted_hosts
-from octscan.service.headers import SecurityHeaders
+from octscan.service.headers import DOCS_ASSETS, SecurityHeaders
 from octscan.service.routes import _Request as _Request
 from octscan.service.routes import _Route, auth, control, scans, streams
 from octscan.service.routes.control import _finite as _finite
@@ -66,7 +67,8 @@ def create_app(
     ``tokens``: who may use it; default ``service.auth.tokens_file``. With ``service.auth``
     disabled every request is an admin's.
     """
-    app = FastAPI(title="octscan", version=API_VERSION)
+    # /docs and /redoc with their scripts served here, not from a public CDN (fastapi-offline).
+    app = FastAPIOffline(title="octscan", version=API_VERSION, static_url=DOCS_ASSETS)
     app.router.route_class = _Route
     config = runtime.config
     auth_config = config.service.auth

@@ -13,8 +13,9 @@ The policies, by what is served:
   ``/viewer/``);
 - a scan's report (``/api/scans/<id>/report/...``): no script at all, its inline stylesheet
   and images;
-- ``/docs`` and ``/redoc`` (FastAPI's pages load their scripts from a public CDN, with an
-  inline script): only ``frame-ancestors 'none'`` (a stricter policy would blank them);
+- ``/docs`` and ``/redoc`` (FastAPI's pages, their scripts served here at ``DOCS_ASSETS``,
+  each page with an inline script that starts it): scripts, styles and images of the service
+  only, that inline script, ``blob:`` workers (ReDoc's), ``frame-ancestors 'none'``;
 - the 3D view (``/viewer/``, viser's own page, proxied: inline scripts, WebGL, blob workers):
   only ``frame-ancestors 'self'`` (the console frames it; no other page may);
 - everything else (JSON, recordings): ``default-src 'none'``.
@@ -29,13 +30,19 @@ COMMON = (
     (b"referrer-policy", b"no-referrer"),
     (b"cross-origin-opener-policy", b"same-origin"),
 )
-DOCS_PATHS = ("/docs", "/redoc")
+DOCS_ASSETS = "/docs-assets"
+"""Where the API pages' scripts and styles are served (fastapi-offline's files)."""
+DOCS_PATHS = ("/docs", "/redoc", DOCS_ASSETS)
 REPORT_CSP = (
     "default-src 'none'; img-src 'self' data:; style-src 'unsafe-inline'; "
     "frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 )
 NONE_CSP = "default-src 'none'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
-DOCS_CSP = "frame-ancestors 'none'"
+DOCS_CSP = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data:; worker-src 'self' blob:; connect-src 'self'; object-src 'none'; "
+    "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+)
 VIEWER_PATH = "/viewer"
 VIEWER_CSP = "frame-ancestors 'self'"
 
