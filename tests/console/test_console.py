@@ -49,22 +49,32 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     console.screenshot("drawn-and-checked")
     page = console.page
     assert page.locator("#btn-start").is_enabled()
+    # Every contact state the badge shows from here on, recorded by the page itself.
+    page.evaluate("""() => {
+      const badge = document.querySelector('#contact');
+      window.contactSeen = [];
+      new MutationObserver(() => window.contactSeen.push(badge.dataset.contact))
+        .observe(badge, {attributes: true, attributeFilter: ['data-contact']});
+    }""")
     page.click("#btn-start")
     seen = console.wait_mode("tracking", timeout_s=30)
     assert "positioning" in seen, seen
-    page.wait_for_selector("#contact[data-contact='3']", timeout=30000)
-    # Paused at once, while it surely still runs (a busy machine takes seconds over a
-    # screenshot); what it showed up to here stays on the page.
-    scan = console.demo.api("api/status")["scan"]
-    events = [e["text"] for e in console.demo.api("api/events?since=0")][-8:]
-    assert scan["state"] in ("positioning", "tracking"), (scan, events)
-    # The click as a DOM event, without Playwright's wait for a "stable" button (two animation
-    # frames alike): beside a CPU-heavy job the page drew a few frames a second and the click
-    # came after the scan had ended (5 s were not enough). The handler is the button's own.
+    # Paused as soon as the page shows tracking, while the scan surely still runs: a fresh
+    # clone's CI run that first waited for the contact badge and two API answers found the scan
+    # done (its ~8 s of tracking gone by on a slow page). The click as a DOM event, without
+    # Playwright's wait for a "stable" button (two animation frames alike): beside a CPU-heavy
+    # job the page drew a few frames a second. The handler is the button's own.
     pause = page.locator("#btn-pause")
     assert pause.is_enabled()
     pause.dispatch_event("click")
     console.wait_mode("paused", timeout_s=20)
+    scan = console.demo.api("api/status")["scan"]
+    events = [e["text"] for e in console.demo.api("api/events?since=0")][-8:]
+    assert scan["state"] == "paused", (scan, events)
+    # Tracking means the last step held its thresholds, contact among them (Algorithm 1, line
+    # 14): the badge said so before the pause.
+    contact_seen = page.evaluate("() => window.contactSeen")
+    assert "3" in contact_seen, contact_seen
     console.screenshot("tracking-in-contact")
     # The scan follows the service: the covered part grows, the plots get samples.
     stats = console.stats()

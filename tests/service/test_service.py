@@ -202,19 +202,32 @@ def test_an_image_stream_sends_at_most_max_hz_the_newest_each_time(service):
 def test_a_client_that_falls_behind_gets_the_newest_message_not_a_queue(service):
     """``?window=N``: at most N messages unacknowledged; any text message acknowledges one."""
     client = service["client"]
-    # Without flow control a slow reader gets the next in line (the stream queues for it).
+    bscans = service["runtime"].client.bscans
+
+    def newest_reaches(seq: int, timeout_s: float = 20.0) -> None:
+        """Wait (on the condition, not a clock) until the bridge has published B-scan ``seq``."""
+        deadline = time.monotonic() + timeout_s
+        while bscans.latest().header.seq < seq:
+            assert time.monotonic() < deadline, ("no B-scan", seq)
+            time.sleep(0.02)
+
+    # Without flow control a slow reader gets the next in line (the stream queues for it): while
+    # it reads nothing, 20 newer B-scans come; what it then reads is not the newest. (The sender
+    # takes the newest each time, so a web process briefly behind skips a few: +3 was seen.)
     with client.websocket_connect("/ws/bscans") as ws:
         first = unpack(ws.receive_bytes())[0]["seq"]
-        time.sleep(0.5)  # 25 B-scans at 50 Hz
+        newest_reaches(first + 20)
         queued = unpack(ws.receive_bytes())[0]["seq"]
-    assert queued - first <= 2, (first, queued)
+    assert queued - first < 10, (first, queued)
+    # With ?window=2 the service sends two, then waits for an acknowledgement; the next after it
+    # is the newest, not the one after the second.
     with client.websocket_connect("/ws/bscans?window=2") as ws:
         first = unpack(ws.receive_bytes())[0]["seq"]
         second = unpack(ws.receive_bytes())[0]["seq"]  # the window's second
-        time.sleep(0.5)
+        newest_reaches(second + 25)
         ws.send_text("1")
         third = unpack(ws.receive_bytes())[0]["seq"]
-    assert second > first and third - second >= 10, (first, second, third)
+    assert second > first and third - second >= 20, (first, second, third)
     with client.websocket_connect("/ws/telemetry?window=1") as ws:
         ws.receive_text()
         ws.send_text("1")
