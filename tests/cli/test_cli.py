@@ -18,7 +18,19 @@ METRIC_KEYS = {
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
+    """The console script as a user runs it: a new interpreter."""
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120)
+
+
+def run_here(capsys: pytest.CaptureFixture[str], *args: str) -> subprocess.CompletedProcess[str]:
+    """The same command in this process (``octscan.cli.main(argv)``): its exit code and what it
+    printed, without a new interpreter's imports (2.5 s each). For commands that fail in their
+    configuration, before they open anything; the script's own path is ``run``'s."""
+    from octscan.cli import main
+
+    code = main(list(args))
+    printed = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), code, printed.out, printed.err)
 
 
 def test_sim_run_prints_the_metrics_json_last_and_writes_its_files(tmp_path):
@@ -57,9 +69,9 @@ def test_config_show_resolves_overrides_and_normalizes_the_normal():
         ("robot.q_min=[1,2]", "robot.q_min", "needs 5 values"),
     ],
 )
-def test_a_bad_config_exits_nonzero_with_one_line_naming_the_key(override, key, problem):
+def test_a_bad_config_exits_nonzero_with_one_line_naming_the_key(override, key, problem, capsys):
     extra = ["--set", "path.kind=image_polyline"] if override.startswith("path") else []
-    proc = run("sim", "run", *extra, "--set", override)
+    proc = run_here(capsys, "sim", "run", *extra, "--set", override)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr

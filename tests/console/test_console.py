@@ -109,12 +109,13 @@ def test_freehand_edit_undo_and_clear(console: ConsolePage) -> None:
     x0, y0 = console.frame_to_page(180, 300)
     page.mouse.move(x0, y0)
     page.mouse.down()
-    for i in range(1, 41):
-        x, y = console.frame_to_page(180 + 6 * i, 300 - 60 * (i / 40) ** 2)
+    # 16 pointer moves (each one waits for a busy page: 0.3 s on two cores with the demo).
+    for i in range(1, 17):
+        x, y = console.frame_to_page(180 + 15 * i, 300 - 60 * (i / 16) ** 2)
         page.mouse.move(x, y)
     page.mouse.up()
     stroke = console.drawn()
-    assert 3 <= len(stroke) < 41  # simplified, still a curve
+    assert 3 <= len(stroke) < 17  # simplified, still a curve
     assert stroke[0][0] == pytest.approx(180, abs=1.5)
     assert stroke[-1][0] == pytest.approx(420, abs=2)
     # Edit: drag the last point, then undo the drag.
@@ -248,8 +249,10 @@ def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> Non
     frame = page.frame_locator("#viewer")
     frame.locator("canvas").first.wait_for(timeout=20000)
     assert page.locator("#viewer").bounding_box()["width"] > 200
-    page.click("#btn-3d")
-    assert not page.locator("#viewer").is_visible()
+    # Hidden again by the button's own handler: Playwright's click waits for two alike animation
+    # frames first, 8 s here with software WebGL drawing the 3D view.
+    page.locator("#btn-3d").dispatch_event("click")
+    page.wait_for_function("() => !document.querySelector('#viewer').checkVisibility()")
 
 
 def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage) -> None:
