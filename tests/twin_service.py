@@ -106,9 +106,19 @@ LOCAL_BASE_URL = "http://127.0.0.1"
 own "testserver" is no host of the service's)."""
 
 
+class LocalClient(TestClient):
+    """A TestClient as a local client reaches the app: ``Host: 127.0.0.1``, its WebSockets too
+    (TestClient's own open ``ws://testserver`` whatever its base URL)."""
+
+    def websocket_connect(self, url: str, *args: Any, **kwargs: Any) -> Any:
+        if url.startswith("/"):
+            url = LOCAL_BASE_URL.replace("http://", "ws://") + url
+        return super().websocket_connect(url, *args, **kwargs)
+
+
 def local_client(app: Any, **kwargs: Any) -> TestClient:
-    """A TestClient of ``app`` as a local client reaches it (``Host: 127.0.0.1``)."""
-    return TestClient(app, base_url=LOCAL_BASE_URL, **kwargs)
+    """A :class:`LocalClient` of ``app``."""
+    return LocalClient(app, base_url=LOCAL_BASE_URL, **kwargs)
 
 
 def wait_final(

@@ -7,10 +7,11 @@ URL. Here viser listens on loopback and the browser reaches it through ``/viewer
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import Any
 
-import msgpack
+import msgspec
 import pytest
 import viser
 from starlette.websockets import WebSocketDisconnect
@@ -65,8 +66,18 @@ def test_a_page_of_another_origin_cannot_open_the_socket(door):
 def test_a_viewer_gets_the_scene_through_the_proxy(door):
     with door["viewer"].websocket_connect("/viewer", subprotocols=[PROTOCOL]) as ws:
         assert ws.accepted_subprotocol == PROTOCOL
-        first = msgpack.unpackb(ws.receive_bytes(), raw=False, strict_map_key=False)
-    assert isinstance(first, (dict, list))  # viser's own messages, relayed
+        first = ws.receive_bytes()  # viser's own message (msgpack, then its arrays' bytes)
+        assert len(first) > 0
+        # viser counts a client once its first camera message came: through the proxy too.
+        camera = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+                  "position": [0.0, 0.0, -100.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
+                  "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
+                  "up_direction": [0.0, -1.0, 0.0]}  # fmt: skip
+        ws.send_bytes(msgspec.msgpack.encode(camera))
+        deadline = time.monotonic() + 10
+        while door["scene"].viewers() < 1:  # the proxy's connection, as viser counts it
+            assert time.monotonic() < deadline, "viser never counted the proxied viewer"
+            time.sleep(0.05)
 
 
 def test_no_share_url_whoever_asks(door):
@@ -74,9 +85,9 @@ def test_no_share_url_whoever_asks(door):
     assert viser._messages.ShareUrlRequest not in sockets._incoming_handlers
     from octscan.service.viewer_proxy import dropped
 
-    request = msgpack.packb({"type": "ShareUrlRequest"})
+    request = msgspec.msgpack.encode({"type": "ShareUrlRequest"})
     assert dropped(request)
-    assert not dropped(msgpack.packb({"type": "ViewerCameraMessage"}))
+    assert not dropped(msgspec.msgpack.encode({"type": "ViewerCameraMessage"}))
     assert not dropped(b"\x00not msgpack at all")
 
 

@@ -22,7 +22,7 @@ import contextlib
 from typing import Any
 
 import httpx
-import msgpack
+import msgspec
 import websockets
 from fastapi import APIRouter, HTTPException, Request, Response, WebSocket
 from fastapi.responses import RedirectResponse
@@ -50,8 +50,8 @@ def upstream_of(state: Any) -> str:
 def dropped(message: bytes) -> bool:
     """Whether a client's binary message is one the proxy drops (a share-URL request)."""
     try:
-        decoded = msgpack.unpackb(message, raw=False, strict_map_key=False)
-    except Exception:  # noqa: BLE001 (not msgpack: viser decides, as without the proxy)
+        decoded = msgspec.msgpack.decode(message)  # as viser's server reads them
+    except msgspec.DecodeError:  # not msgpack: viser's server cannot read it either
         return False
     return isinstance(decoded, dict) and decoded.get("type") in DROPPED_MESSAGES
 
