@@ -25,7 +25,10 @@ EXAMPLES_PER_OPERATION = 40
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory, twin_service: Any) -> Iterator[dict[str, Any]]:
-    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
+    # schemathesis calls the app as Host "testserver": a name the app is told to trust here
+    # (the Host check itself: tests/security/test_web_doors.py).
+    hosts = 'service.allowed_hosts=["127.0.0.1", "localhost", "testserver"]'
+    with twin_service(tmp_path_factory.mktemp("scans"), hosts) as (client, runtime, config):
         # An admin holding the lease may call everything; the checks then try without it.
         token = client.tokens.add("schemathesis", Role.ADMIN)
         app = create_app(client.web, tokens=client.tokens)
