@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_service import _free_port, start_demo, stop_demo  # noqa: E402
 from octscan.bridge import keys  # noqa: E402
 from octscan.bridge import messages as msg  # noqa: E402
+from octscan.bridge.pki import TlsFiles
 from octscan.bridge.transport import SessionSettings, StreamCache, open_session  # noqa: E402
 
 TARGET_P99_MS = 50.0
@@ -54,9 +55,11 @@ def bench(trials: int) -> dict[str, Any]:
     try:
         api.wait_for_bridge(timeout_s=60.0)
         api.take_control()
-        found = re.search(r"the digital twin on (tcp/\S+)", (tmp / "demo.log").read_text())
+        found = re.search(r"the digital twin on (\S+) \(this run's certificates in (\S+)\)",
+                          (tmp / "demo.log").read_text())  # fmt: skip
         assert found, "the demo did not say where its twin is"
-        session = open_session(SessionSettings(connect=(found.group(1),)))
+        tls = TlsFiles.of(found.group(2), "controller")  # the run's bus takes only its own
+        session = open_session(SessionSettings(connect=(found.group(1),), tls=tls))
         stopped = threading.Event()
 
         def on_state(state: msg.JointState) -> None:

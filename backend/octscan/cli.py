@@ -446,21 +446,33 @@ def _cmd_controller(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     """The twin, the controller and the web process, each a process (the web one is this)."""
+    import shutil
+    import tempfile
+
+    from octscan.bridge.pki import make_run_pki
     from octscan.controller.process import ControllerProcess
     from octscan.processes import free_loopback_port
     from octscan.sim.bridge_plant import BridgeProcess
 
     config = load_config(args.config, _service_overrides(args))
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    bridge_cfg = config.bridge.model_copy(update={"endpoint": endpoint, "zenoh_config": ""})
-    controller_endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    # An authenticated bus, also on one machine: every zenoh link TLS with client certificates
+    # of a CA made for this run (octscan.bridge.pki); a session without one connects nowhere.
+    tls_dir = make_run_pki(tempfile.mkdtemp(prefix="octscan-demo-tls-"))
+    endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
+    bridge_cfg = config.bridge.model_copy(
+        update={"endpoint": endpoint, "zenoh_config": "", "tls_dir": str(tls_dir)}
+    )
+    controller_endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
     controller_cfg = config.controller.model_copy(update={"endpoint": controller_endpoint})
     twin_cfg = config.twin.model_copy(update={"time_mode": "realtime"})
     config = config.model_copy(
         update={"bridge": bridge_cfg, "twin": twin_cfg, "controller": controller_cfg}
     )
     bridge = BridgeProcess(config.model_dump(mode="json"))
-    print(f"octscan demo: the digital twin on {endpoint}", file=sys.stderr, flush=True)
+    # The certificates' directory is the user's own (0700): a tool of the same user (a bench, a
+    # test) may join the run's bus with them, as that user could anyway.
+    print(f"octscan demo: the digital twin on {endpoint} (this run's certificates in {tls_dir})",
+          file=sys.stderr, flush=True)  # fmt: skip
     controller = None
     try:
         controller = ControllerProcess(config)
@@ -476,6 +488,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         if controller is not None:
             controller.close()
         bridge.close()
+        shutil.rmtree(tls_dir, ignore_errors=True)
 
 
 def _read_path_file(path: Path) -> tuple[list[list[float]], list[float] | None]:

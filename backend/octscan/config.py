@@ -312,6 +312,10 @@ class BridgeConfig(_Model):
     """The bridge listens here and the backend connects here (peer mode, no scouting)."""
     zenoh_config: str = ""
     """A zenoh JSON5 file (configs/zenoh/) that replaces ``endpoint``: a router, several hosts."""
+    tls_dir: str = ""
+    """A directory of ``ca.pem`` and ``<role>.pem`` / ``<role>-key.pem`` (bridge, controller,
+    web: :mod:`octscan.bridge.pki`): every zenoh link TLS with client certificates of that CA,
+    the endpoints ``tls/...``. ``octscan demo`` makes one per run. Empty: plain TCP."""
     heartbeat_period_s: float = Field(0.02, gt=0, le=1)
     heartbeat_timeout_s: float = Field(0.1, gt=0, le=10)
     """No heartbeat for this long: the other side is lost."""

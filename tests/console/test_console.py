@@ -341,13 +341,17 @@ def test_a_latched_bridge_fault_blocks_start_until_an_operator_acknowledges(
 
     from octscan.bridge import keys
     from octscan.bridge import messages as msg
+    from octscan.bridge.pki import TlsFiles
     from octscan.bridge.transport import SessionSettings, StreamCache, TypedPublisher, open_session
 
     console.open()
     page = console.page
-    endpoint = re.search(r"the digital twin on (\S+)", console.demo.log.read_text())
-    assert endpoint, "the demo's log names no twin endpoint"
-    session = open_session(SessionSettings(connect=(endpoint.group(1),)))
+    found = re.search(r"the digital twin on (\S+) \(this run's certificates in (\S+)\)",
+                      console.demo.log.read_text())  # fmt: skip
+    assert found, "the demo's log names no twin endpoint"
+    # The run's bus takes only its own certificates: this test's session uses the controller's.
+    tls = TlsFiles.of(found.group(2), "controller")
+    session = open_session(SessionSettings(connect=(found.group(1),), tls=tls))
     try:
         joints = StreamCache(session, "twin", keys.STATE_JOINTS, msg.JointState)
         state = joints.wait_for_next(5.0)

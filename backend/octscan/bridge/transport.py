@@ -27,6 +27,7 @@ import zenoh
 from octscan.bridge import cdr, keys
 from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
 from octscan.bridge.ordering import Ordering
+from octscan.bridge.pki import TlsFiles
 from octscan.config import Config
 from octscan.errors import ConfigError
 from octscan.realtime import raise_thread_priority
@@ -52,6 +53,8 @@ class SessionSettings:
     multicast_scouting: bool = False
     config_file: str = ""
     """A zenoh JSON5 configuration that replaces everything above when set."""
+    tls: TlsFiles | None = None
+    """Mutual TLS on every link (the endpoints must be ``tls/...``); None: as the endpoints say."""
 
 
 def session_settings(config: Config, role: str) -> SessionSettings:
@@ -63,9 +66,24 @@ def session_settings(config: Config, role: str) -> SessionSettings:
     b = config.bridge
     if b.zenoh_config:
         return SessionSettings(config_file=b.zenoh_config)
+    tls = tls_files(config, role)
     if role == "bridge":
-        return SessionSettings(listen=(b.endpoint,))
-    return SessionSettings(connect=(b.endpoint,))
+        return SessionSettings(listen=(b.endpoint,), tls=tls)
+    return SessionSettings(connect=(b.endpoint,), tls=tls)
+
+
+def tls_files(config: Config, role: str) -> TlsFiles | None:
+    """The certificate files of ``role`` in ``bridge.tls_dir``, or None without one.
+
+    ``role``: "bridge", "web"; any other (the controller's, a scripted client's) "controller".
+    """
+    if not config.bridge.tls_dir:
+        return None
+    own = role if role in ("bridge", "web") else "controller"
+    files = TlsFiles.of(config.bridge.tls_dir, own)
+    if files.missing():
+        raise ConfigError("bridge.tls_dir", f"missing {', '.join(files.missing())}")
+    return files
 
 
 def zenoh_config(settings: SessionSettings) -> zenoh.Config:
@@ -82,6 +100,14 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
     conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.tls is not None:
+        t = settings.tls
+        tls = {"root_ca_certificate": str(t.ca), "enable_mtls": True,
+               "listen_certificate": str(t.certificate), "listen_private_key": str(t.key),
+               "connect_certificate": str(t.certificate), "connect_private_key": str(t.key),
+               "verify_name_on_connect": True, "close_link_on_expiration": True}  # fmt: skip
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+        conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
     if settings.connect:
         # Keep trying: the other side may start later or restart.
         conf.insert_json5("connect/timeout_ms", "-1")

@@ -16,7 +16,7 @@ from typing import Any
 
 import zenoh
 
-from octscan.bridge.transport import SessionSettings, open_session
+from octscan.bridge.transport import SessionSettings, open_session, tls_files
 from octscan.config import Config
 from octscan.controller.api import ControllerApi, LeaseMirror
 from octscan.controller.auth import Verifier, key_file, load_or_create_key
@@ -36,9 +36,10 @@ def controller_session(config: Config, role: str) -> zenoh.Session:
     b, c = config.bridge, config.controller
     if b.zenoh_config:
         return open_session(SessionSettings(config_file=b.zenoh_config))
+    tls = tls_files(config, role)
     if role == "controller":
-        return open_session(SessionSettings(listen=(c.endpoint,), connect=(b.endpoint,)))
-    return open_session(SessionSettings(connect=(b.endpoint, c.endpoint)))
+        return open_session(SessionSettings(listen=(c.endpoint,), connect=(b.endpoint,), tls=tls))
+    return open_session(SessionSettings(connect=(b.endpoint, c.endpoint), tls=tls))
 
 
 def warm_up(runtime: ControllerRuntime) -> None:
