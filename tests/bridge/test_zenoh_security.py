@@ -594,6 +594,14 @@ def test_octscan_client_and_twin_run_lockstep_through_the_secure_router(net: Net
     client = BridgeClient(SessionSettings(config_file=str(net.files.service)), robot=ROBOT)
     try:
         client.wait_for_bridge(10.0)
+        # The twin's image publishers know of the client's subscribers (through the router)
+        # before the first step: a lock-step frame or B-scan published before that is lost for
+        # good, and the step's wait for it failed ("seq 0 announced by sim/step never arrived",
+        # twice in some 45 runs, both on loaded machines).
+        for publisher in (bridge.pub_bscan, bridge.pub_frame):
+            matched = publisher._publisher.matching_status
+            assert _until(lambda p=publisher: p._publisher.matching_status.matching, ARRIVAL_S,
+                          lambda: None), matched  # fmt: skip
         state = client.joints.latest()
         assert state is not None
         x0 = np.asarray(state.position)
