@@ -49,16 +49,22 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     console.screenshot("drawn-and-checked")
     page = console.page
     assert page.locator("#btn-start").is_enabled()
-    # Every contact state the badge shows from here on, recorded by the page itself.
+    # Every contact state and mode the badges show from here on, recorded by the page itself
+    # (a poll every 40 ms missed the short positioning on a slow run: ['idle', 'tracking']).
     page.evaluate("""() => {
       const badge = document.querySelector('#contact');
+      const mode = document.querySelector('#mode');
       window.contactSeen = [];
+      window.modesSeen = [];
       new MutationObserver(() => window.contactSeen.push(badge.dataset.contact))
         .observe(badge, {attributes: true, attributeFilter: ['data-contact']});
+      new MutationObserver(() => window.modesSeen.push(mode.dataset.mode))
+        .observe(mode, {attributes: true, attributeFilter: ['data-mode']});
     }""")
     page.click("#btn-start")
     seen = console.wait_mode("tracking", timeout_s=30)
-    assert "positioning" in seen, seen
+    shown = page.evaluate("() => window.modesSeen")
+    assert "positioning" in seen + shown, (seen, shown)
     # Paused as soon as the page shows tracking, while the scan surely still runs: a fresh
     # clone's CI run that first waited for the contact badge and two API answers found the scan
     # done (its ~8 s of tracking gone by on a slow page). The click as a DOM event, without
@@ -195,7 +201,9 @@ def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> 
     page = console.page
     page.click("#btn-start")
     console.wait_mode("positioning", "tracking", timeout_s=20)
-    page.click("#btn-estop")
+    # The button's own handler at once: Playwright's click first waits for two alike animation
+    # frames, and on a slow run the scan was done before the E-stop came.
+    page.locator("#btn-estop").dispatch_event("click")
     console.wait_mode("fault", timeout_s=5)
     status = console.demo.api("api/status")
     assert status["estop_engaged"]
