@@ -27,7 +27,7 @@ import threading
 import time
 
 PROTOCOL_VERSION = 1  # the major version: keys are octscan/v1/...
-PROTOCOL_MINOR = 1    # what this bridge knows (1: Hold, FaultAck, the command-loss latch)
+PROTOCOL_MINOR = 2    # what this bridge knows (1: Hold, FaultAck, the command-loss latch; 2: cmd/stop)
 
 # ---------------------------------------------------------------------------------------------
 # Message schemas: the fields of shared/octscan_msgs/msg/*.msg, in order (constants are below).
@@ -264,7 +264,7 @@ class BridgeCore:
                 "rejected_nonfinite", "rejected_estop", "rejected_stale",
                 "clamped_to_limits", "watchdog_trips"]
     INPUTS = {"cmd/joints": "JointCommand", "cmd/estop": "EStop", "heartbeat/backend": "Heartbeat",
-              "cmd/hold": "Hold", "cmd/ack": "FaultAck"}
+              "cmd/hold": "Hold", "cmd/ack": "FaultAck", "cmd/stop": "EStop"}
 
     def __init__(self, joints=None):
         self.joints = joints or ToyJoints()
@@ -296,6 +296,11 @@ class BridgeCore:
             msg = self._check(self.INPUTS[stream], key_version, bytes(payload), now)
             if stream == "cmd/estop":
                 self._estop(msg)
+            elif stream == "cmd/stop":  # minor 2: a watcher's stop; it never resets
+                if msg is not None and not msg["engage"]:
+                    self._reject("rejected_malformed", "an E-stop reset on cmd/stop", now)
+                else:
+                    self._engage(msg["reason"] if msg else "unreadable stop: engaged anyway")
             elif msg is not None and stream == "cmd/joints":
                 self._command(msg, now)
             elif msg is not None and stream == "cmd/hold":
@@ -306,7 +311,7 @@ class BridgeCore:
                 self.last_hb_time = now  # only a heartbeat that passes the checks counts
         except Exception as e:  # a bug must not crash the bridge or move the robot (6.6)
             self._reject("rejected_malformed", "%s handler: %r" % (stream, e), now)
-            if stream == "cmd/estop":
+            if stream in ("cmd/estop", "cmd/stop"):
                 self._engage("unreadable E-stop: engaged anyway")
         return [k for k in self.COUNTERS if self.counters[k] != before[k]]
 

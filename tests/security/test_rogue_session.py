@@ -180,3 +180,95 @@ def test_a_rogue_session_gets_nothing_and_moves_nothing(demo: Demo, tls: bool):
     assert status["estop_engaged"] and status["bridge"]["state"] == 2, status["bridge"]
     np.testing.assert_allclose(np.array(status["telemetry"]["q"]), q_before, atol=1e-3)
     demo.post("api/estop/reset")
+
+
+def _tls_dir(demo: Demo) -> Path:
+    found = re.search(r"this run's certificates in (\S+?)\)", "".join(demo.lines))
+    assert found, "the demo's log names no certificate directory"
+    return Path(found.group(1))
+
+
+def _bridge_state(demo: Demo, want: int, timeout_s: float = 10.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while (status := demo.status())["bridge"]["state"] != want:
+        assert time.monotonic() < deadline, status["bridge"]
+        time.sleep(0.05)
+    return status
+
+
+def test_the_web_certificate_reads_but_neither_commands_nor_resets_nor_feeds_the_controller(
+    demo: Demo,
+):
+    """Access control by role (octscan.bridge.acl): a process holding the web process's own
+    certificate of the run (the side that faces browsers) connects, and receives the frames
+    it may show, but its E-stop release, acknowledgement and joint commands never reach the
+    twin, nor does a forged joint state reach the controller. It may stop the robot on
+    ``cmd/stop``, which is the control: the same session's put does arrive where allowed."""
+    from dataclasses import replace
+
+    from octscan.bridge.pki import TlsFiles
+    from octscan.bridge.transport import SessionSettings, zenoh_config
+
+    demo.post("api/estop", {"reason": "engaged before the web certificate tries"})
+    _bridge_state(demo, 2)
+    before = demo.status()
+    joints_before = demo._request("api/streams")["state/joints"]
+    # The certificate without its session-side rules: what a subverted web process could send.
+    files = replace(TlsFiles.of(_tls_dir(demo), "web"), role="")
+    session = zenoh.open(
+        zenoh_config(SessionSettings(connect=(demo.twin, demo.controller), tls=files))
+    )
+    got: dict[str, int] = {}
+    own = {keys.key(ROBOT, k) for k in (keys.CMD_ESTOP, keys.CMD_ACK, keys.CMD_JOINTS,
+                                        keys.CMD_STOP, keys.STATE_JOINTS)}  # fmt: skip
+
+    def count(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if key not in own:
+            got[key] = got.get(key, 0) + 1
+
+    try:
+        # A subscriber on "octscan/**" gets nothing (no rule includes it); on a stream the
+        # web may read, the stream.
+        sub = session.declare_subscriber(keys.key(ROBOT, keys.CAMERA_FRAME), count)
+        release = cdr.encode(msg.EStop(engage=False, reason="web certificate"))
+        ack = cdr.encode(msg.FaultAck(code="", operator="web certificate"))
+        forged = msg.JointState(position=np.array([0.0, 0.0, 0.0, -4.7, 0.0]),
+                                velocity=np.zeros(5), target=np.zeros(5))  # fmt: skip
+        forged.header = msg.Envelope(seq=2**62, stamp_ns=time.time_ns() + 10**12)
+        deadline = time.monotonic() + 3.0
+        n = 0
+        while time.monotonic() < deadline:
+            session.put(keys.key(ROBOT, keys.CMD_ESTOP), release)
+            session.put(keys.key(ROBOT, keys.CMD_ACK), ack)
+            target = msg.JointCommand(position=np.array([0.0, 0.0, 10.0, 0.0, 0.0]),
+                                      velocity_limit=np.full(5, 100.0))  # fmt: skip
+            target.header = msg.Envelope(seq=10**6 + n)
+            session.put(keys.key(ROBOT, keys.CMD_JOINTS), cdr.encode(target))
+            session.put(keys.key(ROBOT, keys.CMD_STOP), release)  # a reset: refused here too
+            session.put(keys.key(ROBOT, keys.STATE_JOINTS), cdr.encode(forged))
+            n += 1
+            time.sleep(0.05)
+        status = demo.status()
+        assert status["estop_engaged"] and status["bridge"]["state"] == 2, status["bridge"]
+        np.testing.assert_allclose(status["telemetry"]["q"], before["telemetry"]["q"], atol=1e-3)
+        joints = demo._request("api/streams")["state/joints"]
+        assert joints["last_seq"] < 2**40, joints  # the forged one was never seen
+        for counter in ("rejected_malformed", "rejected_stale", "rejected_version"):
+            assert joints[counter] == joints_before[counter], (counter, joints)
+        assert got.get(keys.key(ROBOT, keys.CAMERA_FRAME), 0) > 0, got  # it may read frames
+
+        # The control: the web process may stop the robot, on cmd/stop.
+        demo.post("api/estop/reset")
+        deadline = time.monotonic() + 10
+        while demo.status()["bridge"]["state"] == 2:
+            assert time.monotonic() < deadline, "the E-stop reset never reached the twin"
+            time.sleep(0.05)
+        session.put(keys.key(ROBOT, keys.CMD_STOP),
+                    cdr.encode(msg.EStop(engage=True, reason="the web process stops")))  # fmt: skip
+        _bridge_state(demo, 2)
+        sub.undeclare()
+    finally:
+        session.close()
+    demo.post("api/estop", {"reason": "the controller told too"})
+    demo.post("api/estop/reset")

@@ -91,6 +91,7 @@ class BridgeClient:
         s = self.session
         self._cmd = TypedPublisher[JointCommand](s, robot, keys.CMD_JOINTS)
         self._estop = TypedPublisher[EStop](s, robot, keys.CMD_ESTOP)
+        self._stop_pub = TypedPublisher[EStop](s, robot, keys.CMD_STOP)
         self._heartbeat = TypedPublisher[Heartbeat](s, robot, keys.HEARTBEAT_BACKEND)
         self._hold = TypedPublisher[Hold](s, robot, keys.CMD_HOLD)
         self._ack = TypedPublisher[FaultAck](s, robot, keys.CMD_ACK)
@@ -189,7 +190,17 @@ class BridgeClient:
             raise BridgeError(f"an observer client sends no {what} (only the controller does)")
 
     def estop(self, engage: bool = True, reason: str = "") -> int:
+        """Engage (or reset) the E-stop on ``cmd/estop``: the controller's key."""
         return self._estop.publish(EStop(engage=engage, reason=reason))
+
+    def stop(self, reason: str = "") -> int:
+        """Engage the E-stop on ``cmd/stop`` (minor 2): a watcher's key, which cannot reset.
+
+        Under the bus's access control (:mod:`octscan.bridge.acl`) the web process may send
+        this and nothing else; a bridge older than minor 2 ignores it (the controller, told
+        as well, engages on ``cmd/estop``).
+        """
+        return self._stop_pub.publish(EStop(engage=True, reason=reason))
 
     def hold(self, reason: str = "") -> int:
         """Stop commanding on purpose (protocol minor 1): the bridge holds, latches nothing."""

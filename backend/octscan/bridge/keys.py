@@ -44,6 +44,8 @@ STREAMS: tuple[Stream, ...] = (
            "position targets in joint space x"),
     Stream("cmd/estop", "EStop", "any->bridge", True, "real_time", False, 0.0,
            "engage or reset the emergency stop"),
+    Stream("cmd/stop", "EStop", "any->bridge", True, "real_time", False, 0.0,
+           "minor 2: engage the emergency stop (a watcher's; a reset here is refused)"),
     Stream("cmd/hold", "Hold", "backend->bridge", True, "real_time", False, 0.0,
            "minor 1: stop following on purpose; hold without a fault"),
     Stream("cmd/ack", "FaultAck", "backend->bridge", True, "real_time", False, 0.0,
@@ -104,6 +106,7 @@ def version_of_key(key_expr: str) -> int | None:
 STREAM_BY_SUFFIX = {s.suffix: s for s in STREAMS}
 CMD_JOINTS = "cmd/joints"
 CMD_ESTOP = "cmd/estop"
+CMD_STOP = "cmd/stop"
 CMD_HOLD = "cmd/hold"
 CMD_ACK = "cmd/ack"
 STATE_JOINTS = "state/joints"

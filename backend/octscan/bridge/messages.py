@@ -18,7 +18,7 @@ from octscan.types import FloatArray
 
 PROTOCOL_VERSION = 1
 """The major version spoken here (``Envelope.PROTOCOL_VERSION``; the ``v1`` of the keys)."""
-PROTOCOL_MINOR = 1
+PROTOCOL_MINOR = 2
 
 
 def _zeros(n: int) -> FloatArray:

@@ -35,11 +35,14 @@ class TlsFiles:
     ca: Path
     certificate: Path
     key: Path
+    role: str = ""
+    """The role the certificate names (``octscan-<role>``): the session's access control is
+    this role's (:mod:`octscan.bridge.acl`); "" for a certificate made elsewhere (none)."""
 
     @classmethod
     def of(cls, directory: str | Path, role: str) -> TlsFiles:
         d = Path(directory)
-        return cls(d / "ca.pem", d / f"{role}.pem", d / f"{role}-key.pem")
+        return cls(d / "ca.pem", d / f"{role}.pem", d / f"{role}-key.pem", role)
 
     def missing(self) -> list[str]:
         return [str(p) for p in (self.ca, self.certificate, self.key) if not p.is_file()]

@@ -25,6 +25,7 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from octscan.bridge import cdr, keys
+from octscan.bridge.acl import access_control
 from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
 from octscan.bridge.ordering import Ordering
 from octscan.bridge.pki import TlsFiles
@@ -108,6 +109,8 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
                "verify_name_on_connect": True, "close_link_on_expiration": True}  # fmt: skip
         conf.insert_json5("transport/link/tls", json.dumps(tls))
         conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+        if t.role:
+            conf.insert_json5("access_control", json.dumps(access_control(t.role)))
     if settings.connect:
         # Keep trying: the other side may start later or restart.
         conf.insert_json5("connect/timeout_ms", "-1")

@@ -214,7 +214,7 @@ class WebRuntime:
         state is final: ``{"estop_engaged": true, "scan": {...} | null}``), None when it did
         not answer; the bridge holds either way.
         """
-        self.client.estop(True, reason)
+        self.client.stop(reason)
         try:
             return self.link.call("estop", {"reason": reason})
         except RequestRefused:
@@ -224,7 +224,7 @@ class WebRuntime:
         self, reason: str = "E-stop pressed by the operator"
     ) -> dict[str, Any] | None:
         """:meth:`estop` on the event loop, with no thread hand-off (``POST /api/estop``)."""
-        self.client.estop(True, reason)
+        self.client.stop(reason)
         try:
             return await self.link.call_async("estop", {"reason": reason})
         except RequestRefused:

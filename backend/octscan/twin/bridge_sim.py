@@ -111,6 +111,7 @@ class BridgeSim:
         self._subs = [
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_JOINTS), self._on_command),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_ESTOP), self._on_estop),
+            s.declare_subscriber(keys.any_version_key(r, keys.CMD_STOP), self._on_stop),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_HOLD), self._on_hold),
             s.declare_subscriber(keys.any_version_key(r, keys.CMD_ACK), self._on_ack),
             s.declare_subscriber(
@@ -144,6 +145,14 @@ class BridgeSim:
     def _on_estop(self, sample: zenoh.Sample) -> None:
         with self.lock:
             self.sim.receive_estop(
+                keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
+            )
+        self._flush_faults()
+        self._publish_status()
+
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.sim.receive_stop(
                 keys.version_of_key(str(sample.key_expr)), sample.payload.to_bytes()
             )
         self._flush_faults()

@@ -253,6 +253,27 @@ class TwinSimulator(TwinSensors):
             return
         self.estop(e.engage, e.reason)
 
+    def receive_stop(self, key_version: int | None, payload: bytes) -> None:
+        """An EStop on ``cmd/stop`` (minor 2): it engages whatever it says; a reset is refused.
+
+        A watcher (the web process) may stop the robot but never start it again: only
+        ``cmd/estop`` (the controller's key under access control) resets.
+        """
+        if key_version != msg.PROTOCOL_VERSION:
+            self.reject_version(f"E-stop on a v{key_version} stop key")
+            self.estop(True, f"E-stop on a v{key_version} key")
+            return
+        try:
+            e = cdr.decode(msg.EStop, payload)
+        except cdr.ProtocolError as exc:
+            self.reject_malformed(f"stop: {exc}")
+            self.estop(True, "unreadable E-stop message")
+            return
+        if not e.engage:
+            self.reject_malformed("an E-stop reset on cmd/stop (only cmd/estop resets)")
+            return
+        self.estop(True, e.reason)
+
     def command(self, cmd: msg.JointCommand) -> bool:
         """Apply a decoded JointCommand; returns whether it was accepted."""
         c = self.counters
