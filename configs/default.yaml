@@ -91,13 +91,14 @@ twin:                              # octscan bridge-sim
     hide_frames: 0
 bridge:
   robot_id: twin
-  endpoint: tcp/127.0.0.1:7447     # the bridge listens, the backend connects
+  endpoint: tls/127.0.0.1:7447     # the bridge listens, the backend connects; tls/: mutual TLS
   zenoh_config: ""                 # or a zenoh JSON5 file: configs/zenoh/*.json5
+  tls_dir: ""                      # certificates; "": ~/.config/octscan/tls, made on first use
   heartbeat_period_s: 0.02
   heartbeat_timeout_s: 0.1
   connect_timeout_s: 10.0
 controller:                        # octscan controller: the real-time process
-  endpoint: tcp/127.0.0.1:7448     # it listens, the web process connects (and to the bridge)
+  endpoint: tls/127.0.0.1:7448     # it listens, the web process connects (and to the bridge)
   key_file: null                   # the web process's signing secret; null: ~/.config/octscan/controller.key
   query_timeout_s: 2.0             # the web process waits this long for an answer
   state_period_s: 0.1              # the controller's state published this often (and on change)

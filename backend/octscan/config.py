@@ -308,14 +308,17 @@ class BridgeConfig(_Model):
 
     robot_id: str = Field("twin", pattern=r"^[a-z][a-z0-9_]{0,63}$")
     """The <robot> segment of every key."""
-    endpoint: str = "tcp/127.0.0.1:7447"
-    """The bridge listens here and the backend connects here (peer mode, no scouting)."""
+    endpoint: str = "tls/127.0.0.1:7447"
+    """The bridge listens here and the backend connects here (peer mode, no scouting).
+    ``tls/...`` (the default): mutual TLS with the certificates of ``tls_dir`` and access control
+    by role (:mod:`octscan.bridge.acl`); ``tcp/...``: plain zenoh, anyone on the host joins."""
     zenoh_config: str = ""
     """A zenoh JSON5 file (configs/zenoh/) that replaces ``endpoint``: a router, several hosts."""
     tls_dir: str = ""
     """A directory of ``ca.pem`` and ``<role>.pem`` / ``<role>-key.pem`` (bridge, controller,
     web: :mod:`octscan.bridge.pki`): every zenoh link TLS with client certificates of that CA,
-    the endpoints ``tls/...``. ``octscan demo`` makes one per run. Empty: plain TCP."""
+    the endpoints ``tls/...``. ``octscan demo`` makes one per run. Empty: with ``tls/``
+    endpoints, ``<user config dir>/tls``, made on first use; with ``tcp/`` ones, no TLS."""
     heartbeat_period_s: float = Field(0.02, gt=0, le=1)
     heartbeat_timeout_s: float = Field(0.1, gt=0, le=10)
     """No heartbeat for this long: the other side is lost."""
@@ -326,7 +329,7 @@ class BridgeConfig(_Model):
 class ControllerConfig(_Model):
     """``octscan controller``: the real-time process, and how the web process reaches it."""
 
-    endpoint: str = "tcp/127.0.0.1:7448"
+    endpoint: str = "tls/127.0.0.1:7448"
     """The controller listens here (peer mode, loopback) and the web process connects here as
     well as to ``bridge.endpoint``. Unused with ``bridge.zenoh_config`` (a router joins all)."""
     key_file: str | None = None

@@ -27,7 +27,7 @@ import threading
 import time
 
 PROTOCOL_VERSION = 1  # the major version: keys are octscan/v1/...
-PROTOCOL_MINOR = 2    # what this bridge knows (1: Hold, FaultAck, the command-loss latch; 2: cmd/stop)
+PROTOCOL_MINOR = 2    # what it knows (1: Hold, FaultAck, the command-loss latch; 2: cmd/stop)
 
 # ---------------------------------------------------------------------------------------------
 # Message schemas: the fields of shared/octscan_msgs/msg/*.msg, in order (constants are below).

@@ -26,6 +26,8 @@ from typing import Any
 ROLES = ("bridge", "controller", "web")
 VALID_DAYS = 7
 """A run's certificates outlive any run; they are made again for the next one."""
+USER_VALID_DAYS = 365
+"""The user's set (:func:`ensure_user_pki`): made again once expired, or when one is missing."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,8 @@ def _write_key(path: Path, key: Any) -> None:
         out.write(data)
 
 
-def make_run_pki(directory: str | Path, roles: tuple[str, ...] = ROLES) -> Path:
+def make_run_pki(directory: str | Path, roles: tuple[str, ...] = ROLES,
+                 valid_days: int = VALID_DAYS) -> Path:  # fmt: skip
     """A CA and one certificate per role in ``directory`` (made 0700); returns it.
 
     The CA's private key is never written: only ``ca.pem`` (to trust) is.
@@ -81,7 +84,7 @@ def make_run_pki(directory: str | Path, roles: tuple[str, ...] = ROLES) -> Path:
     d.mkdir(parents=True, exist_ok=True)
     d.chmod(0o700)
     now = datetime.datetime.now(datetime.UTC)
-    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=VALID_DAYS)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=valid_days)
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = _name("octscan run CA")
     ca = (
@@ -114,4 +117,50 @@ def make_run_pki(directory: str | Path, roles: tuple[str, ...] = ROLES) -> Path:
         )  # fmt: skip
         _write_key(d / f"{role}-key.pem", key)
         (d / f"{role}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    return d
+
+
+def _expired(certificate: Path, margin: datetime.timedelta) -> bool:
+    from cryptography import x509
+
+    try:
+        cert = x509.load_pem_x509_certificate(certificate.read_bytes())
+    except (OSError, ValueError):
+        return True
+    return cert.not_valid_after_utc - margin <= datetime.datetime.now(datetime.UTC)
+
+
+def ensure_user_pki(directory: str | Path, log: Any = None) -> Path:
+    """The host's certificates for ``octscan serve``, ``controller`` and ``bridge-sim``.
+
+    Made in ``directory`` (0700) on first use, and again when a file is missing or a
+    certificate expires within a day. Several processes starting at once make one set: the
+    first takes a lock, the others wait for it and read its files.
+
+    As for a run's set, the CA's key is never written, so nothing else can be signed for it;
+    a lab's bridge on this host uses ``bridge.pem`` and ``bridge-key.pem`` with ``ca.pem``.
+    """
+    import fcntl
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True, mode=0o700)
+    margin = datetime.timedelta(days=1)
+
+    def current() -> bool:
+        files = [TlsFiles.of(d, role) for role in ROLES]
+        return all(not f.missing() for f in files) and not any(
+            _expired(f.certificate, margin) for f in files
+        )
+
+    if current():
+        return d
+    fd = os.open(d / ".lock", os.O_WRONLY | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        if not current():  # another process may have made them while this one waited
+            make_run_pki(d, valid_days=USER_VALID_DAYS)
+            if log is not None:
+                log(f"made this host's zenoh certificates in {d} (valid {USER_VALID_DAYS} days)")
+    finally:
+        os.close(fd)
     return d

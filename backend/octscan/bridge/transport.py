@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from collections import deque
@@ -28,8 +29,8 @@ from octscan.bridge import cdr, keys
 from octscan.bridge.acl import access_control
 from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
 from octscan.bridge.ordering import Ordering
-from octscan.bridge.pki import TlsFiles
-from octscan.config import Config
+from octscan.bridge.pki import TlsFiles, ensure_user_pki
+from octscan.config import Config, user_config_dir
 from octscan.errors import ConfigError
 from octscan.realtime import raise_thread_priority
 
@@ -74,17 +75,32 @@ def session_settings(config: Config, role: str) -> SessionSettings:
 
 
 def tls_files(config: Config, role: str) -> TlsFiles | None:
-    """The certificate files of ``role`` in ``bridge.tls_dir``, or None without one.
+    """The certificate files of ``role``, or None on a plain ``tcp/`` bus.
 
+    TLS is on when ``bridge.endpoint`` is ``tls/...``: with the certificates of
+    ``bridge.tls_dir``, or, when that is empty, the user's own set (``<user config dir>/tls``,
+    made on first use: :func:`~octscan.bridge.pki.ensure_user_pki`).
     ``role``: "bridge", "web"; any other (the controller's, a scripted client's) "controller".
     """
-    if not config.bridge.tls_dir:
+    b = config.bridge
+    if not b.endpoint.startswith("tls/"):
+        if b.tls_dir:
+            raise ConfigError("bridge.endpoint", f"{b.endpoint} is not TLS: with bridge.tls_dir "
+                              "set, use tls/HOST:PORT")  # fmt: skip
         return None
     own = role if role in ("bridge", "web") else "controller"
-    files = TlsFiles.of(config.bridge.tls_dir, own)
-    if files.missing():
-        raise ConfigError("bridge.tls_dir", f"missing {', '.join(files.missing())}")
-    return files
+    if b.tls_dir:
+        files = TlsFiles.of(b.tls_dir, own)
+        if files.missing():
+            raise ConfigError("bridge.tls_dir", f"missing {', '.join(files.missing())}")
+        return files
+    try:
+        directory = ensure_user_pki(
+            user_config_dir() / "tls", log=lambda line: print(f"octscan: {line}", file=sys.stderr)
+        )
+    except OSError as exc:
+        raise ConfigError("bridge.tls_dir", f"cannot make this host's certificates: {exc}") from exc
+    return TlsFiles.of(directory, own)
 
 
 def zenoh_config(settings: SessionSettings) -> zenoh.Config:

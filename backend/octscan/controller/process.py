@@ -22,6 +22,7 @@ from octscan.controller.api import ControllerApi, LeaseMirror
 from octscan.controller.auth import Verifier, key_file, load_or_create_key
 from octscan.controller.runtime import ControllerRuntime
 from octscan.controller.server import LIVELINESS_CONTROLLER, ControllerServer
+from octscan.errors import ConfigError
 from octscan.processes import ChildProcess, StopSignals
 from octscan.realtime import CONTROLLER_NICE, set_process_nice
 
@@ -37,6 +38,9 @@ def controller_session(config: Config, role: str) -> zenoh.Session:
     if b.zenoh_config:
         return open_session(SessionSettings(config_file=b.zenoh_config))
     tls = tls_files(config, role)
+    if (tls is not None) != c.endpoint.startswith("tls/"):
+        raise ConfigError("controller.endpoint", f"{c.endpoint} and bridge.endpoint "
+                          f"{b.endpoint}: both tls/ or both tcp/")  # fmt: skip
     if role == "controller":
         return open_session(SessionSettings(listen=(c.endpoint,), connect=(b.endpoint,), tls=tls))
     return open_session(SessionSettings(connect=(b.endpoint, c.endpoint), tls=tls))
