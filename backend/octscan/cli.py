@@ -314,7 +314,7 @@ def _serve(config: Config, local_user_token: bool = False) -> int:
     s = config.service
     _check_port_free(s.host, s.port, "service.port")
     if s.viser_port > 0:
-        _check_port_free(s.host, s.viser_port, "service.viser_port")
+        _check_port_free("127.0.0.1", s.viser_port, "service.viser_port")
     store = None
     token, created = None, False
     if s.auth.enabled:
@@ -359,13 +359,14 @@ def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, crea
             b = config.perception.board
             board = BoardSpec(b.squares_x, b.squares_y, b.square_mm, b.marker_mm,
                               getattr(cv2.aruco, b.dictionary))  # fmt: skip
-            scene = Scene3D(runtime.base.model, runtime.base.plane, host=s.host,
+            # On loopback whatever service.host says: browsers reach it through the web
+            # process's /viewer/, behind the token and the Origin check (viewer_proxy).
+            scene = Scene3D(runtime.base.model, runtime.base.plane, host="127.0.0.1",
                             port=s.viser_port, board=board,
                             bscan_settings=bscan_settings(config))  # fmt: skip
             updater = SceneUpdater(scene)
             runtime.scene_listeners.append(updater.publish)
-            # Listening on all interfaces (a container) is not an address a browser can open.
-            viser_url = scene.url.replace("//0.0.0.0:", "//127.0.0.1:")
+            viser_url = scene.url
         app = create_app(runtime, viser_url=viser_url, tokens=store)
         url = f"http://{s.host}:{s.port}"
         where = config.bridge.zenoh_config or config.bridge.endpoint
@@ -392,7 +393,7 @@ def _serve_web(config: Config, runtime: Any, store: Any, token: str | None, crea
         realtime.keep_raising(stop_raising)
         line = f"{url}  (API: {url}/docs; robot '{robot}' on {where}; "
         line += f"recordings in {s.recordings_dir}"
-        line += f"; 3D view {viser_url}" if viser_url else ""
+        line += f"; 3D view {url}/viewer/ (viser on {viser_url})" if viser_url else ""
         line += f"; {realtime.describe()})"
         print(f"octscan serve: {line}", file=sys.stderr, flush=True)
         # No per-message deflate: the frames are JPEGs already, and compressing them again for
@@ -445,21 +446,33 @@ def _cmd_controller(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     """The twin, the controller and the web process, each a process (the web one is this)."""
+    import shutil
+    import tempfile
+
+    from octscan.bridge.pki import make_run_pki
     from octscan.controller.process import ControllerProcess
     from octscan.processes import free_loopback_port
     from octscan.sim.bridge_plant import BridgeProcess
 
     config = load_config(args.config, _service_overrides(args))
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    bridge_cfg = config.bridge.model_copy(update={"endpoint": endpoint, "zenoh_config": ""})
-    controller_endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    # An authenticated bus, also on one machine: every zenoh link TLS with client certificates
+    # of a CA made for this run (octscan.bridge.pki); a session without one connects nowhere.
+    tls_dir = make_run_pki(tempfile.mkdtemp(prefix="octscan-demo-tls-"))
+    endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
+    bridge_cfg = config.bridge.model_copy(
+        update={"endpoint": endpoint, "zenoh_config": "", "tls_dir": str(tls_dir)}
+    )
+    controller_endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
     controller_cfg = config.controller.model_copy(update={"endpoint": controller_endpoint})
     twin_cfg = config.twin.model_copy(update={"time_mode": "realtime"})
     config = config.model_copy(
         update={"bridge": bridge_cfg, "twin": twin_cfg, "controller": controller_cfg}
     )
     bridge = BridgeProcess(config.model_dump(mode="json"))
-    print(f"octscan demo: the digital twin on {endpoint}", file=sys.stderr, flush=True)
+    # The certificates' directory is the user's own (0700): a tool of the same user (a bench, a
+    # test) may join the run's bus with them, as that user could anyway.
+    print(f"octscan demo: the digital twin on {endpoint} (this run's certificates in {tls_dir})",
+          file=sys.stderr, flush=True)  # fmt: skip
     controller = None
     try:
         controller = ControllerProcess(config)
@@ -475,6 +488,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         if controller is not None:
             controller.close()
         bridge.close()
+        shutil.rmtree(tls_dir, ignore_errors=True)
 
 
 def _read_path_file(path: Path) -> tuple[list[list[float]], list[float] | None]:

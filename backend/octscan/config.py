@@ -92,22 +92,28 @@ class RobotConfig(_Model):
         return self
 
 
+WEIGHT_MAX = 1e9
+"""A task weight of eq. (6) above this (or not finite) is refused: the QP's data stay finite."""
+ETA_MAX_MM = 10.0
+"""|eta| above this [mm per step] is refused: five times d's own step bound at the paper's 2 mm."""
+
+
 class WeightsConfig(_Model):
     """chi of eq. (6)."""
 
-    orientation: float = Field(1.0, ge=0)
-    image: float = Field(1.0, ge=0)
-    depth: float = Field(1.0, ge=0)
-    camera: float = Field(1e-5, ge=0)
-    regularization: float = Field(1e-6, gt=0)
+    orientation: float = Field(1.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    image: float = Field(1.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    depth: float = Field(1.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    camera: float = Field(1e-5, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    regularization: float = Field(1e-6, gt=0, le=WEIGHT_MAX, allow_inf_nan=False)
 
 
 class EtaConfig(_Model):
     """eta_1, eta_2, eta_3 of Section IV-D [mm per step]."""
 
-    no_object_mm: float = 2.0
-    near_mm: float = 0.2
-    contact_mm: float | None = None
+    no_object_mm: float = Field(2.0, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    near_mm: float = Field(0.2, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    contact_mm: float | None = Field(None, ge=-ETA_MAX_MM, lt=0, allow_inf_nan=False)
     """eta_3, the retraction of a contact step. null: the mode's default, Section V's -0.1 with
     perception.mode model, -0.005 with images (docs/interpretations.md: the chattering trade-off
     of Section V, Fig. 4 (d))."""
@@ -302,10 +308,17 @@ class BridgeConfig(_Model):
 
     robot_id: str = Field("twin", pattern=r"^[a-z][a-z0-9_]{0,63}$")
     """The <robot> segment of every key."""
-    endpoint: str = "tcp/127.0.0.1:7447"
-    """The bridge listens here and the backend connects here (peer mode, no scouting)."""
+    endpoint: str = "tls/127.0.0.1:7447"
+    """The bridge listens here and the backend connects here (peer mode, no scouting).
+    ``tls/...`` (the default): mutual TLS with the certificates of ``tls_dir`` and access control
+    by role (:mod:`octscan.bridge.acl`); ``tcp/...``: plain zenoh, anyone on the host joins."""
     zenoh_config: str = ""
     """A zenoh JSON5 file (configs/zenoh/) that replaces ``endpoint``: a router, several hosts."""
+    tls_dir: str = ""
+    """A directory of ``ca.pem`` and ``<role>.pem`` / ``<role>-key.pem`` (bridge, controller,
+    web: :mod:`octscan.bridge.pki`): every zenoh link TLS with client certificates of that CA,
+    the endpoints ``tls/...``. ``octscan demo`` makes one per run. Empty: with ``tls/``
+    endpoints, ``<user config dir>/tls``, made on first use; with ``tcp/`` ones, no TLS."""
     heartbeat_period_s: float = Field(0.02, gt=0, le=1)
     heartbeat_timeout_s: float = Field(0.1, gt=0, le=10)
     """No heartbeat for this long: the other side is lost."""
@@ -316,7 +329,7 @@ class BridgeConfig(_Model):
 class ControllerConfig(_Model):
     """``octscan controller``: the real-time process, and how the web process reaches it."""
 
-    endpoint: str = "tcp/127.0.0.1:7448"
+    endpoint: str = "tls/127.0.0.1:7448"
     """The controller listens here (peer mode, loopback) and the web process connects here as
     well as to ``bridge.endpoint``. Unused with ``bridge.zenoh_config`` (a router joins all)."""
     key_file: str | None = None
@@ -483,7 +496,13 @@ class ServiceConfig(_Model):
     """Loopback by default: other hosts only when asked for."""
     port: int = Field(8000, ge=1, le=65535)
     viser_port: int = Field(8081, ge=0, le=65535)
-    """The 3D view's port (0: no 3D view)."""
+    """The 3D view's port (0: no 3D view). viser listens on 127.0.0.1 whatever ``host`` says;
+    browsers reach it through the service's ``/viewer/``."""
+    allowed_hosts: list[str] | None = None
+    """Host names a request's ``Host`` header may carry (``*.example.org`` for a domain's
+    hosts, ``*`` for any); others get 400. Default: the names of ``host`` (127.0.0.1 and
+    localhost for loopback); any when it listens on every interface (0.0.0.0 or ::), where the
+    deployment must name its hosts."""
     recordings_dir: str = "out/scans"
     """Each scan's folder: its MCAP recording, metrics, timeline and report."""
     sensor_timeout_s: float = Field(0.2, gt=0, le=10)

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from collections import deque
@@ -25,8 +26,11 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from octscan.bridge import cdr, keys
+from octscan.bridge.acl import access_control
 from octscan.bridge.messages import PROTOCOL_VERSION, Envelope
-from octscan.config import Config
+from octscan.bridge.ordering import Ordering
+from octscan.bridge.pki import TlsFiles, ensure_user_pki
+from octscan.config import Config, user_config_dir
 from octscan.errors import ConfigError
 from octscan.realtime import raise_thread_priority
 
@@ -51,6 +55,8 @@ class SessionSettings:
     multicast_scouting: bool = False
     config_file: str = ""
     """A zenoh JSON5 configuration that replaces everything above when set."""
+    tls: TlsFiles | None = None
+    """Mutual TLS on every link (the endpoints must be ``tls/...``); None: as the endpoints say."""
 
 
 def session_settings(config: Config, role: str) -> SessionSettings:
@@ -62,9 +68,39 @@ def session_settings(config: Config, role: str) -> SessionSettings:
     b = config.bridge
     if b.zenoh_config:
         return SessionSettings(config_file=b.zenoh_config)
+    tls = tls_files(config, role)
     if role == "bridge":
-        return SessionSettings(listen=(b.endpoint,))
-    return SessionSettings(connect=(b.endpoint,))
+        return SessionSettings(listen=(b.endpoint,), tls=tls)
+    return SessionSettings(connect=(b.endpoint,), tls=tls)
+
+
+def tls_files(config: Config, role: str) -> TlsFiles | None:
+    """The certificate files of ``role``, or None on a plain ``tcp/`` bus.
+
+    TLS is on when ``bridge.endpoint`` is ``tls/...``: with the certificates of
+    ``bridge.tls_dir``, or, when that is empty, the user's own set (``<user config dir>/tls``,
+    made on first use: :func:`~octscan.bridge.pki.ensure_user_pki`).
+    ``role``: "bridge", "web"; any other (the controller's, a scripted client's) "controller".
+    """
+    b = config.bridge
+    if not b.endpoint.startswith("tls/"):
+        if b.tls_dir:
+            raise ConfigError("bridge.endpoint", f"{b.endpoint} is not TLS: with bridge.tls_dir "
+                              "set, use tls/HOST:PORT")  # fmt: skip
+        return None
+    own = role if role in ("bridge", "web") else "controller"
+    if b.tls_dir:
+        files = TlsFiles.of(b.tls_dir, own)
+        if files.missing():
+            raise ConfigError("bridge.tls_dir", f"missing {', '.join(files.missing())}")
+        return files
+    try:
+        directory = ensure_user_pki(
+            user_config_dir() / "tls", log=lambda line: print(f"octscan: {line}", file=sys.stderr)
+        )
+    except OSError as exc:
+        raise ConfigError("bridge.tls_dir", f"cannot make this host's certificates: {exc}") from exc
+    return TlsFiles.of(directory, own)
 
 
 def zenoh_config(settings: SessionSettings) -> zenoh.Config:
@@ -81,6 +117,16 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
     conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.tls is not None:
+        t = settings.tls
+        tls = {"root_ca_certificate": str(t.ca), "enable_mtls": True,
+               "listen_certificate": str(t.certificate), "listen_private_key": str(t.key),
+               "connect_certificate": str(t.certificate), "connect_private_key": str(t.key),
+               "verify_name_on_connect": True, "close_link_on_expiration": True}  # fmt: skip
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+        conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+        if t.role:
+            conf.insert_json5("access_control", json.dumps(access_control(t.role)))
     if settings.connect:
         # Keep trying: the other side may start later or restart.
         conf.insert_json5("connect/timeout_ms", "-1")
@@ -191,15 +237,16 @@ class StreamCache(Generic[M]):
         raised to the real-time priority at the first message, where allowed
         (:func:`octscan.realtime.raise_thread_priority`): a control loop's clock.
 
-        ``ordered``: a message whose seq is not above the last accepted one's, or whose stamp is
-        older, is rejected and counted (``rejected_stale``), except seq 0 (a source that
-        restarted numbers from 0): a replayed, duplicated or reordered sample never becomes the
-        latest measurement.
+        ``ordered``: a message is taken only in a window after the last one taken (seq above it
+        by at most ``SEQ_WINDOW``, stamp not older and at most ``STAMP_WINDOW_NS`` newer:
+        :class:`~octscan.bridge.ordering.Ordering`), else rejected and counted
+        (``rejected_stale``): a replayed, duplicated, reordered or forged sample (one with a
+        seq far ahead) never becomes the latest measurement, nor keeps the real ones out.
         """
         self.ordered = ordered
         self._raise_priority = urgent
         self.rejected_stale = 0
-        self._last_stamp_ns = -(2**63)
+        self._ordering = Ordering()
         self.key = keys.key(robot, suffix)
         self.suffix = suffix
         self.message_type = message_type
@@ -243,18 +290,10 @@ class StreamCache(Generic[M]):
             return
         t = time.monotonic()
         with self._cond:
-            if (
-                self.ordered
-                and header.seq != 0
-                and (header.seq <= self.last_seq or header.stamp_ns < self._last_stamp_ns)
-            ):
+            if self.ordered and (why := self._ordering.offer(header.seq, header.stamp_ns)):
                 self.rejected_stale += 1
-                self.last_error = (
-                    f"out of order: seq {header.seq} stamp {header.stamp_ns} after seq "
-                    f"{self.last_seq} stamp {self._last_stamp_ns}"
-                )
+                self.last_error = why
                 return
-            self._last_stamp_ns = header.stamp_ns
             self._latest = msg
             self.received += 1
             self.last_seq = header.seq
@@ -272,11 +311,16 @@ class StreamCache(Generic[M]):
         with self._cond:
             return self._latest
 
+    def age_s(self) -> float:
+        """Seconds since the last accepted message (inf before the first): cheap, per step."""
+        with self._cond:
+            return time.monotonic() - self._last_time if self._last_time >= 0 else float("inf")
+
     def source_restarted(self) -> None:
         """The source (re)appeared: it numbers from 0 again and its order starts over."""
         with self._cond:
             self.last_seq = -1
-            self._last_stamp_ns = -(2**63)
+            self._ordering.reset()
 
     def wait_for_seq(
         self, seq: int, timeout_s: float, until: Callable[[], bool] | None = None

@@ -31,24 +31,30 @@ import json
 import struct
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from octscan.controller.scans import RequestRefused
 from octscan.errors import ConfigError, OctscanError
+from octscan.service import viewer_proxy
 from octscan.service.access import LeaseRefused, TokenStore
 from octscan.service.deps import TOKEN_COOKIE as TOKEN_COOKIE
 from octscan.service.deps import _bearer as _bearer
-from octscan.service.deps import allowed_origins, tokens_path
+from octscan.service.deps import allowed_origins, tokens_path, trusted_hosts
+from octscan.service.headers import DOCS_ASSETS, SecurityHeaders
 from octscan.service.routes import _Request as _Request
 from octscan.service.routes import _Route, auth, control, scans, streams
 from octscan.service.routes.control import _finite as _finite
 from octscan.service.routes.streams import BscanJpeg
 from octscan.service.routes.streams import _jpeg_of_frame as _jpeg_of_frame
 from octscan.service.routes.streams import _pack as _pack
+from octscan.service.same_origin import SameOrigin
 from octscan.service.schemas import API_VERSION
 from octscan.service.web import WebRuntime
 
@@ -61,7 +67,8 @@ def create_app(
     ``tokens``: who may use it; default ``service.auth.tokens_file``. With ``service.auth``
     disabled every request is an admin's.
     """
-    app = FastAPI(title="octscan", version=API_VERSION)
+    # /docs and /redoc with their scripts served here, not from a public CDN (fastapi-offline).
+    app = FastAPIOffline(title="octscan", version=API_VERSION, static_url=DOCS_ASSETS)
     app.router.route_class = _Route
     config = runtime.config
     auth_config = config.service.auth
@@ -73,9 +80,14 @@ def create_app(
     app.state.tokens = store
     app.state.lease = runtime.lease
     app.state.origins = allowed_origins(config)
-    app.state.viser_url = viser_url
+    # The 3D view: viser on loopback (``viser_url``), reached through /viewer (viewer_proxy).
+    app.state.viser_upstream = _host_port_of(viser_url)
     app.state.bscan_jpeg = BscanJpeg()
     app.add_middleware(BodyLimit, max_bytes=config.service.max_body_bytes)
+    app.add_middleware(SameOrigin, allowed_origins=app.state.origins)
+    # A Host header that is not the service's own (DNS rebinding) gets 400.
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=trusted_hosts(config))
+    app.add_middleware(SecurityHeaders)  # outermost
 
     @app.exception_handler(LeaseRefused)
     async def _lease(_request: Request, exc: LeaseRefused) -> JSONResponse:
@@ -84,7 +96,10 @@ def create_app(
     @app.exception_handler(RequestValidationError)
     async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
         # FastAPI's own handler echoes each bad input back, and a NaN in it is not JSON (500).
-        errors = [{k: v for k, v in e.items() if k in ("type", "loc", "msg")} for e in exc.errors()]
+        # Never a long input back either: a key or a message from a request is cut short.
+        errors = [{"type": e.get("type"), "loc": [_short(part, 80) for part in e.get("loc", ())],
+                   "msg": _short(e.get("msg", ""), 300)}
+                  for e in exc.errors()[:MAX_REPORTED_ERRORS]]  # fmt: skip
         return JSONResponse({"detail": errors}, status_code=422)
 
     @app.exception_handler(RequestRefused)
@@ -99,10 +114,30 @@ def create_app(
     async def _octscan(_request: Request, exc: OctscanError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=400)
 
-    for router in (auth.router, control.router, scans.router, streams.router):
+    for router in (auth.router, control.router, scans.router, streams.router, viewer_proxy.router):
         app.include_router(router)
     _mount_console(app, console_dir(config.service.console_dir))
     return app
+
+
+MAX_REPORTED_ERRORS = 20
+"""A 422 names at most this many errors (a 20,000-point path may have as many)."""
+
+
+def _short(value: Any, n: int) -> Any:
+    """``value`` itself, or a string cut to ``n`` characters (with an ellipsis)."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return value
+    text = str(value)
+    return text if len(text) <= n else text[: n - 1] + "…"
+
+
+def _host_port_of(url: str | None) -> str | None:
+    """``host:port`` of a URL (where the 3D view's viser listens), None without one."""
+    if not url:
+        return None
+    parts = urlsplit(url)
+    return parts.netloc or None
 
 
 def console_dir(configured: str | None) -> Path:
