@@ -1,9 +1,14 @@
-"""The three processes of ``octscan demo`` across a zenoh router: a scan, done.
+"""The three processes of ``octscan demo``, started one by one: a scan, done.
 
 The twin's ``bridge-sim``, ``octscan controller`` and ``octscan serve`` each run as a process of
-its own and meet only through a zenoh router (zenoh-python in router mode, in this test), each
-with its client file of configs/zenoh/ (the router's address changed to a free loopback port):
-the layout of a controller on the robot PC and the web process on a workstation.
+its own. Two layouts:
+
+- across a zenoh router (zenoh-python in router mode, in this test), each with its client file
+  of configs/zenoh/ (the router's address changed to a free loopback port): the layout of a
+  controller on the robot PC and the web process on a workstation;
+- as peers on one host with the default bus: ``tls/`` endpoints (free loopback ports), mutual
+  TLS with the host's certificates, which the processes starting together make once in the
+  user's config directory, and access control by role.
 """
 
 from __future__ import annotations
@@ -37,16 +42,27 @@ def _client_file(name: str, endpoint: str, into: Path) -> str:
     return str(path)
 
 
-def test_twin_controller_and_web_process_scan_through_a_router(tmp_path: Path) -> None:
+@pytest.mark.parametrize("layout", ["router", "tls-peers"])
+def test_twin_controller_and_web_process_scan_done(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, layout: str
+) -> None:
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    router_conf = zenoh.Config.from_file(str(CONFIGS / "router.json5"))
-    router_conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    router = zenoh.open(router_conf)
+    router = None
+    if layout == "router":
+        router_conf = zenoh.Config.from_file(str(CONFIGS / "router.json5"))
+        router_conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+        router = zenoh.open(router_conf)
+    # The processes inherit it: the host's certificates are made here, not in the real home.
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
     scans = tmp_path / "scans"
     common = [f"controller.key_file={json.dumps(str(tmp_path / 'controller.key'))}",
               f"service.recordings_dir={json.dumps(str(scans))}"]  # fmt: skip
+    peers = [f"bridge.endpoint=tls/127.0.0.1:{free_loopback_port()}",
+             f"controller.endpoint=tls/127.0.0.1:{free_loopback_port()}"]  # fmt: skip
 
     def config_with(client_file: str) -> list[str]:
+        if layout == "tls-peers":
+            return [*common, *peers]
         path = _client_file(client_file, endpoint, tmp_path)
         return [*common, f"bridge.zenoh_config={json.dumps(path)}"]
 
@@ -114,11 +130,16 @@ def test_twin_controller_and_web_process_scan_through_a_router(tmp_path: Path) -
         while api.status()["estop_engaged"]:  # released at the controller and the bridge
             assert time.monotonic() < deadline + 10, api.status()
             time.sleep(0.05)
+        if layout == "tls-peers":  # one set, made by whichever process came first
+            made = sorted(p.name for p in (tmp_path / "config" / "octscan" / "tls").glob("*.pem"))
+            assert made == ["bridge-key.pem", "bridge.pem", "ca.pem", "controller-key.pem",
+                            "controller.pem", "web-key.pem", "web.pem"], made  # fmt: skip
     finally:
         stop_process(web)
         controller.close()
         bridge.close()
-        router.close()
+        if router is not None:
+            router.close()
         if web.stderr is not None:
             web.stderr.close()
     if web.returncode not in (0, -15):
