@@ -54,25 +54,32 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
     page.evaluate("""() => {
       const badge = document.querySelector('#contact');
       const mode = document.querySelector('#mode');
+      const pause = document.querySelector('#btn-pause');
       window.contactSeen = [];
       window.modesSeen = [];
+      window.pausedAt = null;
       new MutationObserver(() => window.contactSeen.push(badge.dataset.contact))
         .observe(badge, {attributes: true, attributeFilter: ['data-contact']});
-      new MutationObserver(() => window.modesSeen.push(mode.dataset.mode))
+      // Pause as soon as the page shows tracking, by the button's own handler, from the page
+      // itself: a slow page (a fresh clone's CI run, a busy machine) let Playwright's next
+      // look come after the scan's ~8 s of tracking, the button disabled by then.
+      const tryPause = () => {
+        if (mode.dataset.mode === 'tracking' && window.pausedAt === null && !pause.disabled) {
+          window.pausedAt = window.contactSeen.length;
+          pause.click();
+        }
+      };
+      new MutationObserver(() => { window.modesSeen.push(mode.dataset.mode); tryPause(); })
         .observe(mode, {attributes: true, attributeFilter: ['data-mode']});
+      new MutationObserver(tryPause)
+        .observe(pause, {attributes: true, attributeFilter: ['disabled']});
     }""")
     page.click("#btn-start")
-    seen = console.wait_mode("tracking", timeout_s=30)
+    console.wait_mode("tracking", "paused", timeout_s=30)
     shown = page.evaluate("() => window.modesSeen")
-    assert "positioning" in seen + shown, (seen, shown)
-    # Paused as soon as the page shows tracking, while the scan surely still runs: a fresh
-    # clone's CI run that first waited for the contact badge and two API answers found the scan
-    # done (its ~8 s of tracking gone by on a slow page). The click as a DOM event, without
-    # Playwright's wait for a "stable" button (two animation frames alike): beside a CPU-heavy
-    # job the page drew a few frames a second. The handler is the button's own.
-    pause = page.locator("#btn-pause")
-    assert pause.is_enabled()
-    pause.dispatch_event("click")
+    assert "positioning" in shown, shown
+    assert "tracking" in shown, shown
+    assert page.evaluate("() => window.pausedAt") is not None, shown
     console.wait_mode("paused", timeout_s=20)
     scan = console.demo.api("api/status")["scan"]
     events = [e["text"] for e in console.demo.api("api/events?since=0")][-8:]

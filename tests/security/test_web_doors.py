@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
@@ -169,23 +170,41 @@ def _zigzag(n: int) -> list[list[float]]:
     return points
 
 
+def _dense(polyline: list[list[float]], n: int) -> list[list[float]]:
+    """``n`` points along ``polyline``, evenly in its parameter."""
+    p = np.asarray(polyline, dtype=float)
+    t = np.linspace(0.0, len(p) - 1.0, n)
+    i = np.minimum(t.astype(int), len(p) - 2)
+    return (p[i] + (t - i)[:, None] * (p[i + 1] - p[i])).tolist()
+
+
 def test_a_20000_point_path_check_during_a_scan_answers_and_the_scan_ends_done(service, scan_end):
     """The path check as a denial of service: 20,000 points (320 KB) once took 61 s on the
     loop's own process, the loop fell to 36 steps/s and the running scan faulted."""
     client, _ = service
     assert client.post("/api/path", json={"image_points": POLYLINE}).status_code == 200
+    # As the console does before Start: a first check, which also ends the check worker's
+    # start (its imports took 3-5 s of a slow run's 7 s answer when the big check came first).
+    assert client.post("/api/path/check", json={"image_points": POLYLINE}).status_code == 200
     scan_id = client.post("/api/scan/start").json()["id"]
     deadline = time.monotonic() + 20
     while client.get(f"/api/scans/{scan_id}").json()["steps"] < 10:
         assert time.monotonic() < deadline, "the scan never stepped"
         time.sleep(0.02)
+    # 20,000 points drawn densely along a short path: checked, within the budget (1.5 s,
+    # service.path_check_budget_s), the points it had no time for "not checked". Loosely
+    # here: the 2 s figure is bench/bench_path_check_load.py's.
+    t0 = time.monotonic()
+    r = client.post("/api/path/check", json={"image_points": _dense(POLYLINE, MAX_PATH_POINTS)})
+    took_s = time.monotonic() - t0
+    assert r.status_code == 200, r.text[:300]
+    assert took_s < 6.0, took_s
+    # 20,000 points over the whole image: a path no scan could finish (~16,000 points after
+    # resampling, control.max_steps 3000), refused at once.
     t0 = time.monotonic()
     r = client.post("/api/path/check", json={"image_points": _zigzag(MAX_PATH_POINTS)})
     took_s = time.monotonic() - t0
-    assert r.status_code == 200, r.text[:300]
-    # Answered within its budget (service.path_check_budget_s, 1.5 s) and the resampling; the
-    # points it had no time for come back "not checked". Loosely here: the 2 s figure is
-    # bench/bench_path_check_load.py's.
+    assert r.status_code == 422 and "control.max_steps" in r.text, r.text[:300]
     assert took_s < 6.0, took_s
     one_more = client.post("/api/path/check", json={"image_points": _zigzag(MAX_PATH_POINTS + 1)})
     assert one_more.status_code == 422 and str(MAX_PATH_POINTS) in one_more.text

@@ -70,6 +70,13 @@ class PinholeCamera:
         )
         return d / np.linalg.norm(d)
 
+    def rays(self, uv_px: FloatArray) -> FloatArray:
+        """:meth:`ray` of many pixels at once, shape (K, 2)->(K, 3)."""
+        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+        d = np.column_stack([(uv[:, 0] - self.cx_px) / self.fx_px,
+                             (uv[:, 1] - self.cy_px) / self.fy_px, np.ones(len(uv))])  # fmt: skip
+        return d / np.linalg.norm(d, axis=1)[:, None]
+
     def contains(self, uv_px: FloatArray) -> bool:
         """Whether a pixel position lies inside the image."""
         u, v = float(uv_px[0]), float(uv_px[1])

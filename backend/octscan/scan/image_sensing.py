@@ -42,15 +42,14 @@ def back_project_from(
     camera: PinholeCamera, position_c0_mm: FloatArray, plane: TissuePlane, uv_px: FloatArray
 ) -> FloatArray:
     """Points of ``plane`` (K, 3) in F_c0 seen at pixels uv (K, 2) by a camera at ``position``."""
-    out = np.empty((len(uv_px), 3))
-    for i, uv in enumerate(np.asarray(uv_px, dtype=float)):
-        ray = camera.ray(uv)
-        denom = float(plane.m @ ray)
-        dist = float(plane.m @ (plane.point_mm - position_c0_mm)) / denom if denom else -1.0
-        if not dist > 0:
-            raise PerceptionError(f"drawn path point {i}: its ray does not meet the tissue")
-        out[i] = position_c0_mm + dist * ray
-    return out
+    rays = camera.rays(uv_px)
+    denom = rays @ plane.m
+    safe = np.where(denom != 0.0, denom, 1.0)
+    dist = np.where(denom != 0.0, float(plane.m @ (plane.point_mm - position_c0_mm)) / safe, -1.0)
+    missed = np.flatnonzero(~(dist > 0))
+    if len(missed):
+        raise PerceptionError(f"drawn path point {missed[0]}: its ray does not meet the tissue")
+    return np.asarray(position_c0_mm, dtype=float)[None, :] + dist[:, None] * rays
 
 
 class SensorPlant(Protocol):

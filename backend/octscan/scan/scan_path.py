@@ -100,14 +100,19 @@ def build_path(
         raise PathRequestError("image_points is empty: draw at least one point")
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise PathRequestError(f"image_points must be [[u, v], ...], got shape {pts.shape}")
-    for i, (u, v) in enumerate(pts):
-        if not (np.isfinite(u) and np.isfinite(v)):
+    finite = np.isfinite(pts).all(axis=1)
+    inside = ((pts[:, 0] >= 0) & (pts[:, 0] <= cam.width_px - 1)
+              & (pts[:, 1] >= 0) & (pts[:, 1] <= cam.height_px - 1))  # fmt: skip
+    bad = np.flatnonzero(~finite | ~inside)
+    if len(bad):  # the first bad point, as a loop over them would name it
+        i = int(bad[0])
+        u, v = pts[i]
+        if not finite[i]:
             raise PathRequestError(f"image_points[{i}] is not finite")
-        if not (0 <= u <= cam.width_px - 1 and 0 <= v <= cam.height_px - 1):
-            raise PathRequestError(
-                f"image_points[{i}] = ({u:g}, {v:g}) is outside the "
-                f"{cam.width_px}x{cam.height_px} frame"
-            )
+        raise PathRequestError(
+            f"image_points[{i}] = ({u:g}, {v:g}) is outside the "
+            f"{cam.width_px}x{cam.height_px} frame"
+        )
     rect = tuple(base.controller.visibility_rect_px if visibility_rect_px is None
                  else (float(x) for x in visibility_rect_px))  # fmt: skip
     if len(rect) != 4 or not all(np.isfinite(rect)):

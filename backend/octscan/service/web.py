@@ -253,7 +253,19 @@ class WebRuntime:
             raise RequestRefused("give either image_points or preset", 422)
         q = self.q_measured()
         points = preset_points(self.base, preset, q) if preset is not None else image_points_px
-        return build_path(self.base, points if points is not None else [], q, visibility_rect_px)
+        path = build_path(self.base, points if points is not None else [], q, visibility_rect_px)
+        # A path no scan could finish is refused here, fast: each resampled point takes a step
+        # or more. (A 20,000-point zigzag over the image resamples to ~16,000 points; its check
+        # answered 3.7 MB of verdicts, seconds of encoding, for a path that cannot be scanned.)
+        n, limit = len(path.axis_c0_mm), self.base.config.control.max_steps
+        if n > limit:
+            raise RequestRefused(
+                f"the path is {n} points long after resampling along the tissue; a scan steps "
+                f"at most control.max_steps = {limit} times, a point or more each: draw a "
+                "shorter path",
+                422,
+            )
+        return path
 
     def set_path(
         self,

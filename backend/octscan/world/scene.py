@@ -121,10 +121,19 @@ def image_polyline_path(
     """
     if not image_points_px:
         raise PathError("path.image_points", "is empty")
-    pts = np.array(
-        [
-            back_project(camera, plane, np.asarray(p, dtype=float), i)
-            for i, p in enumerate(image_points_px)
-        ]
-    )
-    return resample_polyline(pts, spacing_mm)
+    # All pixels at once (back_project's checks, vectorised): 20,000 drawn points took 0.4 s
+    # one by one, on the web process's request thread.
+    rays = camera.rays(np.asarray(image_points_px, dtype=float))
+    denom = rays @ plane.m
+    parallel = np.abs(denom) < 1e-9
+    dist = float(plane.m @ plane.point_mm) / np.where(parallel, 1.0, denom)
+    bad = np.flatnonzero(parallel | (dist <= 0))
+    if len(bad):
+        i = int(bad[0])
+        why = (
+            "its ray runs parallel to the tissue"
+            if parallel[i]
+            else "its ray does not meet the tissue"
+        )
+        raise PathError(f"path.image_points[{i}]", why)
+    return resample_polyline(dist[:, None] * rays, spacing_mm)
