@@ -199,12 +199,12 @@ def test_a_20000_point_path_check_during_a_scan_answers_and_the_scan_ends_done(s
     took_s = time.monotonic() - t0
     assert r.status_code == 200, r.text[:300]
     assert took_s < 6.0, took_s
-    # 20,000 points over the whole image: a path no scan could finish (~16,000 points after
-    # resampling, control.max_steps 3000), refused at once.
+    # 20,000 points over the whole image: ~16,000 points (16 m of tissue) after resampling,
+    # refused at once.
     t0 = time.monotonic()
     r = client.post("/api/path/check", json={"image_points": _zigzag(MAX_PATH_POINTS)})
     took_s = time.monotonic() - t0
-    assert r.status_code == 422 and "control.max_steps" in r.text, r.text[:300]
+    assert r.status_code == 422 and "after resampling" in r.text, r.text[:300]
     assert took_s < 6.0, took_s
     one_more = client.post("/api/path/check", json={"image_points": _zigzag(MAX_PATH_POINTS + 1)})
     assert one_more.status_code == 422 and str(MAX_PATH_POINTS) in one_more.text

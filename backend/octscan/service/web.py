@@ -38,6 +38,10 @@ from octscan.types import FloatArray
 from octscan.viz.scene3d import SceneState
 from octscan.workers import Job, WorkerError, WorkerProcess
 
+MAX_RESAMPLED_POINTS = 5000
+"""Points a path may have after resampling along the tissue (every ``path.spacing_mm``, 1 mm:
+5 m of tissue); a longer one is refused before any check."""
+
 PATH_CHECK_SLACK_S = 5.0
 """The path-check worker's answer may come this long after the check's own budget (its
 pickling, a loaded machine) before the worker is given up on and killed."""
@@ -254,15 +258,15 @@ class WebRuntime:
         q = self.q_measured()
         points = preset_points(self.base, preset, q) if preset is not None else image_points_px
         path = build_path(self.base, points if points is not None else [], q, visibility_rect_px)
-        # A path no scan could finish is refused here, fast: each resampled point takes a step
-        # or more. (A 20,000-point zigzag over the image resamples to ~16,000 points; its check
-        # answered 3.7 MB of verdicts, seconds of encoding, for a path that cannot be scanned.)
-        n, limit = len(path.axis_c0_mm), self.base.config.control.max_steps
-        if n > limit:
+        # An absurd path is refused here, fast. (A 20,000-point zigzag over the image resamples
+        # to ~16,000 points, 16 m of tissue; its check answered 3.7 MB of verdicts, seconds of
+        # encoding.)
+        n = len(path.axis_c0_mm)
+        if n > MAX_RESAMPLED_POINTS:
+            spacing = self.base.config.path.spacing_mm
             raise RequestRefused(
-                f"the path is {n} points long after resampling along the tissue; a scan steps "
-                f"at most control.max_steps = {limit} times, a point or more each: draw a "
-                "shorter path",
+                f"the path is {n} points long after resampling along the tissue (one every "
+                f"path.spacing_mm = {spacing:g} mm): at most {MAX_RESAMPLED_POINTS}",
                 422,
             )
         return path
