@@ -58,25 +58,31 @@ def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_con
       window.contactSeen = [];
       window.modesSeen = [];
       window.pausedAt = null;
-      new MutationObserver(() => window.contactSeen.push(badge.dataset.contact))
-        .observe(badge, {attributes: true, attributeFilter: ['data-contact']});
+
       // Pause as soon as the page shows tracking, by the button's own handler, from the page
       // itself: a slow page (a fresh clone's CI run, a busy machine) let Playwright's next
       // look come after the scan's ~8 s of tracking, the button disabled by then.
+      // Tracking in contact (Algorithm 1, line 14): both badges, which a slow page may get
+      // from different messages.
       const tryPause = () => {
-        if (mode.dataset.mode === 'tracking' && window.pausedAt === null && !pause.disabled) {
+        if (mode.dataset.mode === 'tracking' && badge.dataset.contact === '3'
+            && window.pausedAt === null && !pause.disabled) {
           window.pausedAt = window.contactSeen.length;
           pause.click();
         }
       };
+      new MutationObserver(() => { window.contactSeen.push(badge.dataset.contact); tryPause(); })
+        .observe(badge, {attributes: true, attributeFilter: ['data-contact']});
       new MutationObserver(() => { window.modesSeen.push(mode.dataset.mode); tryPause(); })
         .observe(mode, {attributes: true, attributeFilter: ['data-mode']});
       new MutationObserver(tryPause)
         .observe(pause, {attributes: true, attributeFilter: ['disabled']});
     }""")
     page.click("#btn-start")
-    console.wait_mode("tracking", "paused", timeout_s=30)
-    shown = page.evaluate("() => window.modesSeen")
+    console.wait_mode("paused", "done", timeout_s=45)
+    # The modes shown, each once in the order they came (the page sets the badge per message).
+    every = page.evaluate("() => window.modesSeen")
+    shown = [m for i, m in enumerate(every) if i == 0 or m != every[i - 1]]
     assert "positioning" in shown, shown
     assert "tracking" in shown, shown
     assert page.evaluate("() => window.pausedAt") is not None, shown
