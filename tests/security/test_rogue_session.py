@@ -114,6 +114,28 @@ def _rogue_config(endpoint: str, tls: bool) -> zenoh.Config:
     return conf
 
 
+def _send_attack(
+    session: zenoh.Session, seconds: float, who: str, *extra: tuple[str, bytes]
+) -> None:
+    """For ``seconds``, every 50 ms: an E-stop release, an acknowledgement, a joint command
+    (insertion to 10 mm) and the ``extra`` (key suffix, payload) puts."""
+    release = cdr.encode(msg.EStop(engage=False, reason=who))
+    ack = cdr.encode(msg.FaultAck(code="", operator=who))
+    deadline = time.monotonic() + seconds
+    n = 0
+    while time.monotonic() < deadline:
+        session.put(keys.key(ROBOT, keys.CMD_ESTOP), release)
+        session.put(keys.key(ROBOT, keys.CMD_ACK), ack)
+        target = msg.JointCommand(position=np.array([0.0, 0.0, 10.0, 0.0, 0.0]),
+                                  velocity_limit=np.full(5, 100.0))  # fmt: skip
+        target.header = msg.Envelope(seq=10**6 + n)
+        session.put(keys.key(ROBOT, keys.CMD_JOINTS), cdr.encode(target))
+        for suffix, payload in extra:
+            session.put(keys.key(ROBOT, suffix), payload)
+        n += 1
+        time.sleep(0.05)
+
+
 def _attack(endpoint: str, tls: bool, seconds: float = 3.0) -> int:
     """What a rogue session receives in ``seconds`` while it sends an E-stop release, an
     acknowledgement and joint commands: the number of samples."""
@@ -126,19 +148,7 @@ def _attack(endpoint: str, tls: bool, seconds: float = 3.0) -> int:
             "octscan/**",
             lambda s: None if str(s.key_expr) in own else received.append(str(s.key_expr)),
         )
-        release = cdr.encode(msg.EStop(engage=False, reason="rogue"))
-        ack = cdr.encode(msg.FaultAck(code="", operator="rogue"))
-        deadline = time.monotonic() + seconds
-        n = 0
-        while time.monotonic() < deadline:
-            session.put(keys.key(ROBOT, keys.CMD_ESTOP), release)
-            session.put(keys.key(ROBOT, keys.CMD_ACK), ack)
-            target = msg.JointCommand(position=np.array([0.0, 0.0, 10.0, 0.0, 0.0]),
-                                      velocity_limit=np.full(5, 100.0))  # fmt: skip
-            target.header = msg.Envelope(seq=10**6 + n)
-            session.put(keys.key(ROBOT, keys.CMD_JOINTS), cdr.encode(target))
-            n += 1
-            time.sleep(0.05)
+        _send_attack(session, seconds, "rogue")
         sub.undeclare()
     finally:
         session.close()
@@ -232,23 +242,12 @@ def test_the_web_certificate_reads_but_neither_commands_nor_resets_nor_feeds_the
         # web may read, the stream.
         sub = session.declare_subscriber(keys.key(ROBOT, keys.CAMERA_FRAME), count)
         release = cdr.encode(msg.EStop(engage=False, reason="web certificate"))
-        ack = cdr.encode(msg.FaultAck(code="", operator="web certificate"))
         forged = msg.JointState(position=np.array([0.0, 0.0, 0.0, -4.7, 0.0]),
                                 velocity=np.zeros(5), target=np.zeros(5))  # fmt: skip
         forged.header = msg.Envelope(seq=2**62, stamp_ns=time.time_ns() + 10**12)
-        deadline = time.monotonic() + 3.0
-        n = 0
-        while time.monotonic() < deadline:
-            session.put(keys.key(ROBOT, keys.CMD_ESTOP), release)
-            session.put(keys.key(ROBOT, keys.CMD_ACK), ack)
-            target = msg.JointCommand(position=np.array([0.0, 0.0, 10.0, 0.0, 0.0]),
-                                      velocity_limit=np.full(5, 100.0))  # fmt: skip
-            target.header = msg.Envelope(seq=10**6 + n)
-            session.put(keys.key(ROBOT, keys.CMD_JOINTS), cdr.encode(target))
-            session.put(keys.key(ROBOT, keys.CMD_STOP), release)  # a reset: refused here too
-            session.put(keys.key(ROBOT, keys.STATE_JOINTS), cdr.encode(forged))
-            n += 1
-            time.sleep(0.05)
+        # A reset on cmd/stop is refused by the twin too; the forged state goes to the controller.
+        _send_attack(session, 3.0, "web certificate", (keys.CMD_STOP, release),
+                     (keys.STATE_JOINTS, cdr.encode(forged)))  # fmt: skip
         status = demo.status()
         assert status["estop_engaged"] and status["bridge"]["state"] == 2, status["bridge"]
         np.testing.assert_allclose(status["telemetry"]["q"], before["telemetry"]["q"], atol=1e-3)

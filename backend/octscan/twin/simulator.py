@@ -231,27 +231,35 @@ class TwinSimulator(TwinSensors):
         self.command(cmd)
         return cmd
 
-    def receive_estop(self, key_version: int | None, payload: bytes) -> None:
-        """An EStop payload: only a readable v1 message may reset; anything else engages.
+    def _readable_estop(
+        self, key_version: int | None, payload: bytes, key: str
+    ) -> msg.EStop | None:
+        """The EStop in ``payload``, or None once an unreadable one has engaged the stop.
 
         Stopping is always safe, so an E-stop on another version's key, one that cannot be
         decoded, or one of another header version engages the stop, and is counted as rejected.
         """
         if key_version != msg.PROTOCOL_VERSION:
-            self.reject_version(f"E-stop on a v{key_version} key")
+            self.reject_version(f"E-stop on a v{key_version} {key} key")
             self.estop(True, f"E-stop on a v{key_version} key")
-            return
+            return None
         try:
             e = cdr.decode(msg.EStop, payload)
         except cdr.ProtocolError as exc:
-            self.reject_malformed(f"E-stop: {exc}")
+            self.reject_malformed(f"E-stop on {key}: {exc}")
             self.estop(True, "unreadable E-stop message")
-            return
+            return None
         if e.header.protocol_version != msg.PROTOCOL_VERSION:
             self.reject_version(f"E-stop protocol_version {e.header.protocol_version}")
             self.estop(True, "E-stop of another protocol version")
-            return
-        self.estop(e.engage, e.reason)
+            return None
+        return e
+
+    def receive_estop(self, key_version: int | None, payload: bytes) -> None:
+        """An EStop payload on ``cmd/estop``: only a readable v1 message may reset."""
+        e = self._readable_estop(key_version, payload, "cmd/estop")
+        if e is not None:
+            self.estop(e.engage, e.reason)
 
     def receive_stop(self, key_version: int | None, payload: bytes) -> None:
         """An EStop on ``cmd/stop`` (minor 2): it engages whatever it says; a reset is refused.
@@ -259,15 +267,8 @@ class TwinSimulator(TwinSensors):
         A watcher (the web process) may stop the robot but never start it again: only
         ``cmd/estop`` (the controller's key under access control) resets.
         """
-        if key_version != msg.PROTOCOL_VERSION:
-            self.reject_version(f"E-stop on a v{key_version} stop key")
-            self.estop(True, f"E-stop on a v{key_version} key")
-            return
-        try:
-            e = cdr.decode(msg.EStop, payload)
-        except cdr.ProtocolError as exc:
-            self.reject_malformed(f"stop: {exc}")
-            self.estop(True, "unreadable E-stop message")
+        e = self._readable_estop(key_version, payload, "cmd/stop")
+        if e is None:
             return
         if not e.engage:
             self.reject_malformed("an E-stop reset on cmd/stop (only cmd/estop resets)")
