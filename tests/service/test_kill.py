@@ -120,7 +120,14 @@ def test_a_killed_controller_leaves_a_holding_robot_and_a_readable_recording(tmp
         with pytest.raises(ApiError) as refused:
             api.start()
         assert refused.value.status_code == 409 and "command_timeout" in str(refused.value)
-        latched = api.status()["fault_latched"]
+        # The twin's backend_lost goes once the new controller's heartbeat reaches it, which
+        # may come after the service answers (seen once on a fresh clone: both latched).
+        deadline = time.monotonic() + 10
+        while (latched := api.status()["fault_latched"]) is not None and latched["bridge"] != [
+            "command_timeout"
+        ]:
+            assert time.monotonic() < deadline, latched
+            time.sleep(0.05)
         assert latched is not None and latched["bridge"] == ["command_timeout"], latched
         assert api.acknowledge_faults()["cleared"] == ["command_timeout"]
         deadline = time.monotonic() + 5
