@@ -220,6 +220,10 @@ async function main(): Promise<void> {
     const version = checkVersion;
     view.setCheck(null);
     view.invalidate();
+    // The verdict shown is the old path's until the new one's comes: never left on screen
+    // (a slow machine's check of the first two points answered before the third was drawn).
+    summary.dataset.state = "checking";
+    summary.textContent = "checking the path…";
     window.clearTimeout(checkTimer);
     checkTimer = window.setTimeout(() => void runCheck(version), CHECK_DEBOUNCE_MS);
     updateButtons();

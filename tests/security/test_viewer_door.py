@@ -95,3 +95,48 @@ def test_the_api_points_the_console_at_the_proxy(door):
     url = door["viewer"].get("/api/viewer").json()["url"]
     assert url is not None and url.endswith("/viewer/")
     assert str(door["scene"].url) not in url
+
+
+def test_a_browser_that_leaves_ends_its_relay_and_viser_forgets_it(door):
+    # Closing the tab mid-stream: the relay closes its side of viser's socket.
+    before = door["scene"].viewers()
+    with door["viewer"].websocket_connect("/viewer", subprotocols=[PROTOCOL]) as ws:
+        ws.receive_bytes()
+        camera = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+                  "position": [0.0, 0.0, -100.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
+                  "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
+                  "up_direction": [0.0, -1.0, 0.0]}  # fmt: skip
+        ws.send_bytes(msgspec.msgpack.encode(camera))
+        deadline = time.monotonic() + 10
+        while door["scene"].viewers() <= before:
+            assert time.monotonic() < deadline, "viser never counted the proxied viewer"
+            time.sleep(0.05)
+    deadline = time.monotonic() + 10
+    while door["scene"].viewers() > before:
+        assert time.monotonic() < deadline, "the relay kept viser's socket after the browser left"
+        time.sleep(0.05)
+
+
+def test_a_browser_socket_already_gone_ends_the_relay_quietly():
+    # uvicorn raises on closing a socket whose browser has gone: that once reached the log as
+    # "Exception in ASGI application" from the relay's last step.
+    import asyncio
+
+    from octscan.service.viewer_proxy import _relay
+
+    class GoneBrowser:
+        async def receive(self) -> dict[str, Any]:
+            return {"type": "websocket.disconnect", "code": 1006}
+
+        async def close(self) -> None:
+            raise WebSocketDisconnect(1006)
+
+    class QuietScene:
+        def __aiter__(self) -> QuietScene:
+            return self
+
+        async def __anext__(self) -> bytes:
+            await asyncio.sleep(3600)
+            raise StopAsyncIteration
+
+    asyncio.run(asyncio.wait_for(_relay(GoneBrowser(), QuietScene()), 5))

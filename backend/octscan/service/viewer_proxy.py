@@ -130,5 +130,6 @@ async def _relay(browser: WebSocket, scene: Any) -> None:
                 websockets.exceptions.ConnectionClosed,
             ):  # fmt: skip
                 await task
-        with contextlib.suppress(RuntimeError):
+        # (The browser may have gone first: closing then raises, with nothing left to do.)
+        with contextlib.suppress(RuntimeError, OSError, WebSocketDisconnect):
             await browser.close()
