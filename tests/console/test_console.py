@@ -19,6 +19,11 @@ import pytest
 if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
 
+PAGE_WAIT_MS = 30000
+"""How long a test waits for the page to show what it must show. A bound on a condition, not
+a latency (those are bench/'s): with the host taking a fifth to a third of the CPU as steal,
+the engineer tab took over 5 s to draw and the 3D view's canvas over 20 s (software WebGL)."""
+
 
 @pytest.fixture(autouse=True)
 def idle_between_tests(demo: Demo) -> Any:
@@ -230,8 +235,10 @@ def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> 
     assert page.locator("#btn-estop-reset").is_visible()
     console.screenshot("estop")
     page.click("#btn-estop-reset")
-    page.wait_for_function("() => document.body.dataset.estop === 'false'", timeout=5000)
-    page.wait_for_function("() => !document.querySelector('#btn-start').disabled", timeout=5000)
+    page.wait_for_function("() => document.body.dataset.estop === 'false'", timeout=PAGE_WAIT_MS)
+    page.wait_for_function(
+        "() => !document.querySelector('#btn-start').disabled", timeout=PAGE_WAIT_MS
+    )
 
 
 def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> None:
@@ -265,10 +272,11 @@ def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> Non
     if not page.locator("#viewer").is_visible():
         page.click("#btn-3d")
     page.wait_for_function(
-        f"() => document.querySelector('#viewer').src.startsWith({viewer_url!r})", timeout=5000
+        f"() => document.querySelector('#viewer').src.startsWith({viewer_url!r})",
+        timeout=PAGE_WAIT_MS,
     )
     frame = page.frame_locator("#viewer")
-    frame.locator("canvas").first.wait_for(timeout=20000)
+    frame.locator("canvas").first.wait_for(timeout=2 * PAGE_WAIT_MS)  # software WebGL
     assert page.locator("#viewer").bounding_box()["width"] > 200
     # Hidden again by the button's own handler: Playwright's click waits for two alike animation
     # frames first, 8 s here with software WebGL drawing the 3D view.
@@ -286,20 +294,20 @@ def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage)
         console.wait_mode("positioning", "tracking", timeout_s=20)
         console.wait_mode("done", "aborted", "fault", timeout_s=60)
     page.click("#tab-engineer")
-    page.wait_for_selector("[data-testid='bridge-health']", timeout=5000)
+    page.wait_for_selector("[data-testid='bridge-health']", timeout=PAGE_WAIT_MS)
     page.wait_for_function(
         "() => document.querySelector(\"[data-testid='stream-table']\")"
         "?.innerText.includes('bscan')",
-        timeout=5000,
+        timeout=PAGE_WAIT_MS,
     )
     health = page.locator("[data-testid='bridge-health']").inner_text()
     assert "alive" in health.lower()
     page.wait_for_function(
         "() => document.querySelector(\"[data-testid='event-log']\")?.innerText.includes('scan')",
-        timeout=5000,
+        timeout=PAGE_WAIT_MS,
     )
     scans = page.locator("[data-testid='scan-list']")
-    scans.locator("a", has_text="report").first.wait_for(timeout=10000)
+    scans.locator("a", has_text="report").first.wait_for(timeout=PAGE_WAIT_MS)
     href = scans.locator("a", has_text="report").first.get_attribute("href")
     r = page.request.get(console.demo.url + str(href))  # with the console's login cookie
     assert r.status == 200 and b"<html" in r.body()[:2000].lower()
@@ -319,13 +327,13 @@ def test_the_demo_link_logs_in_and_without_it_the_console_asks_for_a_token(
     # No token, no cookie: the login form (the 401s it meets are expected, not errors).
     page.goto(demo.url)
     console.expected.append("status of 401")  # what the browser logs for a refused token
-    page.wait_for_selector("#login:not([hidden])", timeout=10000)
+    page.wait_for_selector("#login:not([hidden])", timeout=PAGE_WAIT_MS)
     page.fill("#login-token", "not-a-token")
     page.click("#btn-login")
     page.wait_for_function("() => document.querySelector('#login-error').textContent.length > 0")
     page.fill("#login-token", demo.token)
     page.click("#btn-login")
-    page.wait_for_selector("#login", state="hidden", timeout=10000)
+    page.wait_for_selector("#login", state="hidden", timeout=PAGE_WAIT_MS)
     page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3",
                            timeout=20000)  # fmt: skip
     assert page.locator("#lease").get_attribute("data-lease") in ("you", "free")
@@ -381,7 +389,7 @@ def test_a_latched_bridge_fault_blocks_start_until_an_operator_acknowledges(
             msg.JointCommand(position=np.asarray(state.position), velocity_limit=np.zeros(5))
         )
         page.wait_for_function("() => document.body.dataset.latched === 'command_timeout'",
-                               timeout=5000)  # fmt: skip
+                               timeout=PAGE_WAIT_MS)  # fmt: skip
         ack = page.locator("#btn-ack")
         assert ack.is_visible() and ack.text_content() == "Acknowledge command_timeout"
         assert "fault latched" in (page.locator("#why").text_content() or "")
@@ -390,9 +398,9 @@ def test_a_latched_bridge_fault_blocks_start_until_an_operator_acknowledges(
         assert not page.locator("#btn-start").is_enabled()
         console.screenshot("fault_latched")
         ack.click()
-        page.wait_for_function("() => document.body.dataset.latched === ''", timeout=5000)
+        page.wait_for_function("() => document.body.dataset.latched === ''", timeout=PAGE_WAIT_MS)
         page.wait_for_function("() => !document.querySelector('#btn-start').disabled",
-                               timeout=5000)  # fmt: skip
+                               timeout=PAGE_WAIT_MS)  # fmt: skip
         assert not ack.is_visible()
         events = [e["text"] for e in console.demo.api("api/events")]
         assert any(t.startswith("acknowledged by") and "command_timeout" in t for t in events)
