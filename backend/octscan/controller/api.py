@@ -36,10 +36,33 @@ class LeaseMirror:
         self._holder: str | None = None
         self._enable_lost = False
         self._at = -1e9
+        self._transit_s: float | None = None
+        self.max_transit_s = 0.0
+        """The longest an update took from the web process's send to here (its clock, ours)."""
 
-    def update(self, holder: str | None, enable_lost: bool) -> None:
+    def update(self, holder: str | None, enable_lost: bool, sent_s: float | None = None) -> None:
+        """The web process's word; ``sent_s``: its ``time.time()`` when it sent it."""
         with self._lock:
             self._holder, self._enable_lost, self._at = holder, enable_lost, time.monotonic()
+            if sent_s is not None:
+                self._transit_s = max(0.0, time.time() - sent_s)
+                self.max_transit_s = max(self.max_transit_s, self._transit_s)
+
+    def free_reason(self) -> str:
+        """Why nobody holds the lease now, as a paused scan's event says it."""
+        with self._lock:
+            silence = time.monotonic() - self._at
+            if silence <= self.silent_after_s or self._at < 0:
+                return "no one holds the control lease"
+            transit = (
+                ""
+                if self._transit_s is None
+                else (f"; its last word took {self._transit_s:.2f} s to arrive")
+            )
+            return (
+                f"no word from the web process for {silence:.2f} s (over "
+                f"controller.lease_silent_after_s = {self.silent_after_s:g}){transit}"
+            )
 
     def silent(self) -> bool:
         with self._lock:
@@ -163,6 +186,8 @@ class ControllerApi:
     def _lease(self, args: dict[str, Any]) -> dict[str, Any]:
         if self.lease is not None:
             holder = args.get("holder")
+            sent = args.get("sent_s")
             self.lease.update(None if holder is None else str(holder),
-                              bool(args.get("enable_lost", False)))  # fmt: skip
+                              bool(args.get("enable_lost", False)),
+                              None if sent is None else float(sent))  # fmt: skip
         return {}

@@ -35,6 +35,10 @@ class LeaseView(Protocol):
 
     def enable_lost(self) -> bool: ...
 
+    def free_reason(self) -> str:
+        """Why :meth:`holder` is None (a paused scan's event)."""
+        ...
+
 
 class ControllerCore:
     """The controller's shared state (set by ControllerRuntime.__init__)."""

@@ -61,6 +61,9 @@ class NoLease:
     def enable_lost(self) -> bool:
         return False
 
+    def free_reason(self) -> str:
+        return "no one holds the control lease"
+
 
 class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
     """The bridge client, the control loop thread and the scans of one ``octscan controller``."""
@@ -266,7 +269,7 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
             return
         if not scan.pause_requested and scan.stepper is not None:
             if self.lease.holder() is None:
-                self.lease_lost("no one holds the control lease")
+                self.lease_lost(self.lease.free_reason())
             elif self.lease.enable_lost():
                 timeout = self.lease.enable_timeout_s
                 self.lease_lost(f"the console's enable signal stopped for over {timeout:g} s")

@@ -297,6 +297,9 @@ class ControlLease:
         with self._lock:
             return self._holder
 
+    def free_reason(self) -> str:
+        return "no one holds the control lease"
+
     def enable_lost(self) -> bool:
         """A deadman lease whose enable signal is older than ``enable_timeout_s``."""
         with self._lock:

@@ -449,7 +449,8 @@ class WebRuntime:
     def _send_lease(self) -> None:
         try:
             self.link.call("lease", {"holder": self.lease.holder(),
-                                     "enable_lost": self.lease.enable_lost()})  # fmt: skip
+                                     "enable_lost": self.lease.enable_lost(),
+                                     "sent_s": time.time()})  # fmt: skip
         except RequestRefused:
             pass  # the controller is not reachable: it pauses a scan by itself (silence)
 
