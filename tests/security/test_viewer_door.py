@@ -24,6 +24,11 @@ from twin_service import local_client
 
 PROTOCOL = f"viser-v{viser.__version__}"
 OTHER_PORT = "http://127.0.0.1:19050"
+CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+          "position": [0.0, 0.0, -100.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
+          "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
+          "up_direction": [0.0, -1.0, 0.0]}  # fmt: skip
+"""A browser's first camera message: viser counts a client once it came."""
 
 
 @pytest.fixture(scope="module")
@@ -69,11 +74,7 @@ def test_a_viewer_gets_the_scene_through_the_proxy(door):
         first = ws.receive_bytes()  # viser's own message (msgpack, then its arrays' bytes)
         assert len(first) > 0
         # viser counts a client once its first camera message came: through the proxy too.
-        camera = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-                  "position": [0.0, 0.0, -100.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
-                  "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
-                  "up_direction": [0.0, -1.0, 0.0]}  # fmt: skip
-        ws.send_bytes(msgspec.msgpack.encode(camera))
+        ws.send_bytes(msgspec.msgpack.encode(CAMERA))
         deadline = time.monotonic() + 10
         while door["scene"].viewers() < 1:  # the proxy's connection, as viser counts it
             assert time.monotonic() < deadline, "viser never counted the proxied viewer"
@@ -102,11 +103,7 @@ def test_a_browser_that_leaves_ends_its_relay_and_viser_forgets_it(door):
     before = door["scene"].viewers()
     with door["viewer"].websocket_connect("/viewer", subprotocols=[PROTOCOL]) as ws:
         ws.receive_bytes()
-        camera = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-                  "position": [0.0, 0.0, -100.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
-                  "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
-                  "up_direction": [0.0, -1.0, 0.0]}  # fmt: skip
-        ws.send_bytes(msgspec.msgpack.encode(camera))
+        ws.send_bytes(msgspec.msgpack.encode(CAMERA))
         deadline = time.monotonic() + 10
         while door["scene"].viewers() <= before:
             assert time.monotonic() < deadline, "viser never counted the proxied viewer"
