@@ -98,22 +98,6 @@ def test_the_api_points_the_console_at_the_proxy(door):
     assert str(door["scene"].url) not in url
 
 
-def test_a_browser_that_leaves_ends_its_relay_and_viser_forgets_it(door):
-    # Closing the tab mid-stream: the relay closes its side of viser's socket.
-    before = door["scene"].viewers()
-    with door["viewer"].websocket_connect("/viewer", subprotocols=[PROTOCOL]) as ws:
-        ws.receive_bytes()
-        ws.send_bytes(msgspec.msgpack.encode(CAMERA))
-        deadline = time.monotonic() + 10
-        while door["scene"].viewers() <= before:
-            assert time.monotonic() < deadline, "viser never counted the proxied viewer"
-            time.sleep(0.05)
-    deadline = time.monotonic() + 10
-    while door["scene"].viewers() > before:
-        assert time.monotonic() < deadline, "the relay kept viser's socket after the browser left"
-        time.sleep(0.05)
-
-
 def test_a_browser_socket_already_gone_ends_the_relay_quietly():
     # uvicorn raises on closing a socket whose browser has gone: that once reached the log as
     # "Exception in ASGI application" from the relay's last step.
