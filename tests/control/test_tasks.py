@@ -17,6 +17,7 @@ controller's.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -261,6 +262,28 @@ def test_controller_assembles_rows_and_bounds(scenario):
         lo, up = increment_bounds(model.q, lim.q_min, lim.q_max, lim.dq_min, lim.dq_max)
         np.testing.assert_array_equal(problem.box_lower, lo)
         np.testing.assert_array_equal(problem.box_upper, up)
+
+
+def test_the_actuator_bounds_hold_the_command_not_the_estimate(scenario):
+    # Algorithm 1, line 12 adds the increment to the commanded q: eq. (18) must keep that one
+    # in range. In images mode the model's q is the registered estimate, which stays below a
+    # limit the servo clamped; bounded around it, the command wound up past the limit
+    # (d commanded to 100.6 mm with d_max = 58 mm).
+    controller = Controller(scenario.controller)
+    lim = scenario.controller.limits
+    model, m, e, _ = _cases(scenario)[0]
+    estimate = _observation(scenario, model.q, m, model.s_ck_px - e)
+    at_limit = model.q.copy()
+    at_limit[2] = lim.q_max[2]  # insertion d commanded to its maximum, the estimate below it
+    assert model.q[2] < lim.q_max[2] - 1.0
+    problem, _ = controller.build(replace(estimate, q_command=at_limit))
+    assert problem.box_upper[2] == 0.0  # no further insertion
+    lo, up = increment_bounds(at_limit, lim.q_min, lim.q_max, lim.dq_min, lim.dq_max)
+    np.testing.assert_array_equal(problem.box_lower, lo)
+    np.testing.assert_array_equal(problem.box_upper, up)
+    # Without a command (model mode) the bounds are the model's q's, as before.
+    problem, _ = controller.build(estimate)
+    assert problem.box_upper[2] > 0.0
 
 
 def test_build_qp_sums_weighted_terms():

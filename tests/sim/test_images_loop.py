@@ -142,3 +142,15 @@ def test_with_the_board_on_its_own_thread_the_scan_holds_its_figures():
     # The board's results arrived through the worker, at most one per frame.
     boards = np.isfinite(r.column("board_ms").astype(float)).sum()
     assert 0.5 * m["steps"] * 30 / 50 <= boards <= m["steps"]
+
+
+def test_a_joint_limit_holds_the_command_not_only_the_estimate():
+    # Insertion capped at 58 mm: the scan needs more, the twin's servo clamps it, and the
+    # registered estimate stays below the cap. The command (Algorithm 1, line 12) must stay
+    # within it too: bounded around the estimate it wound up to 100.6 mm, 39 of 40 steps past.
+    d_max_mm = 58.0
+    r, _ = _scan("perception.mode=images", "control.max_steps=80",
+                 f"robot.q_max=[6.28, 2.1, {d_max_mm}, 30.0, 30.0]")  # fmt: skip
+    d_cmd = r.column("d_mm")
+    assert d_cmd.max() >= d_max_mm - 0.5  # the limit was reached
+    assert d_cmd.max() <= d_max_mm + 1e-6, d_cmd.max()

@@ -63,6 +63,12 @@ class Observation:
     m: FloatArray
     """Tissue normal, unit, pointing out of the tissue (3,)."""
     contact: ContactState
+    q_command: FloatArray | None = None
+    """The commanded configuration the step's increment is added to (Algorithm 1, line 12)
+    [rad, rad, mm, mm, mm]: the actuator bounds (eq. 18) hold it in [q_min, q_max]. None: the
+    model's q (model mode, where the two are the same). In images mode the model's q is the
+    registered estimate, which stays below a limit the robot's servo clamped while the
+    command, bounded around it, would wind up past the limit."""
 
 
 @dataclass(frozen=True)
@@ -100,8 +106,9 @@ class Controller:
         visibility = visibility_rows(
             model.J_m_ins, obs.s_m_px, p.visibility_rect_px, p.horizon_steps
         )
+        q_ref = model.q if obs.q_command is None else obs.q_command
         lower, upper = increment_bounds(
-            model.q, p.limits.q_min, p.limits.q_max, p.limits.dq_min, p.limits.dq_max
+            q_ref, p.limits.q_min, p.limits.q_max, p.limits.dq_min, p.limits.dq_max
         )
         return build_qp(terms, p.weights, visibility, lower, upper), eta
 

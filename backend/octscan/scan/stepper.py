@@ -85,6 +85,7 @@ class ScanStepper:
             p_d_px=sensing.desired_px(k),
             m=m_est,
             contact=sensed.contact,
+            q_command=self.q_cmd,
         )
         try:
             out = self.controller.step(obs)
