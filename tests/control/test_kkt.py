@@ -195,10 +195,16 @@ def test_weakly_active_row_binds_with_its_tiny_multiplier():
     sol_w = np.linalg.solve(K, np.r_[-problem.c, problem.u[0]])
     assert 0.0 < sol_w[5] < 1e-12 * np.max(np.abs(problem.c))
     sol = VerifiedQpSolver().solve(problem)
-    # cond(M) ~ 1e11: in double precision the weak directions of x are determined to ~1e-8
-    # only (np.linalg.solve itself is 1.2e-8 away from a solution refined with long-double
-    # residuals), so agreement is asked to 1e-7, far below any physical significance.
-    np.testing.assert_allclose(sol.dq, sol_w[:5], rtol=0, atol=1e-7)
+    # cond(K) ~ 1.3e11: in double precision the weak directions of x are determined only to
+    # cond(K) eps |x| ~ 6e-6 (two correct solvers, or one solver under two numpy/BLAS builds,
+    # differ there by ~1e-7). What a solver controls is its backward error: the KKT equations
+    # of the active set hold at its answer to the rounding of their own terms.
+    rhs = np.r_[-problem.c, problem.u[0]]
+    z = np.r_[sol.dq, sol.y[0]]
+    scale = np.max(np.abs(K)) * np.max(np.abs(z)) + np.max(np.abs(rhs))
+    assert np.max(np.abs(K @ z - rhs)) <= 1e-14 * scale
+    forward_bound = np.linalg.cond(K) * np.finfo(float).eps * np.max(np.abs(sol_w))
+    np.testing.assert_allclose(sol.dq, sol_w[:5], rtol=0, atol=forward_bound)
     assert sol.y[0] == pytest.approx(sol_w[5], rel=1e-3)
 
 
