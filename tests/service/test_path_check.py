@@ -11,6 +11,7 @@ import pytest
 from octscan.config import load_config
 from octscan.controller.telemetry import CONSTRAINT_NAMES
 from octscan.errors import ConfigError
+from octscan.control.limits.visibility import REASON_OUTSIDE
 from octscan.scan.path_check import (
     REASON_VISIBILITY,
     PathCheck,
@@ -104,17 +105,19 @@ def test_the_camera_range_is_what_holds_the_rectangle_back() -> None:
 def test_a_tight_visibility_rectangle_cuts_off_part_of_the_path(
     boxed: PathCheck, polyline: PathCheck
 ) -> None:
-    visibility = [r for r in unreachable(boxed) if r.startswith(REASON_VISIBILITY)]
-    assert visibility, unreachable(boxed)
     assert 0.0 < boxed.reachable_fraction < 1.0
-    # The rectangle alone holds the probe at its corner in the first cut-off stretch (no joint
-    # at its range) and the orientation cannot be reached from there...
-    first_bad = next(s for s in boxed.stretches if not s.reachable)
-    assert first_bad.reason == f"{REASON_VISIBILITY} (left edge, bottom edge)"
-    for p in boxed.per_point[first_bad.first : first_bad.last + 1]:
-        assert {"visibility_u_min", "visibility_v_max"} <= set(p.limiting)
-        assert "orientation" in p.failed
-    # ...and the same path with the default rectangle is reachable all along.
+    # The polyline starts left of the rectangle: those points are skipped, with the edge their
+    # desired position lies beyond (the first without a step spent on it; the last, inside when
+    # its turn came, left the rectangle as the camera moved)...
+    first_bad = boxed.stretches[0]
+    assert not first_bad.reachable and first_bad.first == 0 and first_bad.last > 0
+    assert first_bad.reason == f"{REASON_OUTSIDE} (left edge)"
+    assert boxed.per_point[0].steps_spent == 0
+    # ...and where the desired points are inside but the probe is held at an edge, the check
+    # names the rectangle's row among the constraints that hold it back.
+    held = [r for r in unreachable(boxed) if REASON_VISIBILITY in r]
+    assert held, unreachable(boxed)
+    # The same path with the default rectangle is reachable all along.
     assert polyline.reachable_fraction == 1.0
 
 

@@ -8,6 +8,9 @@
   positioning; all those steps are tracking steps.
 - The scan is done once the last point has been reached (thresholds held at it) with
   thresholds, or once a step has aimed at it without.
+- A point the probe cannot reach within its constraints (its desired image position outside
+  the visibility rectangle, eq. 20) is skipped with the reason (:meth:`ScanProgress.skip`); the
+  step after a skip positions on the next point. Skipping the last point ends the scan.
 """
 
 from __future__ import annotations
@@ -46,6 +49,8 @@ class ScanProgress:
         self.step_index = 0
         self._held_last = False
         self.reached = [False] * n_points
+        self.skipped: dict[int, str] = {}
+        """The points skipped, by index, with why."""
         self.done = False
 
     @property
@@ -85,6 +90,21 @@ class ScanProgress:
         else:
             self._advance()
         return held
+
+    def skip(self, reason: str) -> None:
+        """Skip point ``k`` with ``reason`` without a step aimed at it counting as reached.
+
+        The next step positions on the next point (a jump across the skipped stretch is no
+        tracking step); after the last point the scan is done.
+        """
+        if self.done:
+            return
+        self.skipped[self.k] = reason
+        self._held_last = False
+        if self.k + 1 >= self.n_points:
+            self.done = True
+            return
+        self.k += 1
 
     def _advance(self) -> None:
         if self.k + 1 >= self.n_points:

@@ -47,6 +47,7 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     reached = np.zeros(len(sc.path_axis_mm), dtype=bool)
     reached[result.column("k")[ok].astype(int)] = True
     out["path_coverage"] = float(reached.mean())
+    out.update(skip_metrics(result, reached))
     step_ms = result.column("step_ms")
     solve_us = result.column("solve_ms") * 1e3
     out["step_ms_p50"] = _stat(step_ms, np.median)
@@ -79,6 +80,33 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["normal_noise_cone_deg"] = cfg.sim.normal_noise_cone_deg
     out.update(perception_metrics(result))
     return out
+
+
+def skip_metrics(result: ScanResult, reached: np.ndarray) -> dict[str, Any]:
+    """The points skipped (outside the visibility rectangle), why, and the coverage of the rest.
+
+    ``path_coverage_inside``: the share of the points not skipped that were reached (as
+    ``path_coverage``); ``skipped_stretches``: consecutive skipped points with one reason.
+    """
+    skipped = result.skipped
+    inside = np.ones(len(reached), dtype=bool)
+    inside[list(skipped)] = False
+    reasons: dict[str, int] = {}
+    stretches: list[dict[str, Any]] = []
+    for k in sorted(skipped):
+        why = skipped[k]
+        reasons[why] = reasons.get(why, 0) + 1
+        last = stretches[-1] if stretches else None
+        if last is not None and last["last"] == k - 1 and last["reason"] == why:
+            last["last"] = k
+        else:
+            stretches.append({"first": k, "last": k, "reason": why})
+    return {
+        "points_skipped": len(skipped),
+        "skipped_reasons": reasons,
+        "skipped_stretches": stretches,
+        "path_coverage_inside": float(reached[inside].mean()) if inside.any() else float("nan"),
+    }
 
 
 CONTACT_NAMES = {int(s): s.name.lower() for s in ContactState}

@@ -18,9 +18,10 @@ held (line 14: |n.m| < e_o,t, e_i < e_i,t, contact). A point still not reached a
 
 The check then goes on with the next point from the configuration the robot is stuck at, as if
 the surgeon had skipped the point: a fresh :class:`~octscan.scan.stepper.ScanStepper` on the rest of
-the path, started there, without a second initial positioning. Algorithm 1 itself never skips
-(a real scan stays at an unreachable point), so the verdicts after an unreachable stretch are
-those of a scan resumed past it. Consecutive points with the same verdict and reason merge into
+the path, started there, without a second initial positioning. Algorithm 1 itself skips only
+the points whose desired position in the current image is outside the visibility rectangle (their
+verdict is its reason, ``outside the visibility rectangle (right edge)``); a real scan stays at
+any other unreachable point, so the verdicts after one are those of a scan resumed past it. Consecutive points with the same verdict and reason merge into
 stretches (:class:`Stretch`) for the console to shade.
 """
 
@@ -193,6 +194,9 @@ def check_path(
         free_steps = initial_steps if first == 0 else 0
         seen = _PointSteps()
         while not stopped:
+            _add_skipped(verdicts, first, stepper.progress.skipped)
+            if stepper.progress.done or len(verdicts) == n_points:
+                break
             local_k = stepper.progress.k
             row = stepper.step()
             if row is None or stepper.last is None:
@@ -204,7 +208,11 @@ def check_path(
             k = first + local_k
             progress = stepper.progress
             if progress.k != local_k or progress.done:
-                verdicts.append(_verdict(scenario, k, seen, progress.reached[local_k]))
+                if local_k in progress.skipped:  # moved out of the rectangle while aimed at
+                    verdicts.append(_unchecked(k, progress.skipped[local_k], seen.steps))
+                else:
+                    verdicts.append(_verdict(scenario, k, seen, progress.reached[local_k]))
+                _add_skipped(verdicts, first, progress.skipped)
                 seen = _PointSteps()
                 free_steps = 0
                 if progress.done or len(verdicts) == n_points:
@@ -412,6 +420,13 @@ def _reason(
     if not parts:
         parts = [THRESHOLD_REASONS[name] for name in failed]
     return "; ".join(parts) if parts else f"not reached within {seen.steps} steps"
+
+
+def _add_skipped(verdicts: list[PointCheck], first: int, skipped: dict[int, str]) -> None:
+    """Append the verdicts of the points the dry run skipped next (their desired position
+    outside the visibility rectangle, ScanProgress.skip), local indices from ``first``."""
+    while len(verdicts) - first in skipped:
+        verdicts.append(_unchecked(len(verdicts), skipped[len(verdicts) - first], 0))
 
 
 def _unchecked(k: int, reason: str, steps_spent: int) -> PointCheck:

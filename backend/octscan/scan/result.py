@@ -56,6 +56,8 @@ class ScanResult:
     timeline: dict[str, list[float | int | str]] = field(default_factory=dict)
     counts: SolveCounts = field(default_factory=SolveCounts)
     done: bool = False
+    skipped: dict[int, str] = field(default_factory=dict)
+    """The path points skipped, by index, with why (outside the visibility rectangle)."""
     problems: list[object] = field(default_factory=list)
     """The QPs of the scan, when ``keep_problems`` was asked (for solver tests)."""
     stopped_by: str = ""

@@ -16,6 +16,7 @@ import numpy as np
 from octscan.control.algorithm1 import ScanProgress
 from octscan.control.contact_state import ContactState
 from octscan.control.controller import Controller, ControlStep, Observation
+from octscan.control.limits.visibility import outside_reason
 from octscan.control.verified_solver import VerifiedQpSolver
 from octscan.errors import SolverError
 from octscan.scan.result import (
@@ -55,6 +56,7 @@ class ScanStepper:
         self.steps = 0
         self.last: ControlStep | None = None
         """The last step's controller output (Delta q, the QP and its solution)."""
+        self._skip_outside()
 
     @property
     def finished(self) -> bool:
@@ -149,6 +151,21 @@ class ScanStepper:
         for name in TIMELINE_COLUMNS:
             row[name].append(values[name])
         self.steps += 1
+        self._skip_outside()
         result.counts = self.controller.solver.counts
         result.done = progress.done
         return values
+
+    def _skip_outside(self) -> None:
+        """Skip the points whose desired position in the current image is outside eq. (20)'s
+        rectangle: the probe, kept inside, cannot reach them, and aiming at one would leave the
+        image task only the camera to move (docs/interpretations.md, visibility)."""
+        progress = self.progress
+        rect = self.scenario.controller.visibility_rect_px
+        while not progress.done:
+            reason = outside_reason(self.sensing.desired_px(progress.k), rect)
+            if not reason:
+                break
+            progress.skip(reason)
+        self.result.skipped = dict(progress.skipped)
+        self.result.done = progress.done

@@ -48,3 +48,30 @@ def visibility_rows(
         lower_px=np.minimum((s_min - s_m_px) / horizon_steps, 0.0),
         upper_px=np.maximum((s_max - s_m_px) / horizon_steps, 0.0),
     )
+
+
+EDGE_NAMES = ("left edge", "right edge", "top edge", "bottom edge")
+"""The rectangle's sides in the order of the bounds they carry: u_min, u_max, v_min, v_max."""
+REASON_OUTSIDE = "outside the visibility rectangle"
+"""Why a desired point is skipped (Algorithm 1 with eq. 20, docs/interpretations.md)."""
+
+
+def edges_crossed(p_px: FloatArray, rect_px: tuple[float, float, float, float]) -> tuple[str, ...]:
+    """The sides of the rectangle that an image point ``p_px`` (2,) [px] lies beyond.
+
+    Empty when the point is inside or on the rectangle (the bounds of eq. 19 are inclusive).
+    """
+    u, v = float(p_px[0]), float(p_px[1])
+    u_min, v_min, u_max, v_max = rect_px
+    beyond = (u < u_min, u > u_max, v < v_min, v > v_max)
+    return tuple(name for name, out in zip(EDGE_NAMES, beyond, strict=True) if out)
+
+
+def outside_reason(p_px: FloatArray, rect_px: tuple[float, float, float, float]) -> str:
+    """'' if ``p_px`` is in the rectangle, else ``outside the visibility rectangle (right edge)``.
+
+    A desired point outside the rectangle cannot be reached by a probe that eq. (20) keeps
+    inside; the scan skips it with this reason (Algorithm 1's ScanProgress.skip).
+    """
+    edges = edges_crossed(p_px, rect_px)
+    return f"{REASON_OUTSIDE} ({', '.join(edges)})" if edges else ""
