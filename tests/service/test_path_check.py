@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from octscan.config import load_config
+from octscan.control.limits.visibility import REASON_OUTSIDE
 from octscan.controller.telemetry import CONSTRAINT_NAMES
 from octscan.errors import ConfigError
-from octscan.control.limits.visibility import REASON_OUTSIDE
 from octscan.scan.path_check import (
     REASON_VISIBILITY,
     PathCheck,

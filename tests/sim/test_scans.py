@@ -79,3 +79,42 @@ def test_without_thresholds_the_point_advances_every_step(make_scenario):
     k = result.column("k")
     assert np.all(np.diff(k[30:]) == 1)
     assert len(k) == 30 + len(sc.path_axis_mm) - 1
+
+
+@pytest.mark.parametrize(
+    ("points", "rect", "edge"),
+    [
+        ("[[300,100],[300,300]]", "[40,150,600,440]", "top edge"),
+        ("[[470,240],[250,240]]", "[40,40,400,440]", "right edge"),
+    ],
+)
+def test_points_outside_the_visibility_rectangle_are_skipped_and_the_rest_is_scanned(
+    make_scenario, points, rect, edge
+):
+    """A path drawn partly outside eq. (20)'s rectangle: the probe stays inside (within 1 px),
+    the points whose desired position is outside are skipped and named, the points inside are
+    reached within Algorithm 1's thresholds, and the scan completes."""
+    sc = make_scenario(
+        "path.kind=image_polyline",
+        f"path.image_points={points}",
+        f"control.visibility_rect_px={rect}",
+    )
+    result = run_scan(sc)
+    m = scan_metrics(result)
+    assert m["done"]
+    assert m["visibility_excursion_px_max"] <= 1.0
+    reason = f"outside the visibility rectangle ({edge})"
+    assert m["points_skipped"] > 0 and m["skipped_reasons"] == {reason: m["points_skipped"]}
+    assert m["skipped_stretches"] == [
+        {"first": 0, "last": m["points_skipped"] - 1, "reason": reason}
+    ]
+    assert m["path_coverage_inside"] >= 0.99
+    assert m["image_err_px_max"] < sc.thresholds.image_px
+    # No step aimed at a skipped point.
+    assert not set(result.column("k").tolist()) & set(result.skipped)
+
+
+def test_the_default_rectangle_skips_no_point_of_the_circle(make_scenario):
+    m = scan_metrics(run_scan(make_scenario()))
+    assert m["points_skipped"] == 0 and m["skipped_reasons"] == {}
+    assert m["path_coverage_inside"] == m["path_coverage"] == 1.0

@@ -19,9 +19,10 @@ held (line 14: |n.m| < e_o,t, e_i < e_i,t, contact). A point still not reached a
 The check then goes on with the next point from the configuration the robot is stuck at, as if
 the surgeon had skipped the point: a fresh :class:`~octscan.scan.stepper.ScanStepper` on the rest of
 the path, started there, without a second initial positioning. Algorithm 1 itself skips only
-the points whose desired position in the current image is outside the visibility rectangle (their
-verdict is its reason, ``outside the visibility rectangle (right edge)``); a real scan stays at
-any other unreachable point, so the verdicts after one are those of a scan resumed past it. Consecutive points with the same verdict and reason merge into
+the points whose desired position in the current image is outside the visibility rectangle
+(their verdict is its reason, ``outside the visibility rectangle (right edge)``); a real scan
+stays at any other unreachable point, so the verdicts after one are those of a scan resumed
+past it. Consecutive points with the same verdict and reason merge into
 stretches (:class:`Stretch`) for the console to shade.
 """
 
@@ -423,8 +424,11 @@ def _reason(
 
 
 def _add_skipped(verdicts: list[PointCheck], first: int, skipped: dict[int, str]) -> None:
-    """Append the verdicts of the points the dry run skipped next (their desired position
-    outside the visibility rectangle, ScanProgress.skip), local indices from ``first``."""
+    """Append the verdicts of the points the dry run skipped next (ScanProgress.skip).
+
+    Their desired position was outside the visibility rectangle; ``skipped`` is by local index,
+    the segment's points counted from ``first``.
+    """
     while len(verdicts) - first in skipped:
         verdicts.append(_unchecked(len(verdicts), skipped[len(verdicts) - first], 0))
 

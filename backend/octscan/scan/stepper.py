@@ -157,9 +157,11 @@ class ScanStepper:
         return values
 
     def _skip_outside(self) -> None:
-        """Skip the points whose desired position in the current image is outside eq. (20)'s
-        rectangle: the probe, kept inside, cannot reach them, and aiming at one would leave the
-        image task only the camera to move (docs/interpretations.md, visibility)."""
+        """Skip the points whose desired position in the current image is outside the rectangle.
+
+        The probe, which eq. (20) keeps inside, cannot reach them; aimed at one, the image task
+        could only move the camera (docs/interpretations.md, visibility).
+        """
         progress = self.progress
         rect = self.scenario.controller.visibility_rect_px
         while not progress.done:
