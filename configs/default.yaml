@@ -50,6 +50,7 @@ path:
   kind: circle
   radius_mm: 30.0
   spacing_mm: 1.0
+  bscan_spacing_mm: 0.1
   image_points: []
 sim:
   seed: 0

@@ -9,6 +9,12 @@ import pytest
 from octscan.config import Config, load_config
 from octscan.scan.scenario import Scenario, build_scenario
 
+PAPER_STEPS = "path.bscan_spacing_mm=1.0"
+"""The paper's setup (Section V): one tracking step, one B-scan, per desired point 1 mm apart.
+``make_scenario`` starts from it (a test's own overrides come after it): its scans take the
+paper's ~300 steps on the circle, not the ~2200 of the default 0.1 mm B-scan spacing. Tests of
+that spacing set their own (tests/sim/test_bscan_spacing.py)."""
+
 
 @pytest.fixture
 def make_config() -> Callable[..., Config]:
@@ -21,7 +27,7 @@ def make_config() -> Callable[..., Config]:
 @pytest.fixture
 def make_scenario() -> Callable[..., Scenario]:
     def make(*overrides: str) -> Scenario:
-        return build_scenario(load_config(None, list(overrides)))
+        return build_scenario(load_config(None, [PAPER_STEPS, *overrides]))
 
     return make
 

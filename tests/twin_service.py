@@ -47,6 +47,9 @@ def service_on_twin(
         f"controller.endpoint={json.dumps(controller_endpoint)}",
         f"controller.key_file={json.dumps(str(recordings / 'controller.key'))}",
         f"service.recordings_dir={json.dumps(str(recordings))}",
+        # The paper's setup: one step, one B-scan, per desired point (tests/conftest.py): the
+        # scans last as long as the tests were written for (a circle ~7 s, not ~45 s).
+        "path.bscan_spacing_mm=1.0",
         *overrides,
     ])  # fmt: skip
     # As `octscan serve` does (cli._freeze_heap): the heap so far out of the collector's reach.

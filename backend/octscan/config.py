@@ -194,7 +194,12 @@ class PathConfig(_Model):
     image_points: list[list[float]] = []
     """[[u, v], ...] in pixels of the initial endoscope image (kind ``image_polyline``)."""
     spacing_mm: float = Field(1.0, gt=0)
-    """Distance between consecutive desired points on the tissue."""
+    """Distance between consecutive desired points on the tissue (Algorithm 1's points)."""
+    bscan_spacing_mm: float = Field(0.1, gt=0)
+    """Largest step of the desired point between consecutive tracking B-scans, on the tissue:
+    between two desired points the desired point advances by at most this per tracking step
+    (:mod:`octscan.control.sub_points`). At or above ``spacing_mm``: one tracking step per
+    desired point, as in the paper (Table I and the path check use that)."""
 
     @field_validator("image_points", mode="after")
     @classmethod

@@ -35,7 +35,8 @@ def run_here(capsys: pytest.CaptureFixture[str], *args: str) -> subprocess.Compl
 
 def test_sim_run_prints_the_metrics_json_last_and_writes_its_files(tmp_path):
     out = tmp_path / "scan"
-    proc = run("sim", "run", "--out", str(out))
+    # The paper's setup: one step per desired point (tests/conftest.py).
+    proc = run("sim", "run", "--out", str(out), "--set", "path.bscan_spacing_mm=1.0")
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout.strip().splitlines()[-1])
     assert METRIC_KEYS <= metrics.keys()
@@ -143,7 +144,7 @@ def test_bridge_sim_bad_input_is_one_line(args, problem):
 
 def test_sim_run_through_the_bridge_prints_the_same_keys():
     proc = run("sim", "run", "--set", "sim.transport=bridge", "--set", "twin.time_mode=lockstep",
-               "--set", "path.radius_mm=5")  # fmt: skip
+               "--set", "path.radius_mm=5", "--set", "path.bscan_spacing_mm=1.0")  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout.strip().splitlines()[-1])
     assert METRIC_KEYS <= set(metrics) and metrics["transport"] == "bridge"

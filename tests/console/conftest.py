@@ -89,6 +89,8 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
            # service's real-time threads, to pause, watch or E-stop them mid-way (at 0.5 mm, a
            # fresh clone's run once saw its scan done before the pause's click arrived).
            "--set", "path.spacing_mm=0.25",
+           # A B-scan per point, as these tests were timed for (not the default's 0.1 mm).
+           "--set", "path.bscan_spacing_mm=0.25",
            # Four times the points take the check four times as long: beside a busy job its
            # 1.5 s budget ran out and the console said "not checked" where these tests expect a
            # verdict (the budget itself: tests/service, bench/bench_path_check_load.py).

@@ -137,7 +137,11 @@ def record_run(overrides: tuple[str, ...], max_steps: int = MAX_STEPS) -> Record
             steps_obs.append((obs, out))
             return out
 
-    scenario = build_scenario(load_config(None, [*overrides, f"control.max_steps={max_steps}"]))
+    # The paper's setup: one step, one B-scan, per desired point (tests/conftest.py).
+    config = load_config(
+        None, ["path.bscan_spacing_mm=1.0", *overrides, f"control.max_steps={max_steps}"]
+    )
+    scenario = build_scenario(config)
     original = stepper.Controller
     stepper.Controller = RecordingController  # type: ignore[misc]
     try:

@@ -195,6 +195,7 @@ def test_closed_loop_timeline_follows_the_rules(use_thresholds):
         load_config(
             None,
             [
+                "path.bscan_spacing_mm=1.0",  # the paper's: one step per point
                 f"control.use_thresholds={str(use_thresholds).lower()}",
                 "control.max_steps=250",
                 "control.initial_positioning_steps=20",

@@ -335,6 +335,25 @@ def test_write_report_writes_a_self_contained_folder(tmp_path, scan, frame) -> N
     assert len(columns["columns"]) == report["along_path"]["columns"]
 
 
+def test_the_report_gives_the_bscans_spacing_and_counts_the_columns_by_fill(
+    tmp_path, scan, frame, settings
+) -> None:
+    # B-scans 0.1 mm apart at the columns' centres, with a 0.6 mm step at s = 2.95 -> 3.55.
+    s = np.round(np.concatenate([np.arange(30), np.arange(35, 50)]) * 0.1 + 0.05, 6)
+    bscans = line_bscans(settings, s, gap_mm=-0.05)
+    files = write_report(tmp_path, bscans=bscans, spacing_mm=0.1, max_gap_mm=0.2,
+                         s_range_mm=(0.0, 5.0), tissue_normal=PLANE.m,
+                         **report_inputs(scan, frame))  # fmt: skip
+    b = json.loads(files["json"].read_text())["statistics"]["bscan_spacing"]
+    assert b["spacing_mm"]["median"] == pytest.approx(0.1)
+    assert b["spacing_mm"]["max"] == pytest.approx(0.6)
+    assert b["on_tissue_plane"] is True
+    # 45 columns hold a B-scan; of the five without, the two within 0.1 mm (max_gap / 2) of
+    # one show it, the middle three are a gap.
+    assert (b["columns_measured"], b["columns_filled"], b["columns_gap"]) == (45, 2, 3)
+    assert "45 measured, 2 filled from the nearest B-scan, 3 gap" in files["html"].read_text()
+
+
 def test_a_report_without_bscans_says_so(tmp_path, scan, frame) -> None:
     files = write_report(tmp_path, bscans=[], **report_inputs(scan, frame))
     report = json.loads(files["json"].read_text())

@@ -30,9 +30,11 @@ COMPARED = (
 
 @pytest.fixture(scope="module")
 def both() -> tuple[dict, dict, dict[str, int]]:
-    inprocess = scan_metrics(run_scan(build_scenario(load_config(None))))
+    # The paper's setup: one step, one B-scan, per desired point (tests/conftest.py).
+    paper = ["path.bscan_spacing_mm=1.0"]
+    inprocess = scan_metrics(run_scan(build_scenario(load_config(None, paper))))
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    overrides = [f"bridge.endpoint={json.dumps(endpoint)}", "twin.time_mode=lockstep"]
+    overrides = [*paper, f"bridge.endpoint={json.dumps(endpoint)}", "twin.time_mode=lockstep"]
     bridge = BridgeProcess(load_config(None, overrides).model_dump(mode="json"))
     observer = open_session(SessionSettings(connect=(endpoint,)))
     received = {"frames": 0, "bscans": 0}

@@ -35,7 +35,8 @@ PATHS = {
 
 
 def _scan(*overrides: str) -> tuple[ScanResult, dict[str, Any]]:
-    result = run_scan(build_scenario(load_config(None, list(overrides))))
+    # The paper's setup: one step, one B-scan, per desired point (tests/conftest.py).
+    result = run_scan(build_scenario(load_config(None, ["path.bscan_spacing_mm=1.0", *overrides])))
     return result, scan_metrics(result)
 
 

@@ -39,6 +39,7 @@ def test_limits_and_visibility_hold_on_any_drawn_path(points, normal, seed, psi_
     config = load_config(
         None,
         [
+            "path.bscan_spacing_mm=1.0",  # the paper's: one step per point (tests/conftest.py)
             "path.kind=image_polyline",
             f"path.image_points={json.dumps([list(p) for p in points])}",
             f"scene.normal={json.dumps(normal)}",

@@ -305,6 +305,8 @@ class LifecyclePart(ControllerCore):
                 control_period_s=sc.config.twin.control_period_s,
                 metadata={"scan_id": scan.id, "state": state.value, "reason": scan.reason},
                 recording=None if recorder is None else str(scan.directory / "scan.mcap"),
+                bscan_spacing_mm=sc.config.path.bscan_spacing_mm,
+                tissue_normal=sc.plane.m.tolist(),
             )
         summary = scan.summary() | {"state": state.value, "report": REPORT_PENDING}
         return ScanOutput(

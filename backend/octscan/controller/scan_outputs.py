@@ -69,6 +69,10 @@ class ReportInputs:
     metadata: dict[str, Any]
     recording: str | None = None
     """The scan's ``scan.mcap`` (closed before the report is rendered): its ``/oct/bscan``."""
+    bscan_spacing_mm: float = 0.1
+    """path.bscan_spacing_mm: the along-path image's column width."""
+    tissue_normal: Any = None
+    """m in F_c0: the B-scans' spacing is measured in its plane (None: in 3D)."""
 
 
 @dataclass
@@ -89,24 +93,33 @@ class ScanOutput:
     """Set once the recording is closed and the small files are written."""
 
 
+SEARCH_WINDOW_MM = 10.0
+"""A B-scan's place on the path is sought within this arc length of the point it aimed at."""
+
+
 def tracked_bscan(
     message: Any, row: dict[str, Any], axis_c0_mm: Any, control_period_s: float
 ) -> Any:
     """A tracking step's B-scan message and timeline row as a report's TrackedBScan."""
     from octscan.perception.estimator import decode_bscan
+    from octscan.scan.bscan_spacing import arc_length_on_path
     from octscan.scan.report import TrackedBScan
 
     axis = np.asarray(axis_c0_mm, dtype=float)
     k = int(row["k"])
+    lens = np.array([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]], dtype=float)
+    # Where the B-scan was taken: the lens projected on the path, near the point k it aimed at.
+    s_k = float(np.sum(np.linalg.norm(np.diff(axis[: k + 1], axis=0), axis=1)))
+    s_mm = float(arc_length_on_path(lens[None, :], axis, np.array([s_k]), SEARCH_WINDOW_MM)[0])
     return TrackedBScan(
         polar=decode_bscan(message),
         start_radius_mm=message.start_radius_mm,
         depth_pixel_mm=message.depth_pixel_mm,
         k=k,
-        s_mm=float(np.sum(np.linalg.norm(np.diff(axis[: k + 1], axis=0), axis=1))),
+        s_mm=s_mm,
         q=np.array([row["alpha_rad"], row["beta_rad"], row["d_mm"], row["qx_mm"],
                     row["qy_mm"]], dtype=float),
-        lens_c0_mm=np.array([row["t_x_mm"], row["t_y_mm"], row["t_z_mm"]], dtype=float),
+        lens_c0_mm=lens,
         n=np.array([row["n_x"], row["n_y"], row["n_z"]], dtype=float),
         time_s=float(row["step"]) * control_period_s,
         contact_state=int(row["contact_state"]),
@@ -150,8 +163,11 @@ def render_report(directory: str, inputs: ReportInputs) -> float:
         & (np.asarray(timeline["orientation_err"], dtype=float) < orientation)
         & (np.asarray(timeline["image_err_px"], dtype=float) < image_px)
     )
+    if "at_point" in timeline:  # a sub-point short of point k does not reach it
+        ok &= np.asarray(timeline["at_point"], dtype=bool)
     covered = np.zeros(len(axis), dtype=bool)
     covered[np.asarray(timeline["k"], dtype=int)[ok]] = True
+    length = float(np.sum(np.linalg.norm(np.diff(axis, axis=0), axis=1)))
     write_report(
         Path(directory) / "report",
         title=inputs.title,
@@ -162,8 +178,11 @@ def render_report(directory: str, inputs: ReportInputs) -> float:
         bscans=bscans,
         visibility_rect_px=inputs.visibility_rect_px,
         thresholds=inputs.thresholds,
-        # One B-scan per control step and a point per path.spacing_mm: fill between them.
-        max_gap_mm=1.5 * inputs.spacing_mm,
+        # A column per path.bscan_spacing_mm; a gap: no B-scan within that of its centre.
+        spacing_mm=inputs.bscan_spacing_mm,
+        max_gap_mm=2.0 * inputs.bscan_spacing_mm,
+        s_range_mm=(0.0, length),
+        tissue_normal=inputs.tissue_normal,
         metadata=inputs.metadata,
     )
     return time.perf_counter() - t0

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from octscan.control.contact_state import ContactState
+from octscan.scan.bscan_spacing import bscan_spacing_metrics
 from octscan.scan.result import PERCEPTION_COLUMNS, ScanResult, tracking_mask
 
 ERROR_KEYS = ("orientation_err", "image_err_px", "depth_err_mm", "err3d_mm")
@@ -44,9 +45,12 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
         & (result.column("orientation_err") < thr.orientation)
         & (result.column("image_err_px") < thr.image_px)
     )
+    # ...at the point itself, not at a sub-point short of it (control/sub_points.py).
+    ok &= result.column("at_point").astype(bool)
     reached = np.zeros(len(sc.path_axis_mm), dtype=bool)
     reached[result.column("k")[ok].astype(int)] = True
     out["path_coverage"] = float(reached.mean())
+    out.update(tracking_bscan_spacing(result, track))
     step_ms = result.column("step_ms")
     solve_us = result.column("solve_ms") * 1e3
     out["step_ms_p50"] = _stat(step_ms, np.median)
@@ -78,6 +82,27 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["seed"] = cfg.sim.seed
     out["normal_noise_cone_deg"] = cfg.sim.normal_noise_cone_deg
     out.update(perception_metrics(result))
+    return out
+
+
+def tracking_bscan_spacing(result: ScanResult, track: np.ndarray) -> dict[str, Any]:
+    """The tracking B-scans' spacing on the tissue and the image columns they measure.
+
+    One B-scan per tracking step at the lens position after its motion; a step that saw no
+    tissue (state I) gives no image column (:mod:`octscan.scan.bscan_spacing`).
+    """
+    sc = result.scenario
+    t = np.column_stack([result.column(c) for c in ("t_x_mm", "t_y_mm", "t_z_mm")])
+    t = t.reshape(-1, 3)[track]
+    path = sc.path_axis_mm
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    hint = arc[result.column("k")[track].astype(int)] if t.size else np.zeros(0)
+    tissue = result.column("contact_state")[track] != int(ContactState.NO_OBJECT)
+    out = bscan_spacing_metrics(t, hint, path, sc.plane.m, sc.config.path.bscan_spacing_mm)
+    columns = bscan_spacing_metrics(
+        t[tissue], hint[tissue], path, sc.plane.m, sc.config.path.bscan_spacing_mm
+    )
+    out.update({k: v for k, v in columns.items() if k.startswith("bscan_columns_")})
     return out
 
 

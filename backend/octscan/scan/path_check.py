@@ -289,7 +289,8 @@ def dry_run_config(config: Config, max_steps: int, positioning: bool) -> Config:
     """The config of the ideal kinematic model: no model errors, no noise, in process.
 
     The model errors are left at null, which ``perception.mode: model`` reads as none
-    (octscan.world.model_errors); the tissue stays as configured. Without ``positioning`` the
+    (octscan.world.model_errors); the tissue stays as configured; no sub-points between the
+    desired points. Without ``positioning`` the
     initial positioning is left out (a scan resumed mid-path).
     """
     sim = config.sim.model_copy(
@@ -312,7 +313,12 @@ def dry_run_config(config: Config, max_steps: int, positioning: bool) -> Config:
         | ({} if positioning else {"initial_positioning_steps": 0})
     )
     perception = config.perception.model_copy(update={"mode": "model"})
-    return config.model_copy(update={"sim": sim, "control": control, "perception": perception})
+    # One step per desired point, as the paper: the verdicts are per point, and sub-points for
+    # path.bscan_spacing_mm (control/sub_points.py) would make the check ten times as long.
+    path = config.path.model_copy(update={"bscan_spacing_mm": config.path.spacing_mm})
+    return config.model_copy(
+        update={"sim": sim, "control": control, "perception": perception, "path": path}
+    )
 
 
 def _segment(

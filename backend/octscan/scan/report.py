@@ -44,6 +44,7 @@ import numpy.typing as npt
 
 from octscan.control.contact_state import ContactState
 from octscan.perception.oct_contact import ContactDetectorSettings, detect_contact
+from octscan.scan.bscan_spacing import on_tissue_spacings_mm, spacing_stats
 from octscan.types import FloatArray
 
 UInt8Array = npt.NDArray[np.uint8]
@@ -534,6 +535,9 @@ def covered_points(
 ) -> BoolArray:
     """(n_points,) whether a tracking step at point k ended in contact within the thresholds.
 
+    With sub-points (``at_point`` in the timeline, :mod:`octscan.control.sub_points`) only the
+    steps aimed at the point itself count.
+
     Unknown errors (NaN) do not count as within: the report never claims coverage it cannot
     show. Raises ValueError on a bad timeline or k outside [0, n_points).
     """
@@ -546,8 +550,11 @@ def covered_points(
         bool(np.all((k >= 0) & (k < n_points) & (k == np.rint(k)))),
         f"timeline['k']: must be integers in [0, {n_points})",
     )
+    ok = tracking & _within(cols, e_o_t, e_i_t)
+    if "at_point" in timeline:  # a step aimed at a sub-point short of k does not reach k
+        ok &= np.asarray(timeline["at_point"], dtype=bool)
     out = np.zeros(n_points, dtype=bool)
-    out[k[tracking & _within(cols, e_o_t, e_i_t)].astype(np.intp)] = True
+    out[k[ok].astype(np.intp)] = True
     return out
 
 
@@ -780,6 +787,14 @@ def _html(title: str, meta: Mapping[str, Any], stats: Mapping[str, Any],
         f"{fmt(stats['contact_ratio'])}, within thresholds {fmt(stats['within_thresholds_ratio'])}"
         f"; coverage {cov['covered']}/{cov['points']} path points ({fmt(cov['ratio'])}).</p>"
     )
+    if "bscan_spacing" in stats:
+        b, sp = stats["bscan_spacing"], stats["bscan_spacing"]["spacing_mm"]
+        summary += (
+            f"<p>B-scans {fmt(sp['median'])} mm apart on the tissue (median; p95 "
+            f"{fmt(sp['p95'])}, max {fmt(sp['max'])}); along-path columns: "
+            f"{b['columns_measured']} measured, {b['columns_filled']} filled from the nearest "
+            f"B-scan, {b['columns_gap']} gap.</p>"
+        )
     figures = [
         ("along_path_png", "Along-path OCT image: B-scans of the tracking steps by arc length."),
         ("coverage_png", "Coverage of the drawn path over the first endoscope image."),
@@ -804,6 +819,22 @@ def _html(title: str, meta: Mapping[str, Any], stats: Mapping[str, Any],
         f"{summary}<table><tr><th>error</th><th>n</th><th>mean</th><th>max</th><th>p95</th>"
         f"<th>threshold</th></tr>{rows}</table>{imgs}<p>Files: {links}</p></body></html>\n"
     )
+
+
+def _bscan_spacing(
+    bscans: Sequence[TrackedBScan], image: AlongPathImage, normal: FloatArray | None
+) -> dict[str, Any]:
+    """The B-scans' spacing on the tissue in acquisition order, and the columns by fill."""
+    order = sorted(range(len(bscans)), key=lambda i: bscans[i].time_s)
+    lens = np.array([bscans[i].lens_c0_mm for i in order]).reshape(-1, 3)
+    fills = [c["fill"] for c in image.columns]
+    return {
+        "spacing_mm": spacing_stats(on_tissue_spacings_mm(lens, normal)),
+        "on_tissue_plane": normal is not None,
+        "columns_measured": fills.count("measured"),
+        "columns_filled": fills.count("nearest"),
+        "columns_gap": fills.count("gap"),
+    }
 
 
 def _gap_note(image: AlongPathImage) -> str:
@@ -835,11 +866,14 @@ def write_report(
     spacing_mm: float = 0.1,
     max_gap_mm: float = 0.5,
     s_range_mm: tuple[float, float] | None = None,
+    tissue_normal: FloatArray | None = None,
 ) -> dict[str, Path]:
     """Write the report folder; returns its files by role (``html``, ``json``, PNGs, sidecar).
 
     ``spacing_mm``, ``max_gap_mm`` and ``s_range_mm`` are those of :func:`along_path_image`:
     pass ``s_range_mm=(0, path length)`` so that an unscanned start or end shows as a gap.
+    ``tissue_normal``: m, for the B-scans' spacing on the tissue (their lens positions'
+    steps projected on its plane; None: the 3D steps).
 
     Without B-scans the report is written without the along-path image and says so (a note in
     the HTML and ``notes`` in the JSON). Everything is validated before anything is written.
@@ -870,6 +904,7 @@ def write_report(
         notes.append("No B-scan was recorded in tracking mode: no along-path OCT image.")
     else:
         image = along_path_image(bscans, spacing_mm, max_gap_mm=max_gap_mm, s_range_mm=s_range_mm)
+        stats["bscan_spacing"] = _bscan_spacing(bscans, image, tissue_normal)
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ from octscan.scan.scenario import Scenario
 from octscan.types import FloatArray
 
 TIMELINE_COLUMNS = (
-    "step", "mode", "k", "contact_state", "eta_mm",
+    "step", "mode", "k", "at_point", "contact_state", "eta_mm",
     "alpha_rad", "beta_rad", "d_mm", "qx_mm", "qy_mm",
     "dalpha_rad", "dbeta_rad", "dd_mm", "dqx_mm", "dqy_mm",
     "true_qx_mm", "true_qy_mm",

@@ -10,12 +10,13 @@ after its motion against the desired point it aimed at.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from octscan.control.algorithm1 import ScanProgress
 from octscan.control.contact_state import ContactState
 from octscan.control.controller import Controller, ControlStep, Observation
+from octscan.control.sub_points import SubPointProgress, desired_point
 from octscan.control.verified_solver import VerifiedQpSolver
 from octscan.errors import SolverError
 from octscan.scan.result import (
@@ -46,15 +47,24 @@ class ScanStepper:
         self.controller = Controller(
             scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
         )
-        self.progress = ScanProgress(
-            len(scenario.path_axis_mm), scenario.thresholds, cfg.control.initial_positioning_steps
-        )
+        # The desired point advances by at most path.bscan_spacing_mm (control/sub_points.py).
+        self.progress = SubPointProgress(
+            scenario.path_axis_mm, scenario.thresholds, cfg.control.initial_positioning_steps,
+            cfg.path.bscan_spacing_mm,
+        )  # fmt: skip
         self.q_cmd = scenario.q_initial.copy()
         self.result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
         self.sensed = sensing.initial()
         self.steps = 0
         self.last: ControlStep | None = None
         """The last step's controller output (Delta q, the QP and its solution)."""
+
+    def _desired_px(self, k: int, fraction: float) -> np.ndarray:
+        """The desired sub-point in the image: between the images of points k-1 and k."""
+        if fraction >= 1.0 or k == 0:
+            return self.sensing.desired_px(k)
+        pair = np.array([self.sensing.desired_px(k - 1), self.sensing.desired_px(k)])
+        return desired_point(pair, 1, fraction)
 
     @property
     def finished(self) -> bool:
@@ -74,15 +84,15 @@ class ScanStepper:
         path = self.scenario.path_axis_mm
         m_true = self.scenario.plane.m
         mode = progress.mode
-        k = progress.k
-        t_d = path[k]
+        k, fraction, at_point = progress.k, progress.fraction, progress.at_point
+        t_d = desired_point(path, k, fraction)
         m_est = sensing.normal()
         sensed = self.sensed
         obs = Observation(
             model=sensing.model(self.q_cmd),
             n=sensed.n,
             s_m_px=sensed.s_px,
-            p_d_px=sensing.desired_px(k),
+            p_d_px=self._desired_px(k, fraction),
             m=m_est,
             contact=sensed.contact,
             q_command=self.q_cmd,
@@ -101,7 +111,7 @@ class ScanStepper:
         sensing.command(self.q_cmd)
         sensed = self.sensed = sensing.sense(self.q_cmd, out.dq)
         # The controller's estimates of its errors, for Algorithm 1 (line 14).
-        p_d_est = sensing.desired_px(k)
+        p_d_est = self._desired_px(k, fraction)
         held = progress.finish_step(
             abs(float(sensed.n @ m_est)),
             float(np.linalg.norm(sensed.s_px - p_d_est)),
@@ -109,11 +119,16 @@ class ScanStepper:
         )
         # Ground truth for the metrics.
         true = sensing.truth(k)
+        if fraction < 1.0 and k > 0:
+            p_d_true = desired_point(np.array([sensing.truth(k - 1).p_d_px, true.p_d_px]), 1,
+                                     fraction)  # fmt: skip
+            true = replace(true, p_d_px=p_d_true)
         err = true.t_c0_mm - t_d
         values: dict[str, float | int | str] = {
             "step": self.steps,
             "mode": mode.value,
             "k": k,
+            "at_point": int(at_point),
             "contact_state": int(true.contact),
             "contact_detected": int(sensed.contact),
             "eta_mm": out.eta_mm,

@@ -439,7 +439,8 @@ class WebRuntime:
             cache = list(live.converted)
         if not cache:
             return None
-        image = along_path_image(cache, max_gap_mm=1.5 * self.config.path.spacing_mm)
+        b = self.config.path.bscan_spacing_mm
+        image = along_path_image(cache, b, max_gap_mm=2.0 * b)
         ok, png = cv2.imencode(".png", image.flattened)
         if not ok:
             raise RequestRefused("the along-path image could not be encoded", 500)

@@ -42,13 +42,19 @@ ERROR_COLUMNS = (
 
 
 def table1_rows(base: Config, seeds: int) -> list[dict[str, Any]]:
-    """One row per psi: seed averages of every numeric metric of ``sim run``."""
+    """One row per psi: seed averages of every numeric metric of ``sim run``.
+
+    As in the paper, every tracking step aims at the next desired point (``path.bscan_spacing_mm``
+    is set to ``path.spacing_mm``: no sub-points, :mod:`octscan.control.sub_points`).
+    """
     rows: list[dict[str, Any]] = []
+    # The paper's setup: one tracking step (one B-scan) per desired point, no sub-points.
+    path = base.path.model_copy(update={"bscan_spacing_mm": base.path.spacing_mm})
     for psi in PSI_DEG:
         runs = []
         for seed in range(seeds):
             sim = base.sim.model_copy(update={"normal_noise_cone_deg": psi, "seed": seed})
-            cfg = base.model_copy(update={"sim": sim})
+            cfg = base.model_copy(update={"sim": sim, "path": path})
             runs.append(scan_metrics(run_scan(build_scenario(cfg))))
         row: dict[str, Any] = {"psi_deg": psi, "seeds": seeds}
         for key, value in runs[0].items():
