@@ -20,8 +20,10 @@ from octscan.scan.bscan_spacing import (
     spacing_stats,
 )
 from octscan.scan.metrics import scan_metrics
+from octscan.scan.path_check import dry_run_config
 from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
+from octscan.sim.table1 import table1_rows
 
 CIRCLE_MM = 2 * math.pi * 30.0
 
@@ -80,3 +82,10 @@ def test_the_papers_setup_keeps_one_bscan_per_desired_point():
     assert m["done"] and m["tracking_steps"] == m["path_points"] - 1
     assert m["bscan_spacing_mm_median"] == pytest.approx(1.0, abs=0.02)
     assert m["bscan_columns_columns"] == math.ceil(CIRCLE_MM - 1e-9)
+
+
+def test_table1_and_the_path_check_keep_the_papers_one_step_per_point():
+    config = load_config(None)
+    assert dry_run_config(config, 100, True).path.bscan_spacing_mm == config.path.spacing_mm
+    row = table1_rows(config, seeds=1)[0]  # psi = 0: the circle, the paper's 189 tracking steps
+    assert row["psi_deg"] == 0.0 and row["tracking_steps"] == row["path_points"] - 1
