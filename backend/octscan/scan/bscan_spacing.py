@@ -61,40 +61,31 @@ def arc_length_on_path(
     """
     pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
     path = np.asarray(path_mm, dtype=np.float64).reshape(-1, 3)
+    hint = np.asarray(s_hint_mm, dtype=np.float64).reshape(-1)
     if len(path) < 2 or len(pts) == 0:
         return np.zeros(len(pts))
-    hints = np.asarray(s_hint_mm, dtype=np.float64).reshape(-1)
-    return np.concatenate([
-        _arc_lengths(pts[i : i + _CHUNK], path, hints[i : i + _CHUNK], window_mm)
-        for i in range(0, len(pts), _CHUNK)
-    ])  # fmt: skip
-
-
-_CHUNK = 256
-"""Points projected at once (an (N, segments, 3) array each)."""
-
-
-def _arc_lengths(
-    pts: FloatArray, path: FloatArray, hints: FloatArray, window_mm: float
-) -> FloatArray:
-    a, b = path[:-1], path[1:]
-    seg = b - a
+    a, seg = path[:-1], np.diff(path, axis=0)
     length = np.linalg.norm(seg, axis=1)
     s_start = np.concatenate([[0.0], np.cumsum(length)[:-1]])
-    safe = np.where(length > 0, length, 1.0)
-    # (N, S) projection of every point on every segment, clipped to the segment.
-    rel = pts[:, None, :] - a[None, :, :]
-    u = np.clip(np.einsum("nsd,sd->ns", rel, seg) / (safe**2)[None, :], 0.0, 1.0)
-    foot = a[None, :, :] + u[:, :, None] * seg[None, :, :]
-    dist = np.linalg.norm(pts[:, None, :] - foot, axis=2)
-    s_seg = s_start[None, :] + u * length[None, :]
-    hint = hints.reshape(-1, 1)
-    dist = np.where(np.abs(s_seg - hint) <= window_mm, dist, np.inf)
+    # Each point's candidates: the segments that start within the window of its hint, and the
+    # one before (it may end inside). (N, W) indices; W is the widest window's count.
+    first = np.maximum(np.searchsorted(s_start, hint - window_mm) - 1, 0)
+    last = np.searchsorted(s_start, hint + window_mm, side="right")
+    width = int(max(1, np.max(last - first)))
+    idx = first[:, None] + np.arange(width)[None, :]
+    valid = idx < last[:, None]
+    idx = np.minimum(idx, len(seg) - 1)
+    rel = pts[:, None, :] - a[idx]
+    safe = np.where(length > 0, length, 1.0)[idx]
+    u = np.clip(np.einsum("nwd,nwd->nw", rel, seg[idx]) / safe**2, 0.0, 1.0)
+    dist = np.linalg.norm(rel - u[:, :, None] * seg[idx], axis=2)
+    s_seg = s_start[idx] + u * length[idx]
+    dist = np.where(valid & (np.abs(s_seg - hint[:, None]) <= window_mm), dist, np.inf)
     rows = np.arange(len(pts))
     best = np.argmin(dist, axis=1)
     # No segment in the window (a hint off the path): the hint itself.
     none = ~np.isfinite(dist[rows, best])
-    return np.asarray(np.where(none, hint[:, 0], s_seg[rows, best]), dtype=np.float64)
+    return np.asarray(np.where(none, hint, s_seg[rows, best]), dtype=np.float64)
 
 
 def column_fill(
