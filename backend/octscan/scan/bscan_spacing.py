@@ -71,7 +71,7 @@ def arc_length_on_path(
     # one before (it may end inside). (N, W) indices; W is the widest window's count.
     first = np.maximum(np.searchsorted(s_start, hint - window_mm) - 1, 0)
     last = np.searchsorted(s_start, hint + window_mm, side="right")
-    width = int(max(1, np.max(last - first)))
+    width = max(1, int(np.max(last - first)))
     idx = first[:, None] + np.arange(width)[None, :]
     valid = idx < last[:, None]
     idx = np.minimum(idx, len(seg) - 1)
