@@ -1,10 +1,16 @@
 """The path check before a scan: which stretches of a drawn path the robot can reach, and why not.
 
 A dry run of the scan's own controller (Algorithm 1, the QP of eq. (6) with its visibility rows,
-eq. (20), and actuator bounds, eq. (8)) on the ideal kinematic model: the true robot is the model
-(no backlash, no J_c or length errors, no measurement noise; ``perception.mode: model``), the
-tissue is ``sim.tissue`` as configured, the start is ``scenario.q_initial`` (the current
-configuration). It runs in process, step after step, as fast as it goes.
+eq. (20), and actuator bounds, eq. (8)) on the kinematic model with the configured model errors
+as its margin: the controller keeps the model (its Jacobians at the commanded q), while the true
+robot it drives carries the errors the scan's robot has (:mod:`octscan.scan.perturbed_model`:
+backlash, J_c scale and rotation, bending and probe lengths, camera intrinsics, as
+:func:`octscan.world.model_errors.model_errors` reads them from ``sim.*``: none in
+``perception.mode: model``, the twin's in ``perception.mode: images``). No measurement noise
+(``perception.mode: model`` on that robot's ground truth), the tissue is ``sim.tissue`` as
+configured, the start is ``scenario.q_initial`` (the current configuration). It runs in
+process, step after step, as fast as it goes. ``errors=NO_MODEL_ERRORS`` gives the check on the
+ideal model (the true robot is the model).
 
 Each desired point k is *reachable* when a step aimed at it ends with Algorithm 1's thresholds
 held (line 14: |n.m| < e_o,t, e_i < e_i,t, contact). A point still not reached after
@@ -38,10 +44,12 @@ from octscan.control.contact_state import ContactState
 from octscan.control.qp import N_VISIBILITY_ROWS
 from octscan.errors import ConfigError
 from octscan.scan.kinematic_sim import KinematicSim
+from octscan.scan.perturbed_model import plant_scenario, true_path_mm
 from octscan.scan.scenario import Scenario
 from octscan.scan.sensing import ModelSensing
 from octscan.scan.stepper import ScanStepper
 from octscan.types import FloatArray
+from octscan.world.model_errors import ModelErrors, model_errors
 
 QP_ROW_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
 """The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, then the bounds of Delta q.
@@ -154,6 +162,7 @@ def check_path(
     max_steps_per_point: int = 40,
     max_total_steps: int | None = None,
     time_budget_s: float | None = None,
+    errors: ModelErrors | None = None,
 ) -> PathCheck:
     """Predict which stretches of ``scenario``'s path are reachable (see the module docstring).
 
@@ -165,6 +174,9 @@ def check_path(
             come back unreachable, "not checked". None: no limit besides the per-point one.
         time_budget_s: stop the dry run after this long on the wall clock, the same way (a
             check that must answer in time). None: no limit.
+        errors: the true robot's model errors; None: the scan's configured ones
+            (:func:`~octscan.world.model_errors.model_errors`); ``NO_MODEL_ERRORS``: the ideal
+            model.
 
     Raises:
         ConfigError: for a step budget below 1.
@@ -181,6 +193,8 @@ def check_path(
         if max_total_steps is not None
         else initial_steps + n_points * max_steps_per_point
     )
+    errors = model_errors(scenario.config) if errors is None else errors
+    path_mm = true_path_mm(scenario, errors)
     verdicts: list[PointCheck] = []
     q_now = np.asarray(scenario.q_initial, dtype=float).copy()
     steps = 0
@@ -188,8 +202,9 @@ def check_path(
     seen = _PointSteps()
     while len(verdicts) < n_points and not stopped:
         first = len(verdicts)
-        segment = _segment(scenario, first, q_now, budget, positioning=first == 0)
-        stepper = ScanStepper(segment, ModelSensing(segment, KinematicSim(segment)))
+        segment = _segment(scenario, path_mm, first, q_now, budget, first == 0, errors)
+        plant = KinematicSim(plant_scenario(segment, errors))
+        stepper = ScanStepper(segment, ModelSensing(segment, plant))
         free_steps = initial_steps if first == 0 else 0
         seen = _PointSteps()
         while not stopped:
@@ -285,25 +300,29 @@ def stretches_of(points: list[PointCheck]) -> list[Stretch]:
     return out
 
 
-def dry_run_config(config: Config, max_steps: int, positioning: bool) -> Config:
-    """The config of the ideal kinematic model: no model errors, no noise, in process.
+def dry_run_config(
+    config: Config, max_steps: int, positioning: bool, errors: ModelErrors | None = None
+) -> Config:
+    """The config of the dry run: the model errors ``errors`` (None: none), no noise, in process.
 
-    The model errors are left at null, which ``perception.mode: model`` reads as none
-    (octscan.world.model_errors); the tissue stays as configured. Without ``positioning`` the
-    initial positioning is left out (a scan resumed mid-path).
+    The errors are set explicitly on the ``sim.*`` keys (the in-process plant reads its backlash
+    and J_c errors there); with none they are left at null, which ``perception.mode: model``
+    reads as none (octscan.world.model_errors). The tissue stays as configured. Without
+    ``positioning`` the initial positioning is left out (a scan resumed mid-path).
     """
+    e = errors
     sim = config.sim.model_copy(
         update={
             "normal_noise_cone_deg": 0.0,
             "image_noise_px": 0.0,
-            "backlash_bending_tendon_mm": None,
-            "backlash_endoscope_tendon_mm": None,
-            "jc_scale_error": None,
-            "jc_rotation_error_deg": None,
-            "bending_length_error_mm": None,
-            "probe_length_error_mm": None,
-            "focal_error_ratio": None,
-            "principal_point_error_px": None,
+            "backlash_bending_tendon_mm": None if e is None else e.backlash_bending_tendon_mm,
+            "backlash_endoscope_tendon_mm": None if e is None else e.backlash_endoscope_tendon_mm,
+            "jc_scale_error": None if e is None else e.jc_scale_error,
+            "jc_rotation_error_deg": None if e is None else e.jc_rotation_error_deg,
+            "bending_length_error_mm": None if e is None else e.bending_length_error_mm,
+            "probe_length_error_mm": None if e is None else e.probe_length_error_mm,
+            "focal_error_ratio": None if e is None else e.focal_error_ratio,
+            "principal_point_error_px": None if e is None else list(e.principal_point_error_px),
             "transport": "inprocess",
         }
     )
@@ -316,17 +335,24 @@ def dry_run_config(config: Config, max_steps: int, positioning: bool) -> Config:
 
 
 def _segment(
-    scenario: Scenario, first: int, q_start: FloatArray, max_steps: int, positioning: bool
+    scenario: Scenario,
+    path_mm: FloatArray,
+    first: int,
+    q_start: FloatArray,
+    max_steps: int,
+    positioning: bool,
+    errors: ModelErrors,
 ) -> Scenario:
-    """The scan of the path from point ``first`` on, started at ``q_start``, on the ideal model.
+    """The scan of ``path_mm`` (the true path) from point ``first`` on, started at ``q_start``.
 
     The controller's parameters (weights, eta, rectangle, limits) stay the scan's own.
     """
+    sheath = scenario.config.robot.sheath_radius_mm
     return replace(
         scenario,
-        config=dry_run_config(scenario.config, max_steps, positioning),
-        path_axis_mm=scenario.path_axis_mm[first:],
-        path_surface_mm=scenario.path_surface_mm[first:],
+        config=dry_run_config(scenario.config, max_steps, positioning, errors),
+        path_axis_mm=path_mm[first:],
+        path_surface_mm=path_mm[first:] - sheath * scenario.plane.m,
         q_initial=q_start.copy(),
     )
 

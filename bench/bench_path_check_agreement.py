@@ -1,0 +1,229 @@
+"""Benchmark: does the path check's per-point verdict agree with the twin's run?
+
+    .venv/bin/python bench/bench_path_check_agreement.py [--paths 10] [--seed 0] [--json out.json]
+
+``--paths`` random polylines are drawn in the 640 x 480 image (seeded): a start point, near an
+image corner for six paths in ten (the camera must then travel to its range to see it) and
+anywhere otherwise, then one or two strokes of 60-160 px in random directions, clipped to the
+frame. Each path is built as the service builds a drawn path (back-projected from the default
+start) on the config of ``perception.mode: images``, whose twin has its model errors
+(octscan.world.model_errors.TWIN_MODEL_ERRORS: backlash, J_c scale and rotation, lengths).
+
+For each path:
+
+1. the path check as it was (``errors=NO_MODEL_ERRORS``: the dry run on the ideal model) and as
+   it is (the dry run on the model with the configured errors as its margin, the default), each
+   with its own wall time;
+2. the scan on the twin in process, through its images (perception.mode images, as ``sim run``
+   runs it), with the check's resume rule: a point not reached after ``--steps-per-point``
+   steps aimed at it (not counting the initial positioning) is given up and the scan goes on
+   with the next point from where the robot is. (Algorithm 1 itself never skips: without the
+   rule a run stays at its first unreachable point and every later point would count as
+   unreached, which the check, resuming, does not predict.) A point is *reached* in the run
+   when Algorithm 1's thresholds held at it (line 14, the controller's own estimates).
+
+Per point the verdict (reachable or not) is compared with the run's outcome (reached or not):
+agreement, false "reachable" (predicted reachable, not reached) and false "unreachable"
+(predicted unreachable, reached), per path and overall, for both checks.
+
+Target (exit 1 if missed): the check with the margin agrees on >= 95 % of all points.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from octscan.config import load_config
+from octscan.scan.image_sensing import ImageSensing
+from octscan.scan.path_check import PathCheck, check_path
+from octscan.scan.scan_path import build_path, scan_scenario
+from octscan.scan.scenario import Scenario, build_scenario
+from octscan.scan.stepper import ScanStepper
+from octscan.sim.twin_plant import TwinPlant
+from octscan.world.model_errors import NO_MODEL_ERRORS
+
+AGREEMENT_TARGET = 0.95
+CORNER_SHARE = 0.6
+"""Share of the paths that start within CORNER_REACH_PX of an image corner."""
+CORNER_REACH_PX = 120.0
+STROKE_PX = (60.0, 160.0)
+FRAME_MARGIN_PX = 5.0
+
+
+def draw_path(rng: np.random.Generator, width_px: int, height_px: int) -> list[list[float]]:
+    """A random polyline in the frame: a start, then one or two strokes."""
+    lo = np.array([FRAME_MARGIN_PX, FRAME_MARGIN_PX])
+    hi = np.array([width_px - 1 - FRAME_MARGIN_PX, height_px - 1 - FRAME_MARGIN_PX])
+    if rng.random() < CORNER_SHARE:
+        corner = np.array([lo, [hi[0], lo[1]], [lo[0], hi[1]], hi])[rng.integers(4)]
+        inwards = np.sign(0.5 * (lo + hi) - corner)
+        start = corner + rng.uniform(0.0, CORNER_REACH_PX, 2) * inwards
+    else:
+        start = rng.uniform(lo, hi)
+    points = [start]
+    for _ in range(int(rng.integers(1, 3))):
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        length = rng.uniform(*STROKE_PX)
+        points.append(np.clip(points[-1] + length * np.array([np.cos(angle), np.sin(angle)]),
+                              lo, hi))  # fmt: skip
+    return [[round(float(u), 1), round(float(v), 1)] for u, v in points]
+
+
+def twin_run(scan: Scenario, steps_per_point: int) -> tuple[list[bool], int, float]:
+    """The scan on the twin's images with the check's resume rule: reached per point, steps, s."""
+    n_points = len(scan.path_axis_mm)
+    control = scan.config.control
+    budget = control.initial_positioning_steps + n_points * (steps_per_point + 1)
+    scan = replace(scan, config=scan.config.model_copy(
+        update={"control": control.model_copy(update={"max_steps": budget})}))  # fmt: skip
+    start = time.perf_counter()
+    sensing = ImageSensing(scan, TwinPlant(scan.config))
+    stepper = ScanStepper(scan, sensing)
+    spent = [0] * n_points
+    free = control.initial_positioning_steps
+    try:
+        while not stepper.progress.done:
+            k = stepper.progress.k
+            if stepper.step() is None:
+                break
+            progress = stepper.progress
+            if progress.k != k or progress.done:
+                continue
+            spent[k] += 1
+            if spent[k] - (free if k == 0 else 0) >= steps_per_point:
+                if k + 1 >= n_points:
+                    break
+                skip_point(stepper)
+    finally:
+        sensing.close()
+    return list(stepper.progress.reached), stepper.steps, time.perf_counter() - start
+
+
+def skip_point(stepper: ScanStepper) -> None:
+    """Go on with the next point, positioning on it (as the check resumes past a point)."""
+    progress = stepper.progress
+    progress.k += 1
+    progress._held_last = False  # the next step positions, as after any step that did not hold
+
+
+def compare(check: PathCheck, reached: list[bool]) -> dict[str, Any]:
+    predicted = [p.reachable for p in check.per_point]
+    n_points = len(predicted)
+    agree = sum(p == r for p, r in zip(predicted, reached, strict=True))
+    return {
+        "points": n_points,
+        "agree": agree,
+        "agreement": agree / n_points,
+        "false_reachable": sum(p and not r for p, r in zip(predicted, reached, strict=True)),
+        "false_unreachable": sum(r and not p for p, r in zip(predicted, reached, strict=True)),
+        "predicted_reachable": sum(predicted),
+        "check_wall_time_s": round(check.wall_time_s, 4),
+        "check_steps": check.steps,
+        "unreachable_reasons": sorted({s.reason for s in check.stretches if not s.reachable}),
+    }
+
+
+def _bits(values: list[bool]) -> str:
+    return "".join("1" if v else "0" for v in values)
+
+
+def bench(paths: int, seed: int, steps_per_point: int) -> dict[str, Any]:
+    config = load_config(None, ["perception.mode=images", f"sim.seed={seed}"])
+    base = build_scenario(config)
+    rng = np.random.default_rng(seed)
+    runs = []
+    for i in range(paths):
+        points = draw_path(rng, base.camera.width_px, base.camera.height_px)
+        scan = scan_scenario(base, build_path(base, points, base.q_initial, None))
+        ideal = check_path(scan, max_steps_per_point=steps_per_point, errors=NO_MODEL_ERRORS)
+        margin = check_path(scan, max_steps_per_point=steps_per_point)
+        reached, steps, run_s = twin_run(scan, steps_per_point)
+        one = {
+            "path": i,
+            "image_points": points,
+            "run_steps": steps,
+            "run_wall_time_s": round(run_s, 2),
+            "run_reached": sum(reached),
+            "ideal": compare(ideal, reached),
+            "margin": compare(margin, reached),
+            "verdicts": {
+                "run": _bits(reached),
+                "ideal": _bits([p.reachable for p in ideal.per_point]),
+                "margin": _bits([p.reachable for p in margin.per_point]),
+            },
+        }
+        runs.append(one)
+        print(
+            f"path {i}: {one['ideal']['points']} points, run reached {sum(reached)} "
+            f"({steps} steps, {run_s:.1f} s); agreement ideal "
+            f"{one['ideal']['agreement']:.3f} (false reachable {one['ideal']['false_reachable']}, "
+            f"false unreachable {one['ideal']['false_unreachable']}, "
+            f"{ideal.wall_time_s:.2f} s), margin {one['margin']['agreement']:.3f} "
+            f"(false reachable {one['margin']['false_reachable']}, false unreachable "
+            f"{one['margin']['false_unreachable']}, {margin.wall_time_s:.2f} s)",
+            flush=True,
+        )
+    overall = {}
+    for name in ("ideal", "margin"):
+        rows = [r[name] for r in runs]
+        points = sum(r["points"] for r in rows)
+        agree = sum(r["agree"] for r in rows)
+        times = [r["check_wall_time_s"] for r in rows]
+        overall[name] = {
+            "points": points,
+            "agree": agree,
+            "agreement": agree / points if points else float("nan"),
+            "false_reachable": sum(r["false_reachable"] for r in rows),
+            "false_unreachable": sum(r["false_unreachable"] for r in rows),
+            "check_wall_time_s_median": float(np.median(times)) if times else float("nan"),
+            "check_wall_time_s_max": max(times, default=float("nan")),
+        }
+    return {
+        "paths": paths,
+        "seed": seed,
+        "steps_per_point": steps_per_point,
+        "runs": runs,
+        "overall": overall,
+        "target": {"margin_agreement_ge_0_95": overall["margin"]["agreement"] >= AGREEMENT_TARGET},
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--paths", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps-per-point", type=int, default=40,
+                    help="steps at a point before it is given up (the check's rule)")  # fmt: skip
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    if args.paths < 1:
+        print("error: --paths must be >= 1", file=sys.stderr)
+        return 2
+    if args.steps_per_point < 1:
+        print("error: --steps-per-point must be >= 1", file=sys.stderr)
+        return 2
+    out = bench(args.paths, args.seed, args.steps_per_point)
+    for name, o in out["overall"].items():
+        print(
+            f"{name}: agreement {o['agree']}/{o['points']} = {o['agreement']:.3f}, false "
+            f"reachable {o['false_reachable']}, false unreachable {o['false_unreachable']}, "
+            f"check time median {o['check_wall_time_s_median']:.2f} s, max "
+            f"{o['check_wall_time_s_max']:.2f} s"
+        )
+    ok = out["target"]["margin_agreement_ge_0_95"]
+    print(f"{'PASS' if ok else 'FAIL'}  margin agreement >= {AGREEMENT_TARGET}")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
