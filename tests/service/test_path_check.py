@@ -1,4 +1,5 @@
-"""The path check: a dry run of the controller on the model says which stretches are reachable."""
+"""The path check: a dry run of the controller on the model with the configured model errors
+says which stretches are reachable."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from octscan.scan.path_check import (
 )
 from octscan.scan.scan_path import build_path, preset_points, scan_scenario
 from octscan.scan.scenario import Scenario, build_scenario
+from octscan.world.model_errors import NO_MODEL_ERRORS, TWIN_MODEL_ERRORS
 
 POLYLINE_PX = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 OPEN_RECTANGLE_PX = [[180.0, 200.0], [460.0, 200.0], [460.0, 320.0], [180.0, 320.0]]
@@ -148,27 +150,45 @@ def test_one_verdict_per_point_and_stretches_cover_each_point_once(
     json.dumps(check.to_json())
 
 
-def test_the_dry_run_is_on_the_ideal_model_whatever_the_configured_errors() -> None:
-    """Model errors, noise and the images mode do not enter the prediction."""
+def test_noise_never_enters_the_check_and_without_errors_it_is_the_ideal_models() -> None:
+    """Measurement noise does not enter the prediction; with no model errors (``errors=
+    NO_MODEL_ERRORS``, or perception.mode model's none) the check is the ideal model's."""
     eta = "control.eta.contact_mm=-0.005"  # the same controller in both modes
     ideal = check_path(scan_of(POLYLINE_PX, overrides=[eta]))
-    erred = check_path(
+    noisy = check_path(
         scan_of(
             POLYLINE_PX,
             overrides=[
                 eta,
                 "perception.mode=images",
-                "sim.jc_scale_error=1.3",
-                "sim.backlash_bending_tendon_mm=0.2",
                 "sim.image_noise_px=3.0",
                 "sim.normal_noise_cone_deg=10.0",
             ],
-        )
+        ),
+        errors=NO_MODEL_ERRORS,
     )
-    assert erred.steps == ideal.steps
-    assert erred.stretches == ideal.stretches
-    q_erred = np.array([p.q_end for p in erred.per_point])
-    np.testing.assert_allclose(q_erred, [p.q_end for p in ideal.per_point], atol=1e-9)
+    assert noisy.steps == ideal.steps
+    assert noisy.stretches == ideal.stretches
+    q_noisy = np.array([p.q_end for p in noisy.per_point])
+    np.testing.assert_allclose(q_noisy, [p.q_end for p in ideal.per_point], atol=1e-9)
+
+
+def test_the_configured_model_errors_are_the_checks_margin() -> None:
+    """The dry run's true robot carries the configured errors: with a true J_c 1.3 times the
+    model's the commanded camera travels less for the same path, and the images mode's default
+    errors (the twin's) enter without being named."""
+    ideal = check_path(scan_of(OPEN_RECTANGLE_PX))
+    erred = check_path(scan_of(OPEN_RECTANGLE_PX, overrides=["sim.jc_scale_error=1.3"]))
+    camera_travel = [max(abs(p.q_end[3]) for p in c.per_point) for c in (ideal, erred)]
+    assert camera_travel[1] < camera_travel[0] / 1.1
+    # The two ends the model's camera range held back are within the true camera's reach.
+    assert erred.reachable_fraction == 1.0 > ideal.reachable_fraction
+    twin = scan_of(OPEN_RECTANGLE_PX, overrides=["perception.mode=images"])
+    np.testing.assert_allclose(
+        [p.q_end for p in check_path(twin).per_point],
+        [p.q_end for p in check_path(twin, errors=TWIN_MODEL_ERRORS).per_point],
+        atol=1e-9,
+    )
 
 
 def test_a_spent_step_budget_leaves_the_rest_unchecked() -> None:

@@ -1,0 +1,35 @@
+"""Issue 16 (7): the path check with the twin's model errors as its margin agrees with the twin.
+
+The twin's true J_c is 1.15 times the model's, rotated by 5 degrees: its camera reaches past the
+model's +-30 mm at the image's bottom edge, and the check on the ideal model calls the end of a
+stroke there unreachable that the twin's run scans (docs/interpretations.md, the path check's
+margin; the 10-path agreement is bench/bench_path_check_agreement.py's).
+"""
+
+from __future__ import annotations
+
+from octscan.config import load_config
+from octscan.scan.path_check import check_path
+from octscan.scan.scan_path import build_path, scan_scenario
+from octscan.scan.scenario import build_scenario
+from octscan.sim.runner import run_scan
+from octscan.world.model_errors import NO_MODEL_ERRORS
+
+BOTTOM_EDGE_STROKE_PX = [[320.0, 472.0], [246.3, 465.0]]
+"""A stroke along the bottom edge of the 640 x 480 frame, ending towards its left."""
+
+
+def test_the_margin_path_check_agrees_with_the_twin_where_the_ideal_check_does_not() -> None:
+    base = build_scenario(load_config(None, ["perception.mode=images"]))
+    scan = scan_scenario(base, build_path(base, BOTTOM_EDGE_STROKE_PX, base.q_initial, None))
+    ideal = check_path(scan, errors=NO_MODEL_ERRORS)
+    margin = check_path(scan)  # the configured errors: perception.mode images, the twin's
+    run = run_scan(scan)  # the twin in process, through its images
+    # The ideal model's camera range holds the stroke's end back...
+    last = ideal.stretches[-1]
+    assert not last.reachable and last.reason == "joint limit: q_x min, q_y max"
+    assert last.last == len(scan.path_axis_mm) - 1 and last.first > 0
+    # ...the twin scans the whole stroke, as the check with the margin predicts.
+    assert run.done and run.stopped_by == ""
+    assert margin.reachable_fraction == 1.0
+    assert all(p.reachable for p in margin.per_point)
