@@ -26,7 +26,13 @@ Per point the verdict (reachable or not) is compared with the run's outcome (rea
 agreement, false "reachable" (predicted reachable, not reached) and false "unreachable"
 (predicted unreachable, reached), per path and overall, for both checks.
 
+Then the check's own cost, before and after: ``--timing-repeats`` times each (interleaved, the
+ideal check then the margin check) on three fixed paths of the default config in images mode —
+the paper's circle, the test polyline, and bench_path_check_load's stroke near the top-left
+corner — with the wall time of each check and its time per dry-run step (medians).
+
 Target (exit 1 if missed): the check with the margin agrees on >= 95 % of all points.
+``--paths 0`` measures the timing only.
 """
 
 from __future__ import annotations
@@ -131,11 +137,57 @@ def compare(check: PathCheck, reached: list[bool]) -> dict[str, Any]:
     }
 
 
+TIMING_PATHS_PX = {
+    "polyline": [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]],
+    "corner": [[12.0, 14.0], [70.0, 18.0], [120.0, 40.0], [60.0, 90.0], [20.0, 120.0]],
+}
+"""The test polyline (tests/service/test_path_check.py) and bench_path_check_load's CORNER_PATH;
+the circle is the preset."""
+
+
+def check_times(repeats: int) -> dict[str, Any]:
+    """Wall time and time per step of the ideal and the margin check, medians of ``repeats``."""
+    from octscan.scan.path_check import scan_path_of
+
+    base = build_scenario(load_config(None, ["perception.mode=images"]))
+    scans = {"circle": scan_scenario(base, scan_path_of(base))}
+    for name, points in TIMING_PATHS_PX.items():
+        scans[name] = scan_scenario(base, build_path(base, points, base.q_initial, None))
+    check_path(scans["polyline"], max_total_steps=20)  # warm up (imports, osqp's first solve)
+    out: dict[str, Any] = {}
+    for name, scan in scans.items():
+        walls: dict[str, list[float]] = {"ideal": [], "margin": []}
+        steps = {}
+        for _ in range(repeats):
+            for kind, errors in (("ideal", NO_MODEL_ERRORS), ("margin", None)):
+                c = check_path(scan, errors=errors)
+                walls[kind].append(c.wall_time_s)
+                steps[kind] = c.steps
+        out[name] = {
+            "points": len(scan.path_axis_mm),
+            **{
+                kind: {
+                    "steps": steps[kind],
+                    "wall_time_s_median": float(np.median(walls[kind])),
+                    "us_per_step_median": float(np.median(walls[kind]) / steps[kind] * 1e6),
+                }
+                for kind in walls
+            },
+        }
+        print(
+            f"check time {name} ({out[name]['points']} points): ideal "
+            f"{out[name]['ideal']['wall_time_s_median']:.3f} s / {steps['ideal']} steps, margin "
+            f"{out[name]['margin']['wall_time_s_median']:.3f} s / {steps['margin']} steps",
+            flush=True,
+        )
+    return out
+
+
 def _bits(values: list[bool]) -> str:
     return "".join("1" if v else "0" for v in values)
 
 
-def bench(paths: int, seed: int, steps_per_point: int) -> dict[str, Any]:
+def bench(paths: int, seed: int, steps_per_point: int, repeats: int) -> dict[str, Any]:
     config = load_config(None, ["perception.mode=images", f"sim.seed={seed}"])
     base = build_scenario(config)
     rng = np.random.default_rng(seed)
@@ -186,13 +238,18 @@ def bench(paths: int, seed: int, steps_per_point: int) -> dict[str, Any]:
             "check_wall_time_s_median": float(np.median(times)) if times else float("nan"),
             "check_wall_time_s_max": max(times, default=float("nan")),
         }
+    timing = check_times(repeats) if repeats > 0 else {}
     return {
         "paths": paths,
         "seed": seed,
+        "check_timing": timing,
         "steps_per_point": steps_per_point,
         "runs": runs,
         "overall": overall,
-        "target": {"margin_agreement_ge_0_95": overall["margin"]["agreement"] >= AGREEMENT_TARGET},
+        "target": {
+            "margin_agreement_ge_0_95": paths == 0
+            or overall["margin"]["agreement"] >= AGREEMENT_TARGET
+        },
     }
 
 
@@ -202,16 +259,20 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps-per-point", type=int, default=40,
                     help="steps at a point before it is given up (the check's rule)")  # fmt: skip
+    ap.add_argument("--timing-repeats", type=int, default=5)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    if args.paths < 1:
-        print("error: --paths must be >= 1", file=sys.stderr)
+    if args.paths < 0:
+        print("error: --paths must be >= 0", file=sys.stderr)
+        return 2
+    if args.timing_repeats < 0:
+        print("error: --timing-repeats must be >= 0", file=sys.stderr)
         return 2
     if args.steps_per_point < 1:
         print("error: --steps-per-point must be >= 1", file=sys.stderr)
         return 2
-    out = bench(args.paths, args.seed, args.steps_per_point)
-    for name, o in out["overall"].items():
+    out = bench(args.paths, args.seed, args.steps_per_point, args.timing_repeats)
+    for name, o in out["overall"].items() if args.paths else ():
         print(
             f"{name}: agreement {o['agree']}/{o['points']} = {o['agreement']:.3f}, false "
             f"reachable {o['false_reachable']}, false unreachable {o['false_unreachable']}, "
