@@ -2,11 +2,13 @@
 
     .venv/bin/python bench/bench_path_check_agreement.py [--paths 10] [--seed 0] [--json out.json]
 
-``--paths`` random polylines are drawn in the 640 x 480 image (seeded): a start point, near an
-image corner for six paths in ten (the camera must then travel to its range to see it) and
-anywhere otherwise, then one or two strokes of 60-160 px in random directions, clipped to the
-frame. Each path is built as the service builds a drawn path (back-projected from the default
-start) on the config of ``perception.mode: images``, whose twin has its model errors
+``--paths`` random polylines are drawn in the 640 x 480 image (seeded): six in ten run towards
+a random image corner, from 30-60 % of the way out from the centre to 85-100 % of it, through
+a midpoint bent sideways by up to 40 px (they cross where the camera's range ends, so that both
+verdicts occur on one path); the others start anywhere and go on with one or two strokes of
+60-160 px in random directions. All are clipped to the frame. Each path is built as the service
+builds a drawn path (back-projected from the default start) on the config of
+``perception.mode: images``, whose twin has its model errors
 (octscan.world.model_errors.TWIN_MODEL_ERRORS: backlash, J_c scale and rotation, lengths).
 
 For each path:
@@ -58,29 +60,34 @@ from octscan.world.model_errors import NO_MODEL_ERRORS
 
 AGREEMENT_TARGET = 0.95
 CORNER_SHARE = 0.6
-"""Share of the paths that start within CORNER_REACH_PX of an image corner."""
-CORNER_REACH_PX = 120.0
+"""Share of the paths drawn towards an image corner."""
 STROKE_PX = (60.0, 160.0)
 FRAME_MARGIN_PX = 5.0
 
 
 def draw_path(rng: np.random.Generator, width_px: int, height_px: int) -> list[list[float]]:
-    """A random polyline in the frame: a start, then one or two strokes."""
+    """A random polyline in the frame (see the module docstring)."""
     lo = np.array([FRAME_MARGIN_PX, FRAME_MARGIN_PX])
     hi = np.array([width_px - 1 - FRAME_MARGIN_PX, height_px - 1 - FRAME_MARGIN_PX])
     if rng.random() < CORNER_SHARE:
+        # Towards a corner: from 30-60 % of the way out from the centre to 85-100 %, bent
+        # sideways by up to 40 px, across where the camera's range ends.
+        centre = 0.5 * (lo + hi)
         corner = np.array([lo, [hi[0], lo[1]], [lo[0], hi[1]], hi])[rng.integers(4)]
-        inwards = np.sign(0.5 * (lo + hi) - corner)
-        start = corner + rng.uniform(0.0, CORNER_REACH_PX, 2) * inwards
+        out = corner - centre
+        side = np.array([-out[1], out[0]]) / np.linalg.norm(out)
+        t0, t1 = rng.uniform(0.3, 0.6), rng.uniform(0.85, 1.0)
+        middle = 0.5 * (t0 + t1)
+        points = [centre + t * out for t in (t0, middle, t1)]
+        points[1] = points[1] + rng.uniform(-40.0, 40.0) * side
     else:
-        start = rng.uniform(lo, hi)
-    points = [start]
-    for _ in range(int(rng.integers(1, 3))):
-        angle = rng.uniform(0.0, 2.0 * np.pi)
-        length = rng.uniform(*STROKE_PX)
-        points.append(np.clip(points[-1] + length * np.array([np.cos(angle), np.sin(angle)]),
-                              lo, hi))  # fmt: skip
-    return [[round(float(u), 1), round(float(v), 1)] for u, v in points]
+        points = [rng.uniform(lo, hi)]
+        for _ in range(int(rng.integers(1, 3))):
+            angle = rng.uniform(0.0, 2.0 * np.pi)
+            length = rng.uniform(*STROKE_PX)
+            step = length * np.array([np.cos(angle), np.sin(angle)])
+            points.append(points[-1] + step)
+    return [[round(float(u), 1), round(float(v), 1)] for u, v in np.clip(points, lo, hi)]
 
 
 def twin_run(scan: Scenario, steps_per_point: int) -> tuple[list[bool], int, float]:
