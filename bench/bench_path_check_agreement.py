@@ -6,9 +6,11 @@
 a random image corner, from 30-60 % of the way out from the centre to 85-100 % of it, through
 a midpoint bent sideways by up to 40 px (they cross where the camera's range ends, so that both
 verdicts occur on one path); the others start anywhere and go on with one or two strokes of
-60-160 px in random directions. All are clipped to the frame. Each path is built as the service
-builds a drawn path (back-projected from the default start) on the config of
-``perception.mode: images``, whose twin has its model errors
+60-160 px in random directions. All are clipped to the frame. ``--draw strokes`` draws
+them as an earlier version of this bench did: a start within 120 px of a corner for six in ten
+(anywhere otherwise), then one or two strokes of 60-160 px, each clipped to the frame.
+Each path is built as the service builds a drawn path (back-projected from the default start)
+on the config of ``perception.mode: images``, whose twin has its model errors
 (octscan.world.model_errors.TWIN_MODEL_ERRORS: backlash, J_c scale and rotation, lengths).
 
 For each path:
@@ -60,13 +62,16 @@ from octscan.world.model_errors import NO_MODEL_ERRORS
 
 AGREEMENT_TARGET = 0.95
 CORNER_SHARE = 0.6
-"""Share of the paths drawn towards an image corner."""
+"""Share of the paths drawn towards (``--draw corner``) or started near (``strokes``) a corner."""
+CORNER_REACH_PX = 120.0
 STROKE_PX = (60.0, 160.0)
 FRAME_MARGIN_PX = 5.0
 
 
-def draw_path(rng: np.random.Generator, width_px: int, height_px: int) -> list[list[float]]:
-    """A random polyline in the frame (see the module docstring)."""
+def draw_towards_corner(
+    rng: np.random.Generator, width_px: int, height_px: int
+) -> list[list[float]]:
+    """``--draw corner`` (the default): see the module docstring."""
     lo = np.array([FRAME_MARGIN_PX, FRAME_MARGIN_PX])
     hi = np.array([width_px - 1 - FRAME_MARGIN_PX, height_px - 1 - FRAME_MARGIN_PX])
     if rng.random() < CORNER_SHARE:
@@ -88,6 +93,28 @@ def draw_path(rng: np.random.Generator, width_px: int, height_px: int) -> list[l
             step = length * np.array([np.cos(angle), np.sin(angle)])
             points.append(points[-1] + step)
     return [[round(float(u), 1), round(float(v), 1)] for u, v in np.clip(points, lo, hi)]
+
+
+def draw_strokes(rng: np.random.Generator, width_px: int, height_px: int) -> list[list[float]]:
+    """``--draw strokes``: a start (near a corner for six in ten), then one or two strokes."""
+    lo = np.array([FRAME_MARGIN_PX, FRAME_MARGIN_PX])
+    hi = np.array([width_px - 1 - FRAME_MARGIN_PX, height_px - 1 - FRAME_MARGIN_PX])
+    if rng.random() < CORNER_SHARE:
+        corner = np.array([lo, [hi[0], lo[1]], [lo[0], hi[1]], hi])[rng.integers(4)]
+        inwards = np.sign(0.5 * (lo + hi) - corner)
+        start = corner + rng.uniform(0.0, CORNER_REACH_PX, 2) * inwards
+    else:
+        start = rng.uniform(lo, hi)
+    points = [start]
+    for _ in range(int(rng.integers(1, 3))):
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        length = rng.uniform(*STROKE_PX)
+        points.append(np.clip(points[-1] + length * np.array([np.cos(angle), np.sin(angle)]),
+                              lo, hi))  # fmt: skip
+    return [[round(float(u), 1), round(float(v), 1)] for u, v in points]
+
+
+DRAWS = {"corner": draw_towards_corner, "strokes": draw_strokes}
 
 
 def twin_run(scan: Scenario, steps_per_point: int) -> tuple[list[bool], int, float]:
@@ -194,13 +221,15 @@ def _bits(values: list[bool]) -> str:
     return "".join("1" if v else "0" for v in values)
 
 
-def bench(paths: int, seed: int, steps_per_point: int, repeats: int) -> dict[str, Any]:
+def bench(
+    paths: int, seed: int, steps_per_point: int, repeats: int, draw: str = "corner"
+) -> dict[str, Any]:
     config = load_config(None, ["perception.mode=images", f"sim.seed={seed}"])
     base = build_scenario(config)
     rng = np.random.default_rng(seed)
     runs = []
     for i in range(paths):
-        points = draw_path(rng, base.camera.width_px, base.camera.height_px)
+        points = DRAWS[draw](rng, base.camera.width_px, base.camera.height_px)
         scan = scan_scenario(base, build_path(base, points, base.q_initial, None))
         ideal = check_path(scan, max_steps_per_point=steps_per_point, errors=NO_MODEL_ERRORS)
         margin = check_path(scan, max_steps_per_point=steps_per_point)
@@ -249,6 +278,7 @@ def bench(paths: int, seed: int, steps_per_point: int, repeats: int) -> dict[str
     return {
         "paths": paths,
         "seed": seed,
+        "draw": draw,
         "check_timing": timing,
         "steps_per_point": steps_per_point,
         "runs": runs,
@@ -266,6 +296,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps-per-point", type=int, default=40,
                     help="steps at a point before it is given up (the check's rule)")  # fmt: skip
+    ap.add_argument("--draw", choices=sorted(DRAWS), default="corner")
     ap.add_argument("--timing-repeats", type=int, default=5)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
@@ -278,7 +309,7 @@ def main() -> int:
     if args.steps_per_point < 1:
         print("error: --steps-per-point must be >= 1", file=sys.stderr)
         return 2
-    out = bench(args.paths, args.seed, args.steps_per_point, args.timing_repeats)
+    out = bench(args.paths, args.seed, args.steps_per_point, args.timing_repeats, args.draw)
     for name, o in out["overall"].items() if args.paths else ():
         print(
             f"{name}: agreement {o['agree']}/{o['points']} = {o['agreement']:.3f}, false "
