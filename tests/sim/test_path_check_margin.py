@@ -17,10 +17,13 @@ from octscan.world.model_errors import NO_MODEL_ERRORS
 
 BOTTOM_EDGE_STROKE_PX = [[320.0, 472.0], [246.3, 465.0]]
 """A stroke along the bottom edge of the 640 x 480 frame, ending towards its left."""
+WHOLE_FRAME = "control.visibility_rect_px=[0, 0, 639, 479]"
+"""The stroke lies below the default rectangle's bottom edge (v = 440), whose points a scan
+skips (eq. 20): here the whole frame is the rectangle, so that only the reach is tested."""
 
 
 def test_the_margin_path_check_agrees_with_the_twin_where_the_ideal_check_does_not() -> None:
-    base = build_scenario(load_config(None, ["perception.mode=images"]))
+    base = build_scenario(load_config(None, ["perception.mode=images", WHOLE_FRAME]))
     scan = scan_scenario(base, build_path(base, BOTTOM_EDGE_STROKE_PX, base.q_initial, None))
     ideal = check_path(scan, errors=NO_MODEL_ERRORS)
     margin = check_path(scan)  # the configured errors: perception.mode images, the twin's
