@@ -106,6 +106,9 @@ class WeightsConfig(_Model):
     depth: float = Field(1.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
     camera: float = Field(1e-5, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
     regularization: float = Field(1e-6, gt=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    smoothing: float = Field(0.0, ge=0, le=WEIGHT_MAX, allow_inf_nan=False)
+    """Not in eq. (6): the damping of Delta q changes between steps (control/tasks/smoothing.py,
+    docs/interpretations.md); 0 leaves the term out."""
 
 
 class EtaConfig(_Model):
@@ -114,9 +117,24 @@ class EtaConfig(_Model):
     no_object_mm: float = Field(2.0, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
     near_mm: float = Field(0.2, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
     contact_mm: float | None = Field(None, ge=-ETA_MAX_MM, lt=0, allow_inf_nan=False)
-    """eta_3, the retraction of a contact step. null: the mode's default, Section V's -0.1 with
-    perception.mode model, -0.005 with images (docs/interpretations.md: the chattering trade-off
-    of Section V, Fig. 4 (d))."""
+    """eta_3, the retraction of a contact step. null: Section V's -0.1 in every perception mode
+    (the contact hysteresis, control.contact_hysteresis, keeps the contact with it;
+    docs/interpretations.md, Contact and tissue)."""
+
+
+class ContactHysteresisConfig(_Model):
+    """When a contact step retracts by eta_3 (control/contact_hysteresis.py)."""
+
+    enabled: bool = True
+    """false: at every contact step, Section IV-D as written (the chattering of Fig. 4 (d))."""
+    release_mm: float = Field(0.1, ge=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    """Retract once the controller's estimate of its push since the contact began exceeds this."""
+    dwell_steps: int | None = Field(None, ge=0)
+    """Retract after this many contact steps without a retraction; 0: only on the estimate.
+    null: the mode's default, 30 with perception.mode model, 0 with images
+    (docs/interpretations.md, Contact and tissue)."""
+    relief: bool = True
+    """A retraction after which contact is still detected is followed by another."""
 
 
 class SolverConfig(_Model):
@@ -137,6 +155,10 @@ class ControlConfig(_Model):
 
     weights: WeightsConfig = WeightsConfig()
     eta: EtaConfig = EtaConfig()
+    contact_hysteresis: ContactHysteresisConfig = ContactHysteresisConfig()
+    normal_filter_gain: float = Field(0.01, gt=0, le=1, allow_inf_nan=False)
+    """Gain of the first-order filter on the tissue normal m (control/normal_filter.py); 1: m as
+    each step estimates it (the paper)."""
     horizon_steps: float = Field(5.0, gt=1.0)
     visibility_rect_px: list[float] = [40.0, 40.0, 600.0, 440.0]
     """(u_min, v_min, u_max, v_max) in the current image."""

@@ -7,15 +7,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from octscan.control.contact_hysteresis import (
+    ContactMemory,
+    HysteresisSettings,
+    contact_eta,
+    remember,
+)
 from octscan.control.contact_state import ContactState, EtaLevels
 from octscan.control.limits.actuators import increment_bounds
 from octscan.control.limits.visibility import visibility_rows
+from octscan.control.normal_filter import filter_normal
 from octscan.control.qp import QpProblem, QpTerms, Weights, build_qp
 from octscan.control.tasks.camera_displacement import camera_displacement_term
 from octscan.control.tasks.contact import contact_term
 from octscan.control.tasks.image_position import image_position_term
 from octscan.control.tasks.orientation import orientation_term
 from octscan.control.tasks.regularization import regularization_term
+from octscan.control.tasks.smoothing import smoothing_term
 from octscan.control.verified_solver import VerifiedQpSolver, VerifiedSolution
 from octscan.errors import SolverError
 from octscan.kinematics.robot import ProbeKinematics
@@ -43,6 +51,10 @@ class ControllerParams:
     visibility_rect_px: tuple[float, float, float, float]
     """(u_min, v_min, u_max, v_max) in the current image."""
     limits: ActuatorLimits
+    contact_hysteresis: HysteresisSettings = HysteresisSettings(enabled=False)
+    """When a contact step retracts (contact_hysteresis.py); disabled: at every one (IV-D)."""
+    normal_filter_gain: float = 1.0
+    """Gain of the filter on m (normal_filter.py); 1: m as it comes (the paper)."""
 
 
 @dataclass(frozen=True)
@@ -79,29 +91,56 @@ class ControlStep:
     problem: QpProblem
     solution: VerifiedSolution
     eta_mm: float
+    m: FloatArray
+    """The tissue normal the QP used (the observation's, filtered by ``normal_filter_gain``)."""
     build_time_s: float
     step_time_s: float
     """Build + solve."""
 
 
 class Controller:
-    """Builds and solves eq. (6) once per step; keeps the solver's warm start between steps."""
+    """Builds and solves eq. (6) once per step.
+
+    Between steps it keeps the solver's warm start, the last increment (for the smoothing term)
+    and the contact hysteresis's memory; :meth:`build` reads them, :meth:`step` updates them.
+    """
 
     def __init__(self, params: ControllerParams, solver: VerifiedQpSolver | None = None) -> None:
         self.params = params
         self.solver = solver or VerifiedQpSolver()
+        self.dq_previous = np.zeros(5)
+        """The last step's Delta q (0 before the first)."""
+        self.contact_memory = ContactMemory()
+        self.m_filtered: FloatArray | None = None
+        """The filtered normal of the last step (None before the first)."""
+        self.steps_filtered = 0
+        """The number of normal estimates filtered so far."""
+
+    def _eta(self, obs: Observation) -> tuple[float, bool]:
+        p = self.params
+        return contact_eta(p.eta, p.contact_hysteresis, self.contact_memory, obs.contact)
+
+    def normal(self, obs: Observation) -> FloatArray:
+        """The m this step uses: the observation's, through the filter."""
+        return filter_normal(
+            self.m_filtered, obs.m, self.params.normal_filter_gain, self.steps_filtered
+        )
 
     def build(self, obs: Observation) -> tuple[QpProblem, float]:
         """The QP of this step, and the eta used (Algorithm 1, lines 8-10)."""
         p = self.params
         model = obs.model
-        eta = p.eta.for_state(obs.contact)
+        eta, _ = self._eta(obs)
+        m = self.normal(obs)
         terms = QpTerms(
-            orientation=orientation_term(obs.n, model.J_d, obs.m),
+            orientation=orientation_term(obs.n, model.J_d, m),
             image=image_position_term(model.J, obs.s_m_px - obs.p_d_px),
-            depth=contact_term(model.J_r, obs.m, eta),
+            depth=contact_term(model.J_r, m, eta),
             camera=camera_displacement_term(model.q[3:5]),
             regularization=regularization_term(),
+            smoothing=smoothing_term(self.dq_previous, p.limits.dq_max)
+            if p.weights.smoothing > 0
+            else None,
         )
         visibility = visibility_rows(
             model.J_m_ins, obs.s_m_px, p.visibility_rect_px, p.horizon_steps
@@ -124,11 +163,19 @@ class Controller:
             )
         solution = self.solver.solve(problem)
         t2 = time.perf_counter()
+        _, retracted = self._eta(obs)
+        m = self.normal(obs)
+        push_mm = -float(m @ obs.model.J_r @ solution.dq)
+        self.contact_memory = remember(self.contact_memory, obs.contact, retracted, push_mm)
+        self.dq_previous = np.array(solution.dq, dtype=float)
+        self.m_filtered = m
+        self.steps_filtered += 1
         return ControlStep(
             dq=solution.dq,
             problem=problem,
             solution=solution,
             eta_mm=eta,
+            m=m,
             build_time_s=t1 - t0,
             step_time_s=t2 - t0,
         )

@@ -34,6 +34,8 @@ class Weights:
     depth: float = 1.0
     camera: float = 1e-5
     regularization: float = 1e-6
+    smoothing: float = 0.0
+    """Not in eq. (6): the damping of Delta q changes (tasks/smoothing.py); 0 leaves it out."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,8 @@ class QpTerms:
     depth: QuadraticTerm
     camera: QuadraticTerm
     regularization: QuadraticTerm
+    smoothing: QuadraticTerm | None = None
+    """The damping of Delta q changes (tasks/smoothing.py), weighted by ``Weights.smoothing``."""
 
 
 def build_qp(
@@ -79,14 +83,19 @@ def build_qp(
     dq_lower: FloatArray,
     dq_upper: FloatArray,
 ) -> QpProblem:
-    """Eq. (6): M = sum chi_j M_j, c = sum chi_j c_j, with constraints (20) and (8)."""
-    weighted = (
+    """Eq. (6): M = sum chi_j M_j, c = sum chi_j c_j, with constraints (20) and (8).
+
+    The smoothing term, when given, is one more (M, c) pair with its own weight.
+    """
+    weighted = [
         (weights.orientation, terms.orientation),
         (weights.image, terms.image),
         (weights.depth, terms.depth),
         (weights.camera, terms.camera),
         (weights.regularization, terms.regularization),
-    )
+    ]
+    if terms.smoothing is not None and weights.smoothing > 0:
+        weighted.append((weights.smoothing, terms.smoothing))
     M = np.zeros((N_DOF, N_DOF))
     c = np.zeros(N_DOF)
     for chi, term in weighted:

@@ -71,6 +71,7 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["visibility_excursion_px_max"] = _stat(outside, np.max) if outside.size else 0.0
     cam = np.hypot(result.column("true_qx_mm"), result.column("true_qy_mm"))
     out["camera_travel_mm_max"] = _stat(cam, np.max)
+    out.update(smoothness_metrics(q, dq, sc.q_initial, lim.dq_max))
     out["transport"] = cfg.sim.transport
     out["wall_time_s"] = result.wall_time_s
     out["simulated_time_s"] = len(result.timeline["step"]) * cfg.twin.control_period_s
@@ -78,6 +79,34 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["seed"] = cfg.sim.seed
     out["normal_noise_cone_deg"] = cfg.sim.normal_noise_cone_deg
     out.update(perception_metrics(result))
+    return out
+
+
+JOINTS = (("alpha", "rad"), ("beta", "rad"), ("d", "mm"), ("q_x", "mm"), ("q_y", "mm"))
+"""The joints of q as the smoothness metrics name them, with their units."""
+AT_BOUND_RATIO = 1.0 - 1e-3
+"""|Delta q_j| at or above this share of its step bound counts as at the bound."""
+
+
+def smoothness_metrics(
+    q: np.ndarray, dq: np.ndarray, q_initial: np.ndarray, dq_max: np.ndarray
+) -> dict[str, float]:
+    """Per joint over all steps: travel, net motion, their ratio and the share at the step bound.
+
+    Travel is sum |Delta q_j|, net |q_j,end - q_j,initial|; the ratio is 1 for a motion that
+    never turns back (NaN without net motion). A bang-bang joint sits at its step bound.
+    """
+    out: dict[str, float] = {}
+    for j, (name, unit) in enumerate(JOINTS):
+        step = np.abs(dq[:, j]) if dq.size else np.zeros(0)
+        travel = float(step.sum())
+        net = float(abs(q[-1, j] - q_initial[j])) if q.size else 0.0
+        out[f"{name}_travel_{unit}"] = travel
+        out[f"{name}_net_{unit}"] = net
+        out[f"{name}_travel_net_ratio"] = travel / net if net > 1e-9 else float("nan")
+        out[f"{name}_at_step_bound_share"] = (
+            float(np.mean(step >= AT_BOUND_RATIO * dq_max[j])) if step.size else 0.0
+        )
     return out
 
 

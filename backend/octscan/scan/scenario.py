@@ -8,6 +8,7 @@ import numpy as np
 
 from octscan.config import Config
 from octscan.control.algorithm1 import Thresholds
+from octscan.control.contact_hysteresis import HysteresisSettings
 from octscan.control.contact_state import EtaLevels
 from octscan.control.controller import ActuatorLimits, ControllerParams
 from octscan.control.osqp_solver import OsqpSettings
@@ -57,10 +58,23 @@ def model_from_config(config: Config, camera: PinholeCamera) -> RobotModel:
     )
 
 
-ETA_CONTACT_MM = {"model": -0.1, "images": -0.005}
-"""eta_3 by perception mode when ``control.eta.contact_mm`` is null: Section V's value in the
-kinematic simulation; in the loop through images, where the retraction costs contact on most
-steps (rigid board), a twentieth of it."""
+ETA_CONTACT_MM = {"model": -0.1, "images": -0.1}
+"""eta_3 by perception mode when ``control.eta.contact_mm`` is null: Section V's value in both
+(the contact hysteresis keeps the contact with it)."""
+DWELL_STEPS = {"model": 30, "images": 0}
+"""``control.contact_hysteresis.dwell_steps`` by perception mode when it is null: in the
+kinematic simulation a periodic relief bounds the push that the controller's estimate does not
+see (penetrable tissue, disturbed normal); through the images it costs contact on the twin's
+rigid board and is left out (docs/interpretations.md, Contact and tissue)."""
+
+
+def hysteresis_settings(config: Config) -> HysteresisSettings:
+    """The contact hysteresis of the config, dwell_steps by the perception mode where null."""
+    h = config.control.contact_hysteresis
+    dwell = DWELL_STEPS[config.perception.mode] if h.dwell_steps is None else h.dwell_steps
+    return HysteresisSettings(
+        enabled=h.enabled, release_mm=h.release_mm, dwell_steps=dwell, relief=h.relief
+    )
 
 
 def eta_levels(config: Config) -> EtaLevels:
@@ -104,6 +118,8 @@ def build_scenario(config: Config) -> Scenario:
         limits=ActuatorLimits(
             q_min=np.array(r.q_min), q_max=np.array(r.q_max), dq_min=-dq_max, dq_max=dq_max
         ),
+        contact_hysteresis=hysteresis_settings(config),
+        normal_filter_gain=c.normal_filter_gain,
     )
     s = c.solver
     return Scenario(

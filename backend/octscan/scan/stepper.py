@@ -103,7 +103,7 @@ class ScanStepper:
         # The controller's estimates of its errors, for Algorithm 1 (line 14).
         p_d_est = sensing.desired_px(k)
         held = progress.finish_step(
-            abs(float(sensed.n @ m_est)),
+            abs(float(sensed.n @ out.m)),
             float(np.linalg.norm(sensed.s_px - p_d_est)),
             sensed.contact is ContactState.CONTACT,
         )
