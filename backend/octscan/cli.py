@@ -2,6 +2,7 @@
 
     octscan sim run    [--config FILE] [--set KEY=VALUE ...] [--out DIR]
     octscan sim table1 [--config FILE] [--set KEY=VALUE ...] [--out DIR] [--seeds N]
+                       [--tissues rigid,penetrable]
     octscan config show [--config FILE] [--set KEY=VALUE ...]
     octscan bridge-sim [--config FILE] [--set KEY=VALUE ...] [--lockstep] [--endpoint E]
                        [--duration S]
@@ -78,6 +79,12 @@ def _parser() -> argparse.ArgumentParser:
     _add_config_args(t1)
     t1.add_argument("--out", type=Path, default=None, help="write table1.json and table1.md here")
     t1.add_argument("--seeds", type=int, default=10, help="seeds per row (default 10)")
+    t1.add_argument(
+        "--tissues",
+        default=None,
+        help="comma-separated sim.tissue values to take the table for, e.g. rigid,penetrable "
+        "(default: the config's)",
+    )
 
     bridge = sub.add_parser(
         "bridge-sim", help="the digital-twin robot bridge over zenoh (runs until interrupted)"
@@ -205,16 +212,34 @@ def _cmd_sim_run(args: argparse.Namespace) -> int:
     return 0
 
 
+TISSUES = ("rigid", "penetrable", "compliant")
+
+
+def _tissues(text: str | None, default: str) -> list[str]:
+    """--tissues: the sim.tissue values named, in order, without repeats."""
+    if text is None:
+        return [default]
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in names if t not in TISSUES]
+    if not names or bad:
+        raise OctscanError(
+            f"--tissues: {', '.join(bad) or 'empty'}: expected a comma-separated list of "
+            + ", ".join(TISSUES)
+        )
+    return list(dict.fromkeys(names))
+
+
 def _cmd_sim_table1(args: argparse.Namespace) -> int:
     from octscan.sim.outputs import write_json
-    from octscan.sim.table1 import table1_markdown, table1_rows
+    from octscan.sim.table1 import table1_rows, tissues_markdown
 
     if args.seeds < 1:
         raise OctscanError("--seeds: must be >= 1")
     config = load_config(args.config, args.overrides)
+    tissues = _tissues(args.tissues, config.sim.tissue)
     _freeze_heap()
-    rows = table1_rows(config, args.seeds)
-    markdown = table1_markdown(rows)
+    rows = [row for tissue in tissues for row in table1_rows(config, args.seeds, tissue)]
+    markdown = tissues_markdown(rows)
     try:
         print(markdown)
     except BrokenPipeError:

@@ -1,7 +1,9 @@
 """Table I of the paper: tracking errors under a random disturbance of m in a cone of aperture psi.
 
 Each row runs the circle scan for several seeds and averages, over the seeds, each run's mean and
-maximum error over its tracking steps.
+maximum error over its tracking steps. The rows can be taken for several tissues (``sim.tissue``:
+rigid, penetrable, compliant); each row names its tissue. Beside the errors, the smoothness of the
+motion: per joint travel / net and the share of steps at the step bound (issue 16).
 """
 
 from __future__ import annotations
@@ -41,21 +43,33 @@ ERROR_COLUMNS = (
 )
 
 
-def table1_rows(base: Config, seeds: int) -> list[dict[str, Any]]:
-    """One row per psi: seed averages of every numeric metric of ``sim run``."""
+SMOOTHNESS_JOINTS = ("alpha", "beta", "d", "q_x", "q_y")
+"""The joints of the smoothness table (scan.metrics.JOINTS)."""
+
+
+def table1_rows(base: Config, seeds: int, tissue: str | None = None) -> list[dict[str, Any]]:
+    """One row per psi: seed averages of every numeric metric of ``sim run``.
+
+    ``tissue``: the ``sim.tissue`` to run (default: the config's). Each row also carries the
+    worst seed's d travel / net (``d_travel_net_ratio_max``).
+    """
+    tissue = base.sim.tissue if tissue is None else tissue
     rows: list[dict[str, Any]] = []
     for psi in PSI_DEG:
         runs = []
         for seed in range(seeds):
-            sim = base.sim.model_copy(update={"normal_noise_cone_deg": psi, "seed": seed})
+            sim = base.sim.model_copy(
+                update={"normal_noise_cone_deg": psi, "seed": seed, "tissue": tissue}
+            )
             cfg = base.model_copy(update={"sim": sim})
             runs.append(scan_metrics(run_scan(build_scenario(cfg))))
-        row: dict[str, Any] = {"psi_deg": psi, "seeds": seeds}
+        row: dict[str, Any] = {"psi_deg": psi, "seeds": seeds, "tissue": tissue}
         for key, value in runs[0].items():
             if isinstance(value, (bool, str)) or key in ("seed", "normal_noise_cone_deg"):
                 continue
             if isinstance(value, (int, float)):
                 row[key] = float(np.mean([r[key] for r in runs]))
+        row["d_travel_net_ratio_max"] = float(np.max([r["d_travel_net_ratio"] for r in runs]))
         row["done_all"] = all(r["done"] for r in runs)
         rows.append(row)
     return rows
@@ -81,3 +95,34 @@ def table1_markdown(rows: list[dict[str, Any]]) -> str:
                 cells.append("-")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def smoothness_markdown(rows: list[dict[str, Any]]) -> str:
+    """Per joint travel / net and share of steps at the step bound, seed means, and contact."""
+    head = (
+        "| psi (deg) | "
+        + " | ".join(f"{j} travel/net (at bound)" for j in SMOOTHNESS_JOINTS)
+        + " | d travel/net worst seed | contact_ratio |"
+    )
+    sep = "|" + "---|" * (3 + len(SMOOTHNESS_JOINTS))
+    lines = [head, sep]
+    for row in rows:
+        cells = [f"{row['psi_deg']:g}"]
+        for j in SMOOTHNESS_JOINTS:
+            cells.append(
+                f"{row[j + '_travel_net_ratio']:.2f} ({row[j + '_at_step_bound_share']:.2f})"
+            )
+        cells.append(f"{row['d_travel_net_ratio_max']:.2f}")
+        cells.append(f"{row['contact_ratio']:.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def tissues_markdown(rows: list[dict[str, Any]]) -> str:
+    """The error table and the smoothness table, one pair per tissue of ``rows``."""
+    parts: list[str] = []
+    tissues = list(dict.fromkeys(str(row["tissue"]) for row in rows))
+    for tissue in tissues:
+        mine = [row for row in rows if row["tissue"] == tissue]
+        parts.append(f"tissue: {tissue}\n\n{table1_markdown(mine)}\n\n{smoothness_markdown(mine)}")
+    return "\n\n".join(parts)

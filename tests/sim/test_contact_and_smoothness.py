@@ -1,0 +1,72 @@
+"""Issue 16: contact kept with the paper's eta, and no bang-bang joints under a disturbed normal.
+
+- Section IV-D wants the contact "maintained as long as possible" with eta_3 = -0.1 mm: with the
+  contact hysteresis >= 95 % of the circle's tracking steps end in contact, in the kinematic
+  model and through the twin's images; without it the probe chatters (Fig. 4 (d)).
+- At psi = 84 deg insertion d travels at most three times its net motion and seldom sits at its
+  step bound (the filter on m); taking each step's m as it comes, d is bang-bang.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from octscan.config import load_config
+from octscan.scan.metrics import JOINTS, scan_metrics
+from octscan.scan.scenario import build_scenario
+from octscan.sim.runner import run_scan
+
+PAPER_ETA = ("control.eta.no_object_mm=2", "control.eta.near_mm=0.2", "control.eta.contact_mm=-0.1")
+
+
+def _metrics(*overrides: str) -> dict[str, Any]:
+    return scan_metrics(run_scan(build_scenario(load_config(None, list(overrides)))))
+
+
+def test_the_default_eta_is_section_v_in_both_perception_modes():
+    for mode in ("model", "images"):
+        levels = build_scenario(load_config(None, [f"perception.mode={mode}"])).controller.eta
+        assert (levels.no_object_mm, levels.near_mm, levels.contact_mm) == (2.0, 0.2, -0.1)
+
+
+def test_model_mode_keeps_the_contact_with_the_papers_eta():
+    m = _metrics(*PAPER_ETA)
+    assert m["done"]
+    assert m["contact_ratio"] >= 0.95
+    assert m["path_coverage"] >= 0.99
+
+
+def test_without_the_hysteresis_the_papers_eta_3_chatters():
+    m = _metrics(*PAPER_ETA, "control.contact_hysteresis.enabled=false")
+    assert m["contact_ratio"] < 0.7
+
+
+def test_images_mode_keeps_the_contact_with_the_papers_eta():
+    m = _metrics("perception.mode=images", *PAPER_ETA)
+    assert m["done"]
+    assert m["contact_ratio"] >= 0.95
+
+
+def test_sim_run_reports_the_smoothness_of_every_joint():
+    m = _metrics()
+    for name, unit in JOINTS:
+        for key in (f"{name}_travel_{unit}", f"{name}_net_{unit}", f"{name}_travel_net_ratio"):
+            assert key in m
+        assert 0.0 <= m[f"{name}_at_step_bound_share"] <= 1.0
+        assert m[f"{name}_travel_{unit}"] >= m[f"{name}_net_{unit}"]
+
+
+@pytest.mark.parametrize("seed", [0, 6])
+def test_at_psi_84_insertion_travels_at_most_three_times_its_net_motion(seed):
+    m = _metrics("sim.normal_noise_cone_deg=84", f"sim.seed={seed}")
+    assert m["done"]
+    assert m["d_travel_net_ratio"] <= 3.0
+    assert m["d_at_step_bound_share"] < 0.1
+
+
+def test_at_psi_84_taking_m_as_it_comes_makes_insertion_bang_bang():
+    m = _metrics("sim.normal_noise_cone_deg=84", "control.normal_filter_gain=1")
+    assert m["d_at_step_bound_share"] > 0.5
+    assert m["d_travel_net_ratio"] > 20.0
