@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from octscan.config import load_config
+from octscan.control.contact_hysteresis import ContactMemory, contact_eta
 from octscan.control.contact_state import ContactState
 from octscan.control.controller import Controller, Observation
 from octscan.control.limits.actuators import increment_bounds
@@ -185,7 +186,9 @@ def test_qp_objective_is_the_weighted_sum_of_the_task_objectives(scenario):
         contact = ContactState(int(rng.integers(1, 4)))
         obs = _observation(scenario, model.q, m, model.s_ck_px - e, contact=contact)
         problem, eta = controller.build(obs)
-        assert eta == scenario.controller.eta.for_state(contact)
+        # A fresh controller: the contact hysteresis has no memory (a first contact holds).
+        p = scenario.controller
+        assert eta == contact_eta(p.eta, p.contact_hysteresis, ContactMemory(), contact)[0]
         J_da = np.hstack([model.J_d, np.zeros((3, 3))])
         t = np.array([model.q[3], model.q[4], 0.0])
 
