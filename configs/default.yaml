@@ -23,8 +23,15 @@ robot:
   dq_max: [0.157, 0.157, 2.0, 2.0, 2.0]
   q_initial: [-3.14159, 0.9, 55.0, 0.0, 0.0]
 control:
-  weights: {orientation: 1.0, image: 1.0, depth: 1.0, camera: 1.0e-5, regularization: 1.0e-6}
-  eta: {no_object_mm: 2.0, near_mm: 0.2, contact_mm: null}   # null: -0.1 (model), -0.005 (images)
+  weights: {orientation: 1.0, image: 1.0, depth: 1.0, camera: 1.0e-5, regularization: 1.0e-6,
+            smoothing: 0.0}       # smoothing: damping of Delta q changes (not in the paper)
+  eta: {no_object_mm: 2.0, near_mm: 0.2, contact_mm: null}   # null: -0.1 (Section V), both modes
+  contact_hysteresis:              # when a contact step retracts by eta_3 (Section IV-D)
+    enabled: true
+    release_mm: 0.1
+    dwell_steps: null              # null: 30 (model), 0 (images)
+    relief: true
+  normal_filter_gain: 0.01         # filter on the tissue normal m; 1: m as each step draws it
   horizon_steps: 5.0               # N of eq. (20)
   visibility_rect_px: [40.0, 40.0, 600.0, 440.0]
   use_thresholds: true             # Algorithm 1; false = Fig. 6 (b)

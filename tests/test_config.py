@@ -15,11 +15,12 @@ def test_the_models_defaults_are_configs_default_yaml():
 
 def test_the_papers_parameters_are_the_defaults():
     c = load_config()
-    # eta_3 is null: Section V's -0.1 in model mode (the images mode retracts less).
+    # eta_3 is null: Section V's -0.1 in both perception modes (the contact hysteresis keeps the
+    # contact with it).
     eta = build_scenario(c).controller.eta
     assert (eta.no_object_mm, eta.near_mm, eta.contact_mm) == (2.0, 0.2, -0.1)
     images = build_scenario(load_config(None, ["perception.mode=images"])).controller.eta
-    assert images.contact_mm == -0.005
+    assert images.contact_mm == -0.1
     w = c.control.weights
     assert (w.orientation, w.image, w.depth, w.camera, w.regularization) == (1, 1, 1, 1e-5, 1e-6)
     assert c.control.horizon_steps == 5

@@ -239,3 +239,19 @@ def test_serve_on_a_port_in_use_is_one_line():
                    "--set", f"bridge.endpoint={json.dumps(_free_endpoint())}")  # fmt: skip
     assert proc.returncode == 2, proc.stderr
     assert "cannot listen" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_table1_takes_one_table_per_tissue_and_refuses_an_unknown_one(tmp_path):
+    proc = run(
+        "sim", "table1", "--seeds", "1", "--tissues", "rigid,penetrable", "--out", str(tmp_path)
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((tmp_path / "table1.json").read_text())
+    assert [(row["tissue"], row["psi_deg"]) for row in rows][::4] == [
+        ("rigid", 0.0),
+        ("penetrable", 0.0),
+    ]
+    assert "tissue: penetrable" in proc.stdout and "d travel/net" in proc.stdout
+    bad = run("sim", "table1", "--seeds", "1", "--tissues", "rigid,jelly")
+    assert bad.returncode != 0
+    assert "--tissues: jelly" in bad.stderr and "Traceback" not in bad.stderr

@@ -150,13 +150,14 @@ def test_one_verdict_per_point_and_stretches_cover_each_point_once(
 
 def test_the_dry_run_is_on_the_ideal_model_whatever_the_configured_errors() -> None:
     """Model errors, noise and the images mode do not enter the prediction."""
-    eta = "control.eta.contact_mm=-0.005"  # the same controller in both modes
-    ideal = check_path(scan_of(POLYLINE_PX, overrides=[eta]))
+    # The same controller in both modes (eta_3 and the contact hysteresis's dwell are by mode).
+    same = ["control.eta.contact_mm=-0.1", "control.contact_hysteresis.dwell_steps=30"]
+    ideal = check_path(scan_of(POLYLINE_PX, overrides=same))
     erred = check_path(
         scan_of(
             POLYLINE_PX,
             overrides=[
-                eta,
+                *same,
                 "perception.mode=images",
                 "sim.jc_scale_error=1.3",
                 "sim.backlash_bending_tendon_mm=0.2",
