@@ -64,7 +64,9 @@ def test_a_scan_scripted_through_the_api_finishes_with_metrics_like_sim_runs(
     assert finished_scan["final"]["state"] == "done", finished_scan["final"]
     m = client.get(f"/api/scans/{finished_scan['id']}/metrics").json()
     # The same keys as `octscan sim run`; on the real-time twin the errors are those of a
-    # real-time scan: `sim run --set sim.transport=bridge` on this path gives 179 steps, image
+    # real-time scan: `sim run` on this path gives 133 steps (179 before the contact hysteresis
+    # of issue 16, which spends fewer steps re-approaching a lost contact); with the earlier
+    # controller `sim run --set sim.transport=bridge` gave 179 steps, image
     # error 0.95 px mean, 8.8 px max, coverage 1.0 (docs/service.md); in real time, quiet,
     # 1.1-2.9 px and 0.99-1.0; in a full test run beside a busy loop on two cores up to 4.9 px
     # and down to 0.78. How well it tracks under load is bench/bench_console_load.py's figure:
@@ -73,7 +75,7 @@ def test_a_scan_scripted_through_the_api_finishes_with_metrics_like_sim_runs(
     for key in ("steps", "image_err_px_mean", "image_err_px_max", "contact_ratio", "path_coverage"):
         assert key in m
     assert m["done"] and m["path_coverage"] >= 0.6, m
-    assert 140 <= m["steps"] <= 400, m
+    assert 120 <= m["steps"] <= 400, m
     assert m["image_err_px_mean"] < 8.0, m
 
 
