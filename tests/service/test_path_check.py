@@ -156,13 +156,14 @@ def test_one_verdict_per_point_and_stretches_cover_each_point_once(
 def test_noise_never_enters_the_check_and_without_errors_it_is_the_ideal_models() -> None:
     """Measurement noise does not enter the prediction; with no model errors (``errors=
     NO_MODEL_ERRORS``, or perception.mode model's none) the check is the ideal model's."""
-    eta = "control.eta.contact_mm=-0.005"  # the same controller in both modes
-    ideal = check_path(scan_of(POLYLINE_PX, overrides=[eta]))
+    # The same controller in both modes (eta_3 and the contact hysteresis's dwell are by mode).
+    same = ["control.eta.contact_mm=-0.1", "control.contact_hysteresis.dwell_steps=30"]
+    ideal = check_path(scan_of(POLYLINE_PX, overrides=same))
     noisy = check_path(
         scan_of(
             POLYLINE_PX,
             overrides=[
-                eta,
+                *same,
                 "perception.mode=images",
                 "sim.image_noise_px=3.0",
                 "sim.normal_noise_cone_deg=10.0",
