@@ -60,13 +60,16 @@ def test_sim_run_reports_the_smoothness_of_every_joint():
 
 @pytest.mark.parametrize("seed", [0, 6])
 def test_at_psi_84_insertion_travels_at_most_three_times_its_net_motion(seed):
-    m = _metrics("sim.normal_noise_cone_deg=84", f"sim.seed={seed}")
+    # Table I's setup: one step per desired point (path.bscan_spacing_mm = path.spacing_mm).
+    m = _metrics("sim.normal_noise_cone_deg=84", f"sim.seed={seed}", "path.bscan_spacing_mm=1.0")
     assert m["done"]
     assert m["d_travel_net_ratio"] <= 3.0
     assert m["d_at_step_bound_share"] < 0.1
 
 
 def test_at_psi_84_taking_m_as_it_comes_makes_insertion_bang_bang():
-    m = _metrics("sim.normal_noise_cone_deg=84", "control.normal_filter_gain=1")
+    m = _metrics(
+        "sim.normal_noise_cone_deg=84", "control.normal_filter_gain=1", "path.bscan_spacing_mm=1.0"
+    )
     assert m["d_at_step_bound_share"] > 0.5
     assert m["d_travel_net_ratio"] > 20.0
