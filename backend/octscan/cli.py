@@ -10,10 +10,14 @@
     octscan serve [--config FILE] [--set KEY=VALUE ...] [--host H] [--port P]
     octscan demo  [--config FILE] [--set KEY=VALUE ...] [--port P]
     octscan scan --path FILE [--server URL] [--wait]
+    octscan home [--server URL] [--no-wait]
     octscan replay FILE [--set KEY=VALUE ...] [--tol X] [--json OUT]
 
 A problem with the input prints one line ``octscan: error: ...`` on stderr and exits with 2;
-a scan that runs prints its metrics as one JSON object, the last line on stdout.
+a scan that runs prints its metrics as one JSON object, the last line on stdout. ``octscan scan
+--wait`` exits 0 only when the path is done (1 when it stalled, faulted or was aborted), and
+prints its progress on stderr while it waits; ``octscan home`` exits 0 once the robot is back at
+``robot.q_initial``, 1 when the motion stopped before.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import argparse
 import gc
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +35,8 @@ from octscan.errors import OctscanError
 from octscan.heap import limit_arenas
 
 EXIT_USAGE = 2
+PROGRESS_EVERY_S = 1.0
+"""How often ``scan --wait`` and ``home`` print their progress on stderr."""
 
 
 def _positive_int(text: str) -> int:
@@ -142,7 +149,19 @@ def _parser() -> argparse.ArgumentParser:
         "starting: only once you know why the robot stopped",
     )
     scan.add_argument("--wait", action="store_true",
-                      help="wait for the end and print the metrics JSON last")  # fmt: skip
+                      help="wait for the end (progress on stderr) and print the metrics JSON "
+                           "last; exit 1 unless the path is done")  # fmt: skip
+    home = sub.add_parser(
+        "home", help="back to robot.q_initial: lift off the tissue, then return (after a stall)"
+    )
+    home.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
+    home.add_argument("--token", default=None,
+                      help="bearer token (default: $OCTSCAN_TOKEN, or the demo's)")  # fmt: skip
+    home.add_argument(
+        "--takeover", action="store_true", help="take the control lease from whoever holds it"
+    )
+    home.add_argument("--no-wait", action="store_true",
+                      help="return once the motion has started, not once it has ended")  # fmt: skip
 
     token = sub.add_parser("token", help="the service's access tokens")
     token_sub = token.add_subparsers(dest="token_command", required=True)
@@ -552,12 +571,57 @@ def _cmd_scan(args: argparse.Namespace) -> int:
         if not args.wait:
             _print_json_last(scan)
             return 0
-        final = api.wait(scan["id"])
+        final = api.wait(scan["id"], on_progress=_Progress("octscan scan", _scan_progress))
         api.release_control()
         print(f"octscan scan: {scan['id']} {final['state']}: {final['reason']}", file=sys.stderr)
         metrics = api.metrics(scan["id"]) if final["steps"] > 0 else {}
         _print_json_last(metrics | {"scan_id": scan["id"], "state": final["state"]})
         return 0 if final["state"] == "done" else 1
+
+
+class _Progress:
+    """Prints one line of progress on stderr at most every PROGRESS_EVERY_S."""
+
+    def __init__(self, prefix: str, words: Any) -> None:
+        self.prefix, self.words = prefix, words
+        self.start = self.last = time.monotonic()
+
+    def __call__(self, data: dict[str, Any]) -> None:
+        now = time.monotonic()
+        if now - self.last >= PROGRESS_EVERY_S:
+            self.last = now
+            line = f"{self.prefix}: {self.words(data)}, {now - self.start:.0f} s"
+            print(line, file=sys.stderr, flush=True)
+
+
+def _scan_progress(summary: dict[str, Any]) -> str:
+    n = int(summary.get("path_points") or 0)
+    k = int(summary.get("k") or 0)
+    share = f" ({k / n:.0%} of the path)" if n else ""
+    return f"{summary['id']} {summary['state']}, k {k}/{n}{share}, {summary.get('steps', 0)} steps"
+
+
+def _home_progress(home: dict[str, Any]) -> str:
+    left = home.get("steps_left")
+    return f"{home['state']}, {home['steps']} steps" + ("" if left is None else f", {left} left")
+
+
+def _cmd_home(args: argparse.Namespace) -> int:
+    from octscan.client import OctscanClient
+
+    with OctscanClient(args.server, token=args.token) as api:
+        api.take_control(takeover=args.takeover)
+        home = api.home()
+        print("octscan home: going home (lift off the tissue, then to robot.q_initial)",
+              file=sys.stderr, flush=True)  # fmt: skip
+        if args.no_wait:
+            _print_json_last(home)
+            return 0
+        home = api.wait_home(on_progress=_Progress("octscan home", _home_progress))
+        api.release_control()
+        print(f"octscan home: {home['state']}: {home['reason']}", file=sys.stderr)
+        _print_json_last(home)
+        return 0 if home["state"] == "done" else 1
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -593,6 +657,7 @@ def main(argv: list[str] | None = None) -> int:
         ("serve", "None"): _cmd_serve,
         ("demo", "None"): _cmd_demo,
         ("scan", "None"): _cmd_scan,
+        ("home", "None"): _cmd_home,
         ("replay", "None"): _cmd_replay,
         ("token", "add"): _cmd_token_add,
     }

@@ -14,6 +14,7 @@ service's message, a service that cannot be reached :class:`ApiError` with statu
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,9 @@ import httpx
 
 from octscan.errors import OctscanError
 
-FINAL_STATES = ("done", "aborted", "fault")
+FINAL_STATES = ("done", "aborted", "fault", "stalled")
+"""A scan's final states (``stalled``: the path not done, the robot fine; home is the way back)."""
+HOME_FINAL_STATES = ("done", "stopped")
 DEFAULT_URL = "http://127.0.0.1:8000"
 
 
@@ -109,6 +112,35 @@ class OctscanClient:
     def abort(self) -> dict[str, Any]:
         return dict(self._call("POST", "/api/scan/abort"))
 
+    def home(self) -> dict[str, Any]:
+        """Start the motion home (``POST /api/home``, needs the control lease); its state."""
+        return dict(self._call("POST", "/api/home"))
+
+    def home_state(self) -> dict[str, Any]:
+        """The last motion home: ``state`` moving, ``done`` or ``stopped`` (``GET /api/home``)."""
+        return dict(self._call("GET", "/api/home"))
+
+    def wait_home(
+        self,
+        timeout_s: float | None = None,
+        poll_s: float = 0.2,
+        on_progress: Callable[[dict[str, Any]], None] | None = None,
+    ) -> dict[str, Any]:
+        """Block until the motion home is done or stopped; returns its state.
+
+        ``on_progress`` is called with the state at each poll.
+        """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            home = self.home_state()
+            if home["state"] in HOME_FINAL_STATES:
+                return home
+            if on_progress is not None:
+                on_progress(home)
+            if deadline is not None and time.monotonic() > deadline:
+                raise ApiError(408, f"home still {home['state']} after {timeout_s} s")
+            time.sleep(poll_s)
+
     def take_control(self, takeover: bool = False) -> dict[str, Any]:
         """Take the control lease (needed for path, start, resume, abort)."""
         return dict(self._call("POST", "/api/lease", json={"takeover": takeover}))
@@ -171,13 +203,24 @@ class OctscanClient:
                 raise ApiError(503, f"the service sees no robot bridge after {timeout_s:g} s")
             time.sleep(0.1)
 
-    def wait(self, scan_id: str, timeout_s: float | None = None, poll_s: float = 0.2) -> dict:
-        """Block until the scan is done, aborted or in fault; returns its summary."""
+    def wait(
+        self,
+        scan_id: str,
+        timeout_s: float | None = None,
+        poll_s: float = 0.2,
+        on_progress: Callable[[dict[str, Any]], None] | None = None,
+    ) -> dict:
+        """Block until the scan is done, aborted, in fault or stalled; returns its summary.
+
+        ``on_progress`` is called with the summary at each poll while the scan runs.
+        """
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             summary = self.scan(scan_id)
             if summary["state"] in FINAL_STATES:
                 return summary
+            if on_progress is not None:
+                on_progress(summary)
             if deadline is not None and time.monotonic() > deadline:
                 raise ApiError(408, f"scan {scan_id} still {summary['state']} after {timeout_s} s")
             time.sleep(poll_s)

@@ -100,3 +100,9 @@ class ControllerCore:
 
     def _recording_behind(self, scan: Scan) -> None:  # runtime
         raise NotImplementedError
+
+    def homing(self) -> bool:  # home
+        raise NotImplementedError
+
+    def home_info(self) -> dict[str, Any] | None:  # home
+        raise NotImplementedError

@@ -87,6 +87,8 @@ class LifecyclePart(ControllerCore):
                 raise RequestRefused(f"scan {self._active.id} is running")
             if self.estop_engaged():
                 raise RequestRefused("the E-stop is engaged: reset it first (/api/estop/reset)")
+            if self.homing():
+                raise RequestRefused("the robot is going home: start once it is there")
             if self._latched is not None:
                 raise RequestRefused(
                     f"a fault is latched ({self._latched['code']}: {self._latched['reason']}): "
@@ -200,7 +202,9 @@ class LifecyclePart(ControllerCore):
         else:
             sensing = ImageSensing(sc, plant)
         scan.sensing = sensing
-        scan.stepper = ScanStepper(sc, sensing)
+        # The stall watch on this process's clock (control.stall_timeout_s of real time).
+        scan.stepper = ScanStepper(sc, sensing, clock=time.monotonic)
+        scan.begun_at_s = time.monotonic()
         if scan.recorder is not None:  # what the start's measurement read, for a replay
             scan.recorder.put_json("/reads_start", jsonable(_reads(sensing)), time.time_ns())
         scan.state = ScanState.POSITIONING
@@ -281,6 +285,8 @@ class LifecyclePart(ControllerCore):
         timeline = None
         if stepper is not None and stepped:
             result = stepper.result
+            if scan.begun_at_s is not None:  # the scan's own wall time, begin to end
+                result.wall_time_s = time.monotonic() - scan.begun_at_s
             metrics = scan_metrics(result)
             metrics.update({"scan_id": scan.id, "state": state.value, "reason": scan.reason})
             metrics["transport"] = "service"

@@ -34,6 +34,7 @@ from octscan.config import Config
 from octscan.control.algorithm1 import Mode
 from octscan.controller.bridge_watch import BridgeWatch
 from octscan.controller.core import LeaseView
+from octscan.controller.home import HOME_MOVING, Home, HomePart
 from octscan.controller.lifecycle import LifecyclePart, _reads
 from octscan.controller.live import BridgeLost, SensorStale, StopNow
 from octscan.controller.recording import RecordingError
@@ -65,7 +66,7 @@ class NoLease:
         return "no one holds the control lease"
 
 
-class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
+class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart, HomePart):
     """The bridge client, the control loop thread and the scans of one ``octscan controller``."""
 
     def __init__(
@@ -136,6 +137,8 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
         self.realtime_threads = RealtimeThreads() if realtime else None
         """Every thread of this process at a real-time priority, as they appear (the zenoh
         server's state thread calls it): :class:`octscan.realtime.RealtimeThreads`."""
+        self._home: Home | None = None
+        """The last motion home (``POST /api/home``), None before the first."""
         self._latched: dict[str, Any] | None = None
         """The service's own latched fault (the bridge lost mid-scan): no scan starts until an
         operator acknowledges it (POST /api/fault/ack)."""
@@ -249,6 +252,11 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
                 self.event("bridge", "bridge lost: its liveliness token vanished")
         scan = self._active
         if scan is None or scan.state in FINAL_STATES:
+            home = self._home
+            if home is not None and home.state in HOME_MOVING:
+                self._home_tick(home)  # waits for the period itself
+                self._publish_idle(alive)
+                return
             self._idle_tick(alive)
             return
         if not alive or self._lost_since_start.is_set():
@@ -299,6 +307,8 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
         stepper = scan.stepper
         if stepper is not None:
             self.client.send_joint_command(scan.scenario.mapping.to_joints(stepper.q_cmd))
+        if stepper is not None:
+            stepper.stall.restart()  # a pause is no lack of progress
         if scan.state is not ScanState.PAUSED:
             scan.state = ScanState.PAUSED
             self.event("scan", f"scan {scan.id} paused")
@@ -358,10 +368,10 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart):
             result = stepper.result
             if result.done:
                 self._finish(scan, ScanState.DONE, "path done")
-            elif result.stopped_by:
-                self._finish(scan, ScanState.FAULT, result.stopped_by)
+            elif result.stalled:  # stalled at a point, or the step budget spent
+                self._finish(scan, ScanState.STALLED, result.stopped_by)
             else:
-                self._finish(scan, ScanState.DONE, "step budget (control.max_steps) spent")
+                self._finish(scan, ScanState.FAULT, result.stopped_by or "the scan stopped")
 
     def wait_workers(self) -> None:
         """Wait until the report worker has started (a few s of CPU)."""

@@ -22,7 +22,13 @@ from octscan.scan.stepper import ScanStepper
 
 
 class ScanState(StrEnum):
-    """What a scan is doing; positioning and tracking are Algorithm 1's modes."""
+    """What a scan is doing; positioning and tracking are Algorithm 1's modes.
+
+    The final states: done (the path), aborted (the operator), fault (a sensor, the bridge, the
+    E-stop, a QP not solved), stalled (the path not done, the robot fine: no progress on k for
+    ``control.stall_timeout_s``, or the step budget ``control.max_steps`` spent; the reason
+    names what held it back; ``POST /api/home`` is the way back).
+    """
 
     STARTING = "starting"
     POSITIONING = "positioning"
@@ -31,9 +37,10 @@ class ScanState(StrEnum):
     DONE = "done"
     ABORTED = "aborted"
     FAULT = "fault"
+    STALLED = "stalled"
 
 
-FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT})
+FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT, ScanState.STALLED})
 
 
 class RequestRefused(OctscanError):
@@ -72,6 +79,8 @@ class Scan:
     """Monotonic time the camera went stale (images mode: the robot holds), None while fresh."""
     penetration_mm: float = 0.0
     """The newest B-scan's penetration estimate (its contact arc)."""
+    begun_at_s: float | None = None
+    """Monotonic time of the scan's begin (its metrics' wall time counts from it)."""
     final_steps: int = 0
     final_k: int = 0
     released: bool = False

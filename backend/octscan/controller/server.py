@@ -43,7 +43,7 @@ REQUEST = "controller/q"
 LIVELINESS_CONTROLLER = "alive/controller"
 
 CHANGES_STATE = frozenset({"set_path", "start", "pause", "resume", "abort", "estop",
-                           "estop_reset", "ack", "lease_lost"})  # fmt: skip
+                           "estop_reset", "ack", "lease_lost", "home"})  # fmt: skip
 """Requests whose answer carries the controller's state after them."""
 
 

@@ -162,6 +162,7 @@ class SupervisorPart(ControllerCore):
         stepper = scan.stepper
         if stepper is not None:
             self.client.send_joint_command(scan.scenario.mapping.to_joints(stepper.q_cmd))
+            stepper.stall.restart()  # holding for the camera is no lack of progress
         self._wait_period()
         self._publish(scan, None, still="holding: the endoscope camera is stale")
         return True

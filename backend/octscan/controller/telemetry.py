@@ -82,15 +82,20 @@ class TelemetryPart(ControllerCore):
             still = "the robot bridge is not connected"
         elif last is not None and last.state is ScanState.FAULT:
             still = f"fault: {last.reason}"
+        elif last is not None and last.state is ScanState.STALLED:
+            still = f"scan stalled ({last.reason}): Home goes back to the start"
         else:
             still = "no scan running"
+        homing = self.homing()
         self.telemetry.publish(jsonable({
-            "time_s": time.time(), "scan_id": None, "mode": "idle", "bridge_alive": alive,
+            "time_s": time.time(), "scan_id": None, "mode": "homing" if homing else "idle",
+            "bridge_alive": alive, "home": self.home_info(),
             "q": None if q is None else q.tolist(), "loop_hz": self.loop_rate_hz(),
             "scan_state": None if last is None else last.state.value,
             "scan_reason": None if last is None else last.reason,
             "last_scan_id": None if last is None else last.id,
-            "estop_engaged": estop, "why_still": still, "fault_latched": latched,
+            "estop_engaged": estop, "why_still": None if homing else still,
+            "fault_latched": latched,
         }))  # fmt: skip
         path = self._path
         if path is not None and q is not None:

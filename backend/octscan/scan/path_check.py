@@ -9,7 +9,8 @@ configuration). It runs in process, step after step, as fast as it goes.
 Each desired point k is *reachable* when a step aimed at it ends with Algorithm 1's thresholds
 held (line 14: |n.m| < e_o,t, e_i < e_i,t, contact). A point still not reached after
 ``max_steps_per_point`` steps aimed at it (not counting the initial positioning) is
-*unreachable*; its reason is what held the controller back over its last steps:
+*unreachable*; its reason is what held the controller back over its last steps, in the words of
+:func:`octscan.control.holding_back.holding_back` (a stalled scan's reason is the same words):
 
 1. a joint at the end of its range whose bound is active in the QP: ``joint limit: q_x min``;
 2. an active visibility row (eq. 20): ``visibility: the probe leaves the rectangle (left edge)``;
@@ -26,8 +27,8 @@ stretches (:class:`Stretch`) for the console to shade.
 
 from __future__ import annotations
 
+import math
 import time
-from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -35,47 +36,22 @@ import numpy as np
 
 from octscan.config import Config
 from octscan.control.contact_state import ContactState
-from octscan.control.qp import N_VISIBILITY_ROWS
+from octscan.control.holding_back import (
+    QP_ROW_NAMES,  # noqa: F401  (re-exported: the telemetry's test, the stillness words)
+    REASON_VISIBILITY,  # noqa: F401
+    REASON_WINDOW_STEPS,
+    VISIBILITY_EDGES,  # noqa: F401
+    active_rows,
+    failed_thresholds,
+    holding_back,
+    limiting_rows,
+)
 from octscan.errors import ConfigError
 from octscan.scan.kinematic_sim import KinematicSim
 from octscan.scan.scenario import Scenario
 from octscan.scan.sensing import ModelSensing
 from octscan.scan.stepper import ScanStepper
 from octscan.types import FloatArray
-
-QP_ROW_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
-"""The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, then the bounds of Delta q.
-The same names as ``octscan.controller.telemetry.CONSTRAINT_NAMES`` (a test keeps them so); written
-here so that the runtime may import this module."""
-
-JOINT_NAMES = QP_ROW_NAMES[N_VISIBILITY_ROWS:]
-"""q = [alpha, beta, d, q_x, q_y]."""
-
-VISIBILITY_EDGES = {
-    "visibility_u_min": "left edge",
-    "visibility_u_max": "right edge",
-    "visibility_v_min": "top edge",
-    "visibility_v_max": "bottom edge",
-}
-"""Which side of the image rectangle each visibility row's bound is."""
-
-DUAL_TOL = 1e-9
-"""A row whose multiplier exceeds this is active (as the service's telemetry counts it)."""
-AT_BOUND_TOL = 1e-6
-"""A joint within this fraction of its range from a bound is at that bound."""
-REASON_WINDOW_STEPS = 10
-"""The last steps at a point whose active constraints give its reason."""
-
-REASON_ORIENTATION = "orientation not reached (|n.m| > e_o,t)"
-REASON_IMAGE = "image position not reached (e_i > e_i,t)"
-REASON_NO_CONTACT = "no contact"
-REASON_VISIBILITY = "visibility: the probe leaves the rectangle"
-THRESHOLD_REASONS = {
-    "orientation": REASON_ORIENTATION,
-    "image": REASON_IMAGE,
-    "contact": REASON_NO_CONTACT,
-}
-"""The reason for each threshold of Algorithm 1's line 14 that failed."""
 
 
 @dataclass(frozen=True)
@@ -308,7 +284,8 @@ def dry_run_config(config: Config, max_steps: int, positioning: bool) -> Config:
         }
     )
     control = config.control.model_copy(
-        update={"max_steps": max(1, max_steps)}
+        # No stall watch: the check gives each point a step budget of its own.
+        update={"max_steps": max(1, max_steps), "stall_timeout_s": math.inf}
         | ({} if positioning else {"initial_positioning_steps": 0})
     )
     perception = config.perception.model_copy(update={"mode": "model"})
@@ -336,7 +313,7 @@ def _record(
 ) -> None:
     """Add one step aimed at the point (its duals y, the q after it, its row) to ``seen``."""
     seen.steps += 1
-    seen.last_rows.append(_active_rows(y))
+    seen.last_rows.append(active_rows(y))
     del seen.last_rows[:-REASON_WINDOW_STEPS]
     seen.q_end = q_cmd.copy()
     # The row's errors are the ground truth's; on the noiseless ideal model they equal the
@@ -346,34 +323,17 @@ def _record(
     seen.contact = int(row["contact_detected"]) == ContactState.CONTACT
 
 
-def _active_rows(y: FloatArray) -> tuple[str, ...]:
-    """QP rows with a non-zero multiplier, with their side (osqp's sign: > 0 upper)."""
-    return tuple(
-        f"{name}_{'max' if value > 0 else 'min'}"
-        for name, value in zip(QP_ROW_NAMES, np.asarray(y, dtype=float), strict=False)
-        if abs(value) > DUAL_TOL
-    )
-
-
 def _verdict(scenario: Scenario, k: int, seen: _PointSteps, reached: bool) -> PointCheck:
-    counts = Counter(name for rows in seen.last_rows for name in rows)
-    window = len(seen.last_rows)
-    limiting = tuple(
-        name
-        for name in (f"{row}_{side}" for row in QP_ROW_NAMES for side in ("min", "max"))
-        if 2 * counts[name] >= window > 0
+    limiting = limiting_rows(seen.last_rows)
+    failed = failed_thresholds(
+        scenario.thresholds, seen.orientation_err, seen.image_err_px, seen.contact
     )
-    t = scenario.thresholds
-    failed = tuple(
-        name
-        for name, ok in (
-            ("orientation", seen.orientation_err < t.orientation),
-            ("image", seen.image_err_px < t.image_px),
-            ("contact", seen.contact),
-        )
-        if not ok
+    limits = scenario.controller.limits
+    reason = (
+        ""
+        if reached
+        else holding_back(seen.q_end, limits.q_min, limits.q_max, limiting, failed, seen.steps)
     )
-    reason = "" if reached else _reason(scenario, seen, limiting, failed)
     return PointCheck(
         k=k,
         reachable=reached,
@@ -386,32 +346,6 @@ def _verdict(scenario: Scenario, k: int, seen: _PointSteps, reached: bool) -> Po
         contact=seen.contact,
         q_end=tuple(float(v) for v in seen.q_end),
     )
-
-
-def _reason(
-    scenario: Scenario, seen: _PointSteps, limiting: tuple[str, ...], failed: tuple[str, ...]
-) -> str:
-    """What held an unreachable point back: limits first, then the thresholds that failed."""
-    limits = scenario.controller.limits
-    span = limits.q_max - limits.q_min
-    joints = []
-    for i, name in enumerate(JOINT_NAMES):
-        # Active at a position bound, not merely at the per-step velocity bound.
-        at_min = seen.q_end[i] - limits.q_min[i] <= AT_BOUND_TOL * span[i]
-        at_max = limits.q_max[i] - seen.q_end[i] <= AT_BOUND_TOL * span[i]
-        if at_min and f"{name}_min" in limiting:
-            joints.append(f"{name} min")
-        if at_max and f"{name}_max" in limiting:
-            joints.append(f"{name} max")
-    parts = []
-    if joints:
-        parts.append("joint limit: " + ", ".join(joints))
-    edges = [VISIBILITY_EDGES[n] for n in limiting if n in VISIBILITY_EDGES]
-    if edges:
-        parts.append(f"{REASON_VISIBILITY} ({', '.join(edges)})")
-    if not parts:
-        parts = [THRESHOLD_REASONS[name] for name in failed]
-    return "; ".join(parts) if parts else f"not reached within {seen.steps} steps"
 
 
 def _unchecked(k: int, reason: str, steps_spent: int) -> PointCheck:

@@ -59,7 +59,11 @@ class ScanResult:
     problems: list[object] = field(default_factory=list)
     """The QPs of the scan, when ``keep_problems`` was asked (for solver tests)."""
     stopped_by: str = ""
-    """Why the scan stopped before its path was done or max_steps reached ('' if it did not)."""
+    """Why the scan stopped before its path was done ('' if it did not): a step that could not
+    be solved, a stall (``control.stall_timeout_s``) or the step budget (``control.max_steps``),
+    with what held it back."""
+    stalled: bool = False
+    """The path not done, the robot fine: stalled at a point, or the step budget spent."""
     wall_time_s: float = 0.0
     """How long the scan loop took on the wall clock."""
 

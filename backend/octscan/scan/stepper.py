@@ -10,12 +10,14 @@ after its motion against the desired point it aimed at.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from octscan.control.algorithm1 import ScanProgress
 from octscan.control.contact_state import ContactState
 from octscan.control.controller import Controller, ControlStep, Observation
+from octscan.control.holding_back import active_rows, failed_thresholds, holding_back
 from octscan.control.verified_solver import VerifiedQpSolver
 from octscan.errors import SolverError
 from octscan.scan.result import (
@@ -27,6 +29,7 @@ from octscan.scan.result import (
 )
 from octscan.scan.scenario import Scenario
 from octscan.scan.sensing import Sensing
+from octscan.scan.stall import StallWatch
 
 
 class ScanStepper:
@@ -38,7 +41,18 @@ class ScanStepper:
     thresholds on the estimates (line 14), and a timeline row on the ground truth.
     """
 
-    def __init__(self, scenario: Scenario, sensing: Sensing, keep_problems: bool = False) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        sensing: Sensing,
+        keep_problems: bool = False,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        """Algorithm 1 on ``scenario``'s path, observed through ``sensing``.
+
+        ``clock`` [s]: the stall watch's (``control.stall_timeout_s``); default the simulated
+        time, steps x ``twin.control_period_s``. The live controller gives its own clock.
+        """
         cfg = scenario.config
         self.scenario = scenario
         self.sensing = sensing
@@ -55,16 +69,17 @@ class ScanStepper:
         self.steps = 0
         self.last: ControlStep | None = None
         """The last step's controller output (Delta q, the QP and its solution)."""
+        period_s = cfg.twin.control_period_s
+        self.stall = StallWatch(
+            cfg.control.stall_timeout_s,
+            clock if clock is not None else (lambda: self.steps * period_s),
+        )
+        """No progress on k for ``control.stall_timeout_s``: the scan ends, stalled."""
 
     @property
     def finished(self) -> bool:
-        """The path is done, the step budget spent, or a step could not be solved."""
-        r = self.result
-        return (
-            self.progress.done
-            or bool(r.stopped_by)
-            or self.steps >= self.scenario.config.control.max_steps
-        )
+        """The path is done, stalled, the step budget spent, or a step could not be solved."""
+        return self.progress.done or bool(self.result.stopped_by)
 
     def step(self) -> dict[str, float | int | str] | None:
         """One step; returns its timeline row (None if finished or the QP failed)."""
@@ -102,11 +117,12 @@ class ScanStepper:
         sensed = self.sensed = sensing.sense(self.q_cmd, out.dq)
         # The controller's estimates of its errors, for Algorithm 1 (line 14).
         p_d_est = sensing.desired_px(k)
-        held = progress.finish_step(
+        estimates = (
             abs(float(sensed.n @ m_est)),
             float(np.linalg.norm(sensed.s_px - p_d_est)),
             sensed.contact is ContactState.CONTACT,
         )
+        held = progress.finish_step(*estimates)
         # Ground truth for the metrics.
         true = sensing.truth(k)
         err = true.t_c0_mm - t_d
@@ -151,4 +167,24 @@ class ScanStepper:
         self.steps += 1
         result.counts = self.controller.solver.counts
         result.done = progress.done
+        positioning = progress.step_index <= progress.initial_steps
+        stalled = self.stall.step(progress.k, active_rows(out.solution.y), positioning)
+        budget_spent = self.steps >= self.scenario.config.control.max_steps
+        if not progress.done and (stalled or budget_spent):
+            self._stop_unfinished(stalled, failed_thresholds(progress.thresholds, *estimates))
         return values
+
+    def _stop_unfinished(self, stalled: bool, failed: tuple[str, ...]) -> None:
+        """The path not done: stalled at point k, or the step budget spent; the reason says why."""
+        progress, limits = self.progress, self.scenario.controller.limits
+        why = holding_back(
+            self.q_cmd, limits.q_min, limits.q_max, self.stall.limiting(), failed, self.steps
+        )
+        at = f"k = {progress.k} ({progress.n_points} points)"
+        if stalled:
+            what = f"stalled: no progress for {self.stall.stalled_for_s():.1f} s at {at}"
+        else:
+            budget = self.scenario.config.control.max_steps
+            what = f"step budget (control.max_steps = {budget}) spent at {at}"
+        self.result.stalled = True
+        self.result.stopped_by = f"{what}: {why}"

@@ -149,6 +149,30 @@ class ScanSummary(BaseModel):
     ``none`` (a running scan, or one that took no step)."""
 
 
+class HomeStatus(BaseModel):
+    """The last motion home (``POST /api/home``): lift off the tissue, then to q_initial."""
+
+    model_config = ConfigDict(use_attribute_docstrings=True)
+
+    state: str
+    """``starting``, ``lifting``, ``returning``, ``settling`` (moving); ``done`` (at q_initial)
+    or ``stopped`` (E-stop, the lease lost, the bridge lost, not arrived in time) at the end."""
+    reason: str
+    """How it ended, in words ('' while moving)."""
+    started_at_s: float
+    ended_at_s: float | None
+    steps: int
+    """Commands sent so far, one per sensor period."""
+    steps_left: int | None
+    """Commands still to send (null before the motion is planned)."""
+    q_start: list[float] | None
+    """The measured configuration it started from [rad, rad, mm, mm, mm]."""
+    q_target: list[float] | None
+    """``robot.q_initial``."""
+    q_error: list[float] | None
+    """|q measured - q_initial| per joint at the end (null while moving)."""
+
+
 class BridgeInfo(BaseModel):
     robot: str
     alive: bool
@@ -205,6 +229,8 @@ class ServiceStatus(BaseModel):
     """control.visibility_rect_px: the rectangle a path gets when it names none."""
     controller_connected: bool = True
     """The web process hears the controller (``octscan controller``): its liveliness and state."""
+    home: HomeStatus | None = None
+    """The last motion home (``POST /api/home``); null before the first."""
 
 
 class Thresholds(BaseModel):
@@ -235,8 +261,8 @@ class Telemetry(BaseModel):
     scan_id: str | None
     """The running scan's id; null when idle."""
     mode: str
-    """``idle``, or the scan's state: ``starting``, ``positioning``, ``tracking``, ``paused``,
-    ``done``, ``aborted``, ``fault``."""
+    """``idle``, ``homing`` (``POST /api/home`` moving), or the scan's state: ``starting``,
+    ``positioning``, ``tracking``, ``paused``, ``done``, ``aborted``, ``fault``, ``stalled``."""
     bridge_alive: bool
     """The controller hears the robot bridge (its heartbeat)."""
     q: list[float] | None
@@ -257,6 +283,8 @@ class Telemetry(BaseModel):
     """*idle*: why the last scan ended as it did."""
     last_scan_id: str | None = None
     """*idle*: the last scan's id."""
+    home: HomeStatus | None = None
+    """*idle*: the last motion home (``POST /api/home``); null before the first."""
     k: int | None = None
     """*scan*: the index of the desired path point being tracked (0-based)."""
     path_points: int | None = None

@@ -347,6 +347,16 @@ class WebRuntime:
     def abort(self) -> ScanInfo:
         return self._scan_request("abort")
 
+    def home(self) -> dict[str, Any]:
+        """Start the motion home at the controller (its loop runs it); its state."""
+        self._send_lease()  # the controller knows the holder before the motion's first step
+        return dict(self.link.call("home")["home"])
+
+    def home_info(self) -> dict[str, Any] | None:
+        """The last motion home's state (the controller's published state); None before one."""
+        home = self._state().get("home")
+        return None if home is None else dict(home)
+
     def scans(self) -> list[ScanInfo]:
         return [ScanInfo(s) for s in self.link.call("scans")["scans"]]
 

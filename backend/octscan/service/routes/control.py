@@ -19,6 +19,7 @@ from octscan.service.schemas import (
     BridgeInfo,
     EStopRequest,
     Event,
+    HomeStatus,
     PathRequest,
     PathResponse,
     ScanSummary,
@@ -69,6 +70,7 @@ def status(runtime: RuntimeDep, _: Viewer) -> ServiceStatus:
         frame_size_px=[config.camera.width_px, config.camera.height_px],
         default_visibility_rect_px=list(config.control.visibility_rect_px),
         controller_connected=runtime.controller_connected(),
+        home=runtime.home_info(),
     )
 
 
@@ -171,3 +173,24 @@ def resume(runtime: RuntimeDep, _: Controlling) -> ScanSummary:
 @router.post("/api/scan/abort", response_model=ScanSummary)
 def abort(runtime: RuntimeDep, _: Controlling) -> ScanSummary:
     return _summary(runtime.abort())
+
+
+@router.post("/api/home", response_model=HomeStatus)
+def home(runtime: RuntimeDep, _: Controlling) -> HomeStatus:
+    """Back to the start configuration: lift off the tissue along m, then to ``robot.q_initial``.
+
+    The way back after a stalled scan or a fault. It needs the control lease and runs on the
+    controller's loop, every step within ``robot.dq_max``; the answer comes at once (``GET
+    /api/home`` follows it). Refused (409) while a scan runs, with the E-stop engaged or a fault
+    latched; an E-stop stops it.
+    """
+    return HomeStatus(**runtime.home())
+
+
+@router.get("/api/home", response_model=HomeStatus)
+def home_state(runtime: RuntimeDep, _: Viewer) -> HomeStatus:
+    """The last motion home: moving, done or stopped (404 before the first)."""
+    info = runtime.home_info()
+    if info is None:
+        raise HTTPException(404, "no motion home yet: POST /api/home")
+    return HomeStatus(**info)
