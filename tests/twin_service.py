@@ -26,6 +26,8 @@ from octscan.service.assembly import local_web, remote_web
 from octscan.sim.bridge_plant import BridgeProcess, free_loopback_port
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
+FINAL = ("done", "aborted", "fault", "stalled")
+"""A scan's final states."""
 
 
 @contextmanager
@@ -124,12 +126,12 @@ def local_client(app: Any, **kwargs: Any) -> TestClient:
 def wait_final(
     client: TestClient, scan_id: str, timeout_s: float = 60.0, files: bool = True
 ) -> dict[str, Any]:
-    """The scan's summary once it is done, aborted or in fault (and, with ``files``, once its
-    files are written: they come just after the final state, the report last)."""
+    """The scan's summary once it is done, aborted, in fault or stalled (and, with ``files``,
+    once its files are written: they come just after the final state, the report last)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         s = client.get(f"/api/scans/{scan_id}").json()
-        if s["state"] in ("done", "aborted", "fault") and not (files and s["report"] == "pending"):
+        if s["state"] in FINAL and not (files and s["report"] == "pending"):
             return dict(s)
         time.sleep(0.1)
     raise AssertionError(f"scan {scan_id} did not end")

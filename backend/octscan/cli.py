@@ -573,7 +573,9 @@ def _cmd_scan(args: argparse.Namespace) -> int:
             return 0
         final = api.wait(scan["id"], on_progress=_Progress("octscan scan", _scan_progress))
         api.release_control()
-        print(f"octscan scan: {scan['id']} {final['state']}: {final['reason']}", file=sys.stderr)
+        state, reason = final["state"], final["reason"]
+        said = reason if reason.startswith(f"{state}:") else f"{state}: {reason}"
+        print(f"octscan scan: {scan['id']} {said}", file=sys.stderr)
         metrics = api.metrics(scan["id"]) if final["steps"] > 0 else {}
         _print_json_last(metrics | {"scan_id": scan["id"], "state": final["state"]})
         return 0 if final["state"] == "done" else 1

@@ -1,7 +1,35 @@
 // The service's REST API and streams, typed (see docs/service.md). All I/O of the console goes
 // through this file.
 
-export type Mode = "idle" | "starting" | "positioning" | "tracking" | "paused" | "done" | "aborted" | "fault";
+/** idle, homing (POST /api/home moving), or a scan's state; done, aborted, fault and stalled are final. */
+export type Mode =
+  | "idle"
+  | "homing"
+  | "starting"
+  | "positioning"
+  | "tracking"
+  | "paused"
+  | "done"
+  | "aborted"
+  | "fault"
+  | "stalled";
+
+/** A scan's final states (stalled: the path not done, the robot fine; Home is the way back). */
+export const FINAL_SCAN_STATES: readonly string[] = ["done", "aborted", "fault", "stalled"];
+
+/** The last motion home (GET /api/home): lift off the tissue along m, then to q_initial. */
+export interface HomeStatus {
+  /** starting, lifting, returning, settling (moving); done or stopped at the end. */
+  state: string;
+  reason: string;
+  started_at_s: number;
+  ended_at_s: number | null;
+  steps: number;
+  steps_left: number | null;
+  q_start: number[] | null;
+  q_target: number[] | null;
+  q_error: number[] | null;
+}
 
 /** Contact state of Section IV-D: 1 no object, 2 near, 3 contact. */
 export type ContactState = 1 | 2 | 3;
@@ -41,6 +69,8 @@ export interface Telemetry {
   fault_latched?: FaultLatched | null;
   /** The newest B-scan's penetration estimate from its contact arc [mm]. */
   penetration_mm?: number | null;
+  /** Idle: the last motion home (null before the first). */
+  home?: HomeStatus | null;
   [key: string]: unknown;
 }
 
@@ -231,6 +261,7 @@ export const api = {
   pause: () => request<ScanSummary>("POST", "api/scan/pause"),
   resume: () => request<ScanSummary>("POST", "api/scan/resume"),
   abort: () => request<ScanSummary>("POST", "api/scan/abort"),
+  home: () => request<HomeStatus>("POST", "api/home"),
   estop: () => request<unknown>("POST", "api/estop"),
   estopReset: () => request<unknown>("POST", "api/estop/reset"),
   ackFaults: () => request<{ cleared: string[] }>("POST", "api/fault/ack"),

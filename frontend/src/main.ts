@@ -6,6 +6,7 @@ import {
   ApiError,
   CONTACT_NAMES,
   EnableSignal,
+  FINAL_SCAN_STATES,
   latchedCodes,
   Stream,
   unpack,
@@ -30,7 +31,7 @@ const $ = <T extends HTMLElement = HTMLElement>(id: string): T => {
 };
 
 const RUNNING = new Set(["starting", "positioning", "tracking", "paused"]);
-const ENDED = new Set(["done", "aborted", "fault"]);
+const ENDED = new Set(FINAL_SCAN_STATES);
 const CHECK_DEBOUNCE_MS = 400;
 
 interface ConsoleState {
@@ -319,6 +320,17 @@ async function main(): Promise<void> {
   $("btn-pause").addEventListener("click", () => act("pause", api.pause));
   $("btn-resume").addEventListener("click", () => act("resume", api.resume));
   $("btn-abort").addEventListener("click", () => act("abort", api.abort));
+  // Back to the start configuration (after a stall or a fault): the controller lifts the probe
+  // off the tissue, then returns; the E-stop stops it.
+  $("btn-home").addEventListener("click", () =>
+    act("home", async () => {
+      if (!mine()) {
+        if (holder !== null) throw new Error(`control is held by ${holder}: Take over first`);
+        await takeControl(false);
+      }
+      await api.home();
+    }),
+  );
   // The E-stop never waits on anything else and is never disabled.
   $("btn-estop").addEventListener("click", () => {
     state.estop = true;
@@ -471,6 +483,9 @@ async function main(): Promise<void> {
       const k = t.k ?? 0;
       bar.style.width = `${(100 * k) / Math.max(1, t.path_points - 1)}%`;
       text.textContent = `${k + 1}/${t.path_points}`;
+    } else if (t.mode === "homing" && t.home) {
+      bar.style.width = "0%";
+      text.textContent = `home: ${t.home.state}${t.home.steps_left !== null ? `, ${t.home.steps_left} steps left` : ""}`;
     } else if (!running && t.scan_state) {
       text.textContent = `last scan: ${t.scan_state}`;
       text.title = t.scan_reason ? String(t.scan_reason) : "";
@@ -480,7 +495,7 @@ async function main(): Promise<void> {
     }
     const why = $("why");
     why.dataset.still = t.why_still ?? "";
-    why.textContent = t.why_still ? `not moving: ${t.why_still}` : running ? "moving" : "—";
+    why.textContent = t.why_still ? `not moving: ${t.why_still}` : running ? "moving" : t.mode === "homing" ? "moving home" : "—";
     state.estop = Boolean(t.estop_engaged) || (state.estop && t.mode !== "idle");
     updateButtons();
   };
@@ -498,6 +513,7 @@ async function main(): Promise<void> {
     set("btn-pause", running && mode !== "paused");
     set("btn-resume", operator && mode === "paused");
     set("btn-abort", operator && running);
+    set("btn-home", operator && !running && mode !== "homing" && alive && !estop && !latched.length);
     $("btn-estop-reset").hidden = !estop;
     const ack = $("btn-ack") as HTMLButtonElement;
     ack.hidden = !latched.length || running;

@@ -336,7 +336,7 @@ export class BScanView {
 }
 
 const POLL_MS = 1500;
-const FINAL_MODES = new Set(["done", "aborted", "fault", "idle"]);
+const FINAL_MODES = new Set(["done", "aborted", "fault", "stalled", "idle", "homing"]);
 
 /** The along-path OCT image of the running (or last) scan, refreshed while it tracks. */
 export class AlongPathView {
