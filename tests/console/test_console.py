@@ -23,6 +23,8 @@ PAGE_WAIT_MS = 30000
 """How long a test waits for the page to show what it must show. A bound on a condition, not
 a latency (those are bench/'s): with the host taking a fifth to a third of the CPU as steal,
 the engineer tab took over 5 s to draw and the 3D view's canvas over 20 s (software WebGL)."""
+FINAL = ("done", "aborted", "fault", "stalled")
+"""A scan's final states."""
 
 
 @pytest.fixture(autouse=True)
@@ -30,12 +32,12 @@ def idle_between_tests(demo: Demo) -> Any:
     """Each test starts with no scan running and the E-stop released."""
     yield
     status = demo.api("api/status")
-    if status["scan"] and status["scan"]["state"] not in ("done", "aborted", "fault"):
+    if status["scan"] and status["scan"]["state"] not in FINAL:
         demo.post("api/scan/abort")
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
         status = demo.api("api/status")
-        if not status["scan"] or status["scan"]["state"] in ("done", "aborted", "fault"):
+        if not status["scan"] or status["scan"]["state"] in FINAL:
             break
         time.sleep(0.1)
     if status["estop_engaged"]:
@@ -210,6 +212,37 @@ def test_unreachable_stretches_are_shaded_with_their_reason(console: ConsolePage
     assert bad and all(s["reason"] for s in bad)
     assert bad[0]["reason"] in text
     console.screenshot("path-check-unreachable")
+
+
+def test_a_stalled_scan_says_why_and_home_brings_the_robot_back(console: ConsolePage) -> None:
+    console.open()
+    page = console.page
+    page.click("#tool-points")
+    # From the centre far to the left: the camera reaches its range (q_x = -30 mm) midway.
+    for u, v in [(320.0, 240.0), (100.0, 240.0)]:
+        console.click_frame(u, v)
+    assert console.wait_check() == "unreachable"
+    page.click("#btn-start")
+    console.wait_mode("stalled", timeout_s=60)
+    scan = console.demo.api("api/scans")[-1]
+    assert scan["state"] == "stalled" and "joint limit" in scan["reason"], scan
+    page.wait_for_function(
+        "() => document.querySelector('#why').textContent.includes('Home goes back')",
+        timeout=PAGE_WAIT_MS,
+    )
+    console.screenshot("stalled")
+    assert page.locator("#btn-home").is_enabled()
+    clicked_s = time.time()
+    page.click("#btn-home")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        home = console.demo.api("api/status")["home"]
+        if home and home["started_at_s"] >= clicked_s - 1 and home["state"] in ("done", "stopped"):
+            break
+        page.wait_for_timeout(100)
+    assert home["state"] == "done" and home["steps"] > 10, home
+    q = console.demo.api("api/status")["telemetry"]["q"]
+    assert abs(q[3]) < 0.2 and abs(q[4]) < 0.2, q  # the camera back at the start (0, 0)
 
 
 def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> None:
