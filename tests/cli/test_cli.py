@@ -228,6 +228,13 @@ def test_scan_without_a_service_says_it_cannot_reach_it(tmp_path):
     assert "cannot reach the octscan service" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_home_without_a_service_says_it_cannot_reach_it():
+    proc = run("home", "--server", "http://127.0.0.1:9")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert "cannot reach the octscan service" in proc.stderr and "Traceback" not in proc.stderr
+
+
 def test_serve_on_a_port_in_use_is_one_line():
     import socket
 

@@ -202,7 +202,7 @@ class Event(BaseModel):
     """When it happened: wall-clock time [s since the Unix epoch]."""
     kind: str
     """What it is about: ``scan``, ``bridge``, ``gap``, ``fault``, ``estop``, ``lease``, ``path``,
-    ``alarm``, ``error``, ``markers``, ``penetration``."""
+    ``alarm``, ``error``, ``markers``, ``penetration``, ``home``."""
     text: str
     """Plain words for the operator."""
 
