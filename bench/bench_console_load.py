@@ -58,7 +58,7 @@ of the machine's (``/proc``) and the load average: other jobs on the machine are
 figure, and a warning says when they took more than a quarter of a core.
 
 Targets (exit status 1 if one is missed): with the console open every scan ends done with its
-path done (a scan that spent its step budget ends ``done`` too: counted apart, not done), no
+path done (one that stops progressing or spends its step budget ends ``stalled``), no
 bridge-loss event, image error mean <= 1.5 x quiet + 0.5 px, step interval p99 <= 25 ms, QP
 solve p99 <= 2 x quiet; the E-stop to a final state p99 <= 100 ms in both phases, from the
 client at the real-time priority (the ordinary one's is reported, not a target). The bench

@@ -64,7 +64,7 @@ def one_scan(service: Service, checks: int) -> dict[str, Any]:
         while api.scan(scan_id)["state"] not in ("positioning", "tracking"):
             time.sleep(0.05)
         for _ in range(checks):
-            if api.scan(scan_id)["state"] in ("done", "aborted", "fault"):
+            if api.scan(scan_id)["state"] in ("done", "aborted", "fault", "stalled"):
                 break
             t0_ns, t0 = time.time_ns(), time.perf_counter()
             r = service._http.post("/api/path/check", json={"image_points": CORNER_PATH},

@@ -51,9 +51,9 @@ def recorded(
         scan_id = start.json()["id"]
         final = scan_end(client, scan_id)
         recording = runtime.scan(scan_id).directory / "scan.mcap"
-    # "done" after the step budget; "fault" if the machine stalled the twin for seconds, which the
-    # replay must then reproduce too.
-    assert final["state"] in ("done", "fault"), final
+    # "stalled" after the step budget (not done: its path is not); "fault" if the machine stalled
+    # the twin for seconds, which the replay must then reproduce too.
+    assert final["state"] in ("stalled", "fault"), final
     yield {"file": recording, "config": config, "state": final["state"],
            "steps": len(read_recorded_scan(recording).commands)}  # fmt: skip
 
@@ -78,8 +78,8 @@ def test_an_unchanged_replay_sends_the_recorded_commands_as_far_as_the_file_tell
     print("\n" + report.summary())
     steps = recorded["steps"]
     assert report.steps_recorded == report.steps_replayed == steps
-    if recorded["state"] == "done":
-        assert report.replay_end == "step budget (control.max_steps) spent"
+    if recorded["state"] == "stalled":
+        assert report.replay_end.startswith(f"step budget (control.max_steps = {STEPS}) spent")
     # The first step starts from the robot at rest: its inputs do not depend on when they were
     # read, and the replay sends bit for bit the recorded command.
     assert report.per_step[0]["dq"] == [0.0] * 5

@@ -280,7 +280,8 @@ def test_controller_options_come_with_the_path(service):
     assert r.status_code == 200, r.text
     scan_id = client.post("/api/scan/start").json()["id"]
     final = service["wait"](client, scan_id)
-    assert final["steps"] == 25 and "step budget" in final["reason"]
+    assert final["steps"] == 25 and final["state"] == "stalled"
+    assert final["reason"].startswith("step budget (control.max_steps = 25) spent")
     # The scan ran with them: its recorded configuration says so.
     recording = service["runtime"].scan(scan_id).directory / "scan.mcap"
     path = next(m.json() for m in read_recording(recording) if m.topic == "/path")

@@ -106,3 +106,6 @@ class ControllerCore:
 
     def home_info(self) -> dict[str, Any] | None:  # home
         raise NotImplementedError
+
+    def stop_home(self, reason: str) -> None:  # home
+        raise NotImplementedError

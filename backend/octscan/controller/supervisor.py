@@ -105,6 +105,7 @@ class SupervisorPart(ControllerCore):
                 running = False
         if running:
             self.event("lease", f"scan paused: {reason}")
+        self.stop_home(f"the control lease: {reason}")  # a motion home stops, holding
 
     def estop(self, reason: str = "E-stop pressed by the operator") -> None:
         """Stop the robot now: the bridge latches its E-stop; a running scan ends in fault.

@@ -53,6 +53,7 @@ class ScanOptions(_Body):
     orientation_threshold: float | None = _bounded(0.0, 10.0, "e_o,t")
     image_threshold_px: float | None = _bounded(0.0, 1000.0, "e_i,t [px]")
     max_steps: int | None = Field(None, ge=1, le=100000, description="control.max_steps")
+    stall_timeout_s: float | None = _bounded(0.0, 600.0, "control.stall_timeout_s [s]")
     near_mm: float | None = _bounded(0.0, ETA_MAX_MM, "eta_2 [mm per step]")
     contact_mm: float | None = Field(None, ge=-ETA_MAX_MM, lt=0, allow_inf_nan=False,
                                      description="eta_3 [mm per step]")  # fmt: skip
@@ -67,6 +68,7 @@ class ScanOptions(_Body):
             "orientation_threshold": "control.orientation_threshold",
             "image_threshold_px": "control.image_threshold_px",
             "max_steps": "control.max_steps",
+            "stall_timeout_s": "control.stall_timeout_s",
             "near_mm": "control.eta.near_mm",
             "contact_mm": "control.eta.contact_mm",
         }
