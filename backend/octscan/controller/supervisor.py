@@ -105,6 +105,7 @@ class SupervisorPart(ControllerCore):
                 running = False
         if running:
             self.event("lease", f"scan paused: {reason}")
+        self.stop_home(f"the control lease: {reason}")  # a motion home stops, holding
 
     def estop(self, reason: str = "E-stop pressed by the operator") -> None:
         """Stop the robot now: the bridge latches its E-stop; a running scan ends in fault.
@@ -162,6 +163,7 @@ class SupervisorPart(ControllerCore):
         stepper = scan.stepper
         if stepper is not None:
             self.client.send_joint_command(scan.scenario.mapping.to_joints(stepper.q_cmd))
+            stepper.stall.restart()  # holding for the camera is no lack of progress
         self._wait_period()
         self._publish(scan, None, still="holding: the endoscope camera is stale")
         return True

@@ -53,6 +53,7 @@ class ScanOptions(_Body):
     orientation_threshold: float | None = _bounded(0.0, 10.0, "e_o,t")
     image_threshold_px: float | None = _bounded(0.0, 1000.0, "e_i,t [px]")
     max_steps: int | None = Field(None, ge=1, le=100000, description="control.max_steps")
+    stall_timeout_s: float | None = _bounded(0.0, 600.0, "control.stall_timeout_s [s]")
     near_mm: float | None = _bounded(0.0, ETA_MAX_MM, "eta_2 [mm per step]")
     contact_mm: float | None = Field(None, ge=-ETA_MAX_MM, lt=0, allow_inf_nan=False,
                                      description="eta_3 [mm per step]")  # fmt: skip
@@ -67,6 +68,7 @@ class ScanOptions(_Body):
             "orientation_threshold": "control.orientation_threshold",
             "image_threshold_px": "control.image_threshold_px",
             "max_steps": "control.max_steps",
+            "stall_timeout_s": "control.stall_timeout_s",
             "near_mm": "control.eta.near_mm",
             "contact_mm": "control.eta.contact_mm",
         }
@@ -149,6 +151,30 @@ class ScanSummary(BaseModel):
     ``none`` (a running scan, or one that took no step)."""
 
 
+class HomeStatus(BaseModel):
+    """The last motion home (``POST /api/home``): lift off the tissue, then to q_initial."""
+
+    model_config = ConfigDict(use_attribute_docstrings=True)
+
+    state: str
+    """``starting``, ``lifting``, ``returning``, ``settling`` (moving); ``done`` (at q_initial)
+    or ``stopped`` (E-stop, the lease lost, the bridge lost, not arrived in time) at the end."""
+    reason: str
+    """How it ended, in words ('' while moving)."""
+    started_at_s: float
+    ended_at_s: float | None
+    steps: int
+    """Commands sent so far, one per sensor period."""
+    steps_left: int | None
+    """Commands still to send (null before the motion is planned)."""
+    q_start: list[float] | None
+    """The measured configuration it started from [rad, rad, mm, mm, mm]."""
+    q_target: list[float] | None
+    """``robot.q_initial``."""
+    q_error: list[float] | None
+    """|q measured - q_initial| per joint at the end (null while moving)."""
+
+
 class BridgeInfo(BaseModel):
     robot: str
     alive: bool
@@ -178,7 +204,7 @@ class Event(BaseModel):
     """When it happened: wall-clock time [s since the Unix epoch]."""
     kind: str
     """What it is about: ``scan``, ``bridge``, ``gap``, ``fault``, ``estop``, ``lease``, ``path``,
-    ``alarm``, ``error``, ``markers``, ``penetration``."""
+    ``alarm``, ``error``, ``markers``, ``penetration``, ``home``."""
     text: str
     """Plain words for the operator."""
 
@@ -205,6 +231,8 @@ class ServiceStatus(BaseModel):
     """control.visibility_rect_px: the rectangle a path gets when it names none."""
     controller_connected: bool = True
     """The web process hears the controller (``octscan controller``): its liveliness and state."""
+    home: HomeStatus | None = None
+    """The last motion home (``POST /api/home``); null before the first."""
 
 
 class Thresholds(BaseModel):
@@ -235,8 +263,8 @@ class Telemetry(BaseModel):
     scan_id: str | None
     """The running scan's id; null when idle."""
     mode: str
-    """``idle``, or the scan's state: ``starting``, ``positioning``, ``tracking``, ``paused``,
-    ``done``, ``aborted``, ``fault``."""
+    """``idle``, ``homing`` (``POST /api/home`` moving), or the scan's state: ``starting``,
+    ``positioning``, ``tracking``, ``paused``, ``done``, ``aborted``, ``fault``, ``stalled``."""
     bridge_alive: bool
     """The controller hears the robot bridge (its heartbeat)."""
     q: list[float] | None
@@ -257,6 +285,8 @@ class Telemetry(BaseModel):
     """*idle*: why the last scan ended as it did."""
     last_scan_id: str | None = None
     """*idle*: the last scan's id."""
+    home: HomeStatus | None = None
+    """*idle*: the last motion home (``POST /api/home``); null before the first."""
     k: int | None = None
     """*scan*: the index of the desired path point being tracked (0-based)."""
     path_points: int | None = None
