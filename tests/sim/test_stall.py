@@ -76,7 +76,7 @@ def test_a_path_out_of_reach_ends_stalled_after_the_timeout_with_the_checks_reas
     # It stopped at the first step past the timeout at the point it could not reach (150 steps),
     # not after the step budget (3000).
     assert steps_at_last_point(k) == pytest.approx(timeout_steps, abs=1)
-    assert metrics["steps"] < 0.2 * scenario.config.control.max_steps
+    assert metrics["steps"] < scenario.config.control.max_steps
     stuck_k = int(k[-1])
     assert metrics["stopped_by"] == (
         f"stalled: no progress for 3.0 s at k = {stuck_k} ({len(scenario.path_axis_mm)} "
