@@ -62,7 +62,11 @@ class _Snapshot(ImageSensing):
 
 def write_perception_samples(out_dir: Path, at_step: int = 120) -> list[Path]:
     """Scan the circle through the twin's images and write the pictures of step ``at_step``."""
-    scenario = build_scenario(load_config(None, ["perception.mode=images"]))
+    # The scan runs up to the pictures' step only (its step budget), not to the path's end.
+    budget = max(1, at_step)
+    scenario = build_scenario(
+        load_config(None, ["perception.mode=images", f"control.max_steps={budget}"])
+    )
     sensing = _Snapshot(scenario, make_sensor_plant(scenario), at=at_step)
     try:
         run_scan(scenario, sensing=sensing)
