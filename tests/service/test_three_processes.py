@@ -55,9 +55,10 @@ def test_twin_controller_and_web_process_scan_done(
     # The processes inherit it: the host's certificates are made here, not in the real home.
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
     scans = tmp_path / "scans"
+    # One step per desired point (no sub-points): a short scan.
     common = [f"controller.key_file={json.dumps(str(tmp_path / 'controller.key'))}",
               f"service.recordings_dir={json.dumps(str(scans))}",
-              "path.bscan_spacing_mm=1.0"]  # fmt: skip  (one step per point: a short scan)
+              "path.bscan_spacing_mm=1.0"]  # fmt: skip
     peers = [f"bridge.endpoint=tls/127.0.0.1:{free_loopback_port()}",
              f"controller.endpoint=tls/127.0.0.1:{free_loopback_port()}"]  # fmt: skip
 
