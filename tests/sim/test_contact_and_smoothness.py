@@ -44,7 +44,9 @@ def test_without_the_hysteresis_the_papers_eta_3_chatters():
 
 
 def test_images_mode_keeps_the_contact_with_the_papers_eta():
-    m = _metrics("perception.mode=images", *PAPER_ETA)
+    # The paper's circle as Section V runs it, one step per desired point (229 steps through
+    # the twin's images, not the ~2200 of the default 0.1 mm B-scan spacing).
+    m = _metrics("perception.mode=images", *PAPER_ETA, "path.bscan_spacing_mm=1.0")
     assert m["done"]
     assert m["contact_ratio"] >= 0.95
 
