@@ -14,7 +14,7 @@ service's message, a service that cannot be reached :class:`ApiError` with statu
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -130,16 +130,9 @@ class OctscanClient:
 
         ``on_progress`` is called with the state at each poll.
         """
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while True:
-            home = self.home_state()
-            if home["state"] in HOME_FINAL_STATES:
-                return home
-            if on_progress is not None:
-                on_progress(home)
-            if deadline is not None and time.monotonic() > deadline:
-                raise ApiError(408, f"home still {home['state']} after {timeout_s} s")
-            time.sleep(poll_s)
+        return _poll_until_final(
+            self.home_state, HOME_FINAL_STATES, "home", timeout_s, poll_s, on_progress
+        )
 
     def take_control(self, takeover: bool = False) -> dict[str, Any]:
         """Take the control lease (needed for path, start, resume, abort)."""
@@ -214,16 +207,10 @@ class OctscanClient:
 
         ``on_progress`` is called with the summary at each poll while the scan runs.
         """
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while True:
-            summary = self.scan(scan_id)
-            if summary["state"] in FINAL_STATES:
-                return summary
-            if on_progress is not None:
-                on_progress(summary)
-            if deadline is not None and time.monotonic() > deadline:
-                raise ApiError(408, f"scan {scan_id} still {summary['state']} after {timeout_s} s")
-            time.sleep(poll_s)
+        return _poll_until_final(
+            lambda: self.scan(scan_id), FINAL_STATES, f"scan {scan_id}", timeout_s, poll_s,
+            on_progress,
+        )  # fmt: skip
 
     def close(self) -> None:
         self._http.close()
@@ -233,3 +220,24 @@ class OctscanClient:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _poll_until_final(
+    fetch: Callable[[], dict[str, Any]],
+    final_states: Collection[str],
+    what: str,
+    timeout_s: float | None,
+    poll_s: float,
+    on_progress: Callable[[dict[str, Any]], None] | None,
+) -> dict[str, Any]:
+    """Poll ``fetch`` until its ``state`` is final; 408 after ``timeout_s`` (None: never)."""
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        answer = fetch()
+        if answer["state"] in final_states:
+            return answer
+        if on_progress is not None:
+            on_progress(answer)
+        if deadline is not None and time.monotonic() > deadline:
+            raise ApiError(408, f"{what} still {answer['state']} after {timeout_s} s")
+        time.sleep(poll_s)

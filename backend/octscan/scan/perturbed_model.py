@@ -29,26 +29,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.instrument import InstrumentGeometry
 from octscan.kinematics.robot import RobotModel
 from octscan.scan.image_sensing import back_project_from
 from octscan.scan.scenario import Scenario
 from octscan.types import FloatArray
-from octscan.world.model_errors import ModelErrors
+from octscan.world.model_errors import ModelErrors, true_camera_of
 from octscan.world.true_robot import rotated_scaled_jc
-
-
-def true_camera_of(camera: PinholeCamera, errors: ModelErrors) -> PinholeCamera:
-    """The calibrated ``camera`` with the intrinsic errors (as the twin's true camera)."""
-    return PinholeCamera(
-        camera.fx_px * errors.focal_error_ratio,
-        camera.fy_px * errors.focal_error_ratio,
-        camera.cx_px + errors.principal_point_error_px[0],
-        camera.cy_px + errors.principal_point_error_px[1],
-        camera.width_px,
-        camera.height_px,
-    )
 
 
 def true_model_of(model: RobotModel, errors: ModelErrors) -> RobotModel:

@@ -60,12 +60,18 @@ def model_errors(config: Config) -> ModelErrors:
 
 def true_camera(config: Config) -> PinholeCamera:
     """The camera as it really is: the calibrated one with the configured intrinsic errors."""
-    c, e = config.camera, model_errors(config)
+    c = config.camera
+    calibrated = PinholeCamera(c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.width_px, c.height_px)
+    return true_camera_of(calibrated, model_errors(config))
+
+
+def true_camera_of(camera: PinholeCamera, errors: ModelErrors) -> PinholeCamera:
+    """The calibrated ``camera`` with the intrinsic errors of ``errors``."""
     return PinholeCamera(
-        c.fx_px * e.focal_error_ratio,
-        c.fy_px * e.focal_error_ratio,
-        c.cx_px + e.principal_point_error_px[0],
-        c.cy_px + e.principal_point_error_px[1],
-        c.width_px,
-        c.height_px,
+        camera.fx_px * errors.focal_error_ratio,
+        camera.fy_px * errors.focal_error_ratio,
+        camera.cx_px + errors.principal_point_error_px[0],
+        camera.cy_px + errors.principal_point_error_px[1],
+        camera.width_px,
+        camera.height_px,
     )
