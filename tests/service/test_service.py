@@ -30,11 +30,12 @@ POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 def service(tmp_path_factory: pytest.TempPathFactory, twin_service, scan_end) -> Any:
     """The twin, a controller process of its own, the web runtime here.
 
-    Its path checks get 10 s, not 1.5: the checks here are about what the model reaches, and a
+    Its path checks get 30 s, not 1.5: the checks here are about what the model reaches, and a
     slow run's 1.5 s ran out before the first point (every point "not checked"; the budget is
-    tests/service/test_workers.py's and test_path_check.py's)."""
+    tests/service/test_workers.py's and test_path_check.py's); 10 s once gave 0 % reachable
+    beside a busy loop."""
     scans = tmp_path_factory.mktemp("scans")
-    with twin_service(scans, "service.path_check_budget_s=10", split=True) as (client, web, config):
+    with twin_service(scans, "service.path_check_budget_s=30", split=True) as (client, web, config):
         yield {"client": client, "runtime": web, "config": config, "wait": scan_end}
 
 
@@ -259,7 +260,7 @@ def test_the_path_check_shades_what_the_model_cannot_reach(service):
     reachable = client.post("/api/path/check", json={"image_points": POLYLINE})
     assert reachable.status_code == 200, reachable.text
     body = reachable.json()
-    assert body["reachable_fraction"] > 0.5
+    assert body["reachable_fraction"] > 0.5, body["stretches"]
     assert len(body["per_point"]) == sum(s["last"] - s["first"] + 1 for s in body["stretches"])
     assert all(s["reason"] for s in body["stretches"] if not s["reachable"])
     assert body["wall_time_s"] < body["real_time_s"]
