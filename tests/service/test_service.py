@@ -22,6 +22,7 @@ from octscan.controller.recording import read_recording, recording_summary
 from octscan.controller.runtime import ControllerRuntime
 from octscan.scan.scenario import build_scenario
 from octscan.service.app import unpack
+from twin_service import wait_until
 
 POLYLINE = [[200.0, 300.0], [320.0, 200.0], [450.0, 280.0]]
 
@@ -256,7 +257,13 @@ def test_scans_of_an_earlier_run_are_listed_from_their_files(service, finished_s
 
 def test_the_path_check_shades_what_the_model_cannot_reach(service):
     client = service["client"]
-    # The dry run starts where the robot is now: wherever the earlier tests left it.
+    # The dry run starts where the robot is now. The earlier tests leave it wherever their scans
+    # ended (an aborted circle, a polyline that under load may end at a limit), so it goes home
+    # first: the claim here is what the model reaches from q_initial.
+    assert client.post("/api/home").status_code == 200
+    home = wait_until(lambda: (h := client.get("/api/home").json())["state"]
+                      in ("done", "stopped") and h, 30.0)  # fmt: skip
+    assert home["state"] == "done", home
     reachable = client.post("/api/path/check", json={"image_points": POLYLINE})
     assert reachable.status_code == 200, reachable.text
     body = reachable.json()
