@@ -168,7 +168,9 @@ PERCEPTION_KEYS = {
 def test_sim_run_in_images_mode_adds_the_perception_errors(tmp_path):
     proc = run("sim", "run", "--set", "perception.mode=images", "--set", "control.max_steps=40",
                "--out", str(tmp_path))  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
+    # 40 steps do not finish the circle: the metrics are printed, the exit code says so.
+    assert proc.returncode == 1, proc.stderr
+    assert "the path was not done: step budget" in proc.stderr, proc.stderr
     metrics = json.loads(proc.stdout.strip().splitlines()[-1])
     assert (METRIC_KEYS | PERCEPTION_KEYS) <= set(metrics)
     assert metrics["perception_mode"] == "images"
