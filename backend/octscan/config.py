@@ -135,6 +135,9 @@ class ContactHysteresisConfig(_Model):
     (docs/interpretations.md, Contact and tissue)."""
     relief: bool = True
     """A retraction after which contact is still detected is followed by another."""
+    penetration_setpoint_mm: float | None = Field(0.05, ge=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    """In contact, retract a penetration the OCT B-scan measures above this, by the excess and at
+    most |eta_3| per step (control/contact_hysteresis.py); null: the rules above alone."""
 
 
 class SolverConfig(_Model):

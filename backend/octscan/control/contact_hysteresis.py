@@ -22,6 +22,23 @@ The hysteresis keeps the paper's three levels and decides, in state III, *when* 
 States I and II keep eta_1 and eta_2 and reset the memory. The same three levels and the same
 tradeoff as the paper's (retractions against pushing too hard), with the retraction spent where
 it does not cost the contact.
+
+The push of the approach. The step that first detects contact crossed the surface somewhere
+within its eta_2 = 0.2 mm, and the rules above hold that push: on a rigid board the instrument
+deflects and it costs nothing, into a penetrable tissue it is depth error (up to 0.2 mm, 0.1 on
+average). What the controller cannot predict, the OCT B-scan measures: a sheath pressed into
+the tissue sees it wrap over an arc that widens with the penetration
+(:mod:`octscan.perception.oct_penetration`). With ``penetration_setpoint_mm`` set and a
+penetration measured (> 0), a contact step regulates it:
+
+- eta = p_s - p for a measured penetration p, bounded to [eta_3, p_s]: above the setpoint a
+  retraction by the excess, never more than the paper's |eta_3| (an excess larger than that
+  takes several steps, each leaving the sheath on the surface); below it a push of at most p_s,
+  which keeps a probe that the tracking motion lifts from leaving the surface;
+- the dwell and relief rules, there for the push nothing measures, give way to the measurement
+  (the estimate's release_mm still bounds a push the controller itself makes).
+
+A measured 0 (a rigid board, or just touching) leaves the rules above as they are.
 """
 
 from __future__ import annotations
@@ -42,6 +59,8 @@ class HysteresisSettings:
     """Retract after this many contact steps without a retraction (0: never by time)."""
     relief: bool = True
     """A retraction after which contact is still detected is followed by another."""
+    penetration_setpoint_mm: float | None = None
+    """Regulate a measured penetration to this [mm] (module doc); None: the rules alone."""
 
 
 @dataclass(frozen=True)
@@ -59,12 +78,28 @@ class ContactMemory:
 
 
 def contact_eta(
-    levels: EtaLevels, settings: HysteresisSettings, memory: ContactMemory, state: ContactState
+    levels: EtaLevels,
+    settings: HysteresisSettings,
+    memory: ContactMemory,
+    state: ContactState,
+    penetration_mm: float | None = None,
 ) -> tuple[float, bool]:
-    """The eta of a step that starts in ``state``, and whether it is a retraction."""
+    """The eta of a step that starts in ``state``, and whether it is a retraction.
+
+    ``penetration_mm`` is the penetration the step's B-scan shows (None: not measured). A
+    regulating step (module doc) counts as no retraction for the relief and dwell rules.
+    """
     if not settings.enabled or state is not ContactState.CONTACT:
         return levels.for_state(state), state is ContactState.CONTACT
     push = memory.push_mm if memory.in_contact else 0.0
+    setpoint = settings.penetration_setpoint_mm
+    if (
+        setpoint is not None
+        and penetration_mm is not None
+        and penetration_mm > 0.0
+        and not push > settings.release_mm
+    ):
+        return regulated_eta(levels, setpoint, penetration_mm), False
     since = memory.since_retract if memory.in_contact else 0
     relief = settings.relief and memory.in_contact and memory.retracted
     retract = (
@@ -92,3 +127,14 @@ def remember(
         since_retract=0 if retracted else since + 1,
         retracted=retracted,
     )
+
+
+def regulated_eta(levels: EtaLevels, setpoint_mm: float, penetration_mm: float) -> float:
+    """The eta that brings a measured penetration back to the setpoint [mm].
+
+    eta = p_s - p, bounded below by eta_3 (a retraction of at most the paper's |eta_3|) and
+    above by p_s (a push of at most the setpoint: from a penetration p > 0 it cannot press the
+    sheath deeper than 2 p_s).
+    """
+    error = float(setpoint_mm) - float(penetration_mm)
+    return min(max(error, levels.contact_mm), float(setpoint_mm))

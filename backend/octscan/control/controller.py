@@ -81,6 +81,9 @@ class Observation:
     model's q (model mode, where the two are the same). In images mode the model's q is the
     registered estimate, which stays below a limit the robot's servo clamped while the
     command, bounded around it, would wind up past the limit."""
+    penetration_mm: float | None = None
+    """How far the sheath is pressed into the tissue, as the OCT B-scan shows it [mm] (None:
+    not measured); the contact hysteresis regulates it (contact_hysteresis.py)."""
 
 
 @dataclass(frozen=True)
@@ -118,7 +121,9 @@ class Controller:
 
     def _eta(self, obs: Observation) -> tuple[float, bool]:
         p = self.params
-        return contact_eta(p.eta, p.contact_hysteresis, self.contact_memory, obs.contact)
+        return contact_eta(
+            p.eta, p.contact_hysteresis, self.contact_memory, obs.contact, obs.penetration_mm
+        )
 
     def normal(self, obs: Observation) -> FloatArray:
         """The m this step uses: the observation's, through the filter."""

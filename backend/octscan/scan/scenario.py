@@ -73,7 +73,11 @@ def hysteresis_settings(config: Config) -> HysteresisSettings:
     h = config.control.contact_hysteresis
     dwell = DWELL_STEPS[config.perception.mode] if h.dwell_steps is None else h.dwell_steps
     return HysteresisSettings(
-        enabled=h.enabled, release_mm=h.release_mm, dwell_steps=dwell, relief=h.relief
+        enabled=h.enabled,
+        release_mm=h.release_mm,
+        dwell_steps=dwell,
+        relief=h.relief,
+        penetration_setpoint_mm=h.penetration_setpoint_mm,
     )
 
 

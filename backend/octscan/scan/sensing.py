@@ -21,6 +21,7 @@ from octscan.control.contact_state import ContactState
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.scan.scenario import Scenario
 from octscan.types import FloatArray
+from octscan.world.contact_model import TOUCH_TOLERANCE_MM
 from octscan.world.disturbance import perturb_in_cone
 
 
@@ -67,6 +68,8 @@ class Sensed:
     n: FloatArray
     s_px: FloatArray
     contact: ContactState
+    penetration_mm: float | None = None
+    """How far the sheath is pressed in, as the B-scan shows it [mm] (None: not measured)."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,21 @@ class Sensing(Protocol):
     def close(self) -> None: ...
 
 
+def bscan_penetration_mm(meas: Measurement) -> float:
+    """The penetration a radial B-scan would show at this measurement [mm] (model mode).
+
+    The B-scan sees the sheath's cross-section in the imaging plane, where the tissue line lies
+    at d_OCT from the axis: the sheath is pressed in by r - d_OCT = -gap
+    (:mod:`octscan.perception.oct_penetration` reads the same quantity from the contact arc in
+    images mode). 0 out of contact, and on a rigid tissue, which the instrument rests on (its
+    gap is 0 up to round-off: a penetration within the contact model's touch tolerance reads 0).
+    """
+    if meas.contact is not ContactState.CONTACT or not math.isfinite(meas.gap_mm):
+        return 0.0
+    pressed = -float(meas.gap_mm)
+    return pressed if pressed > TOUCH_TOLERANCE_MM else 0.0
+
+
 class ModelSensing:
     """perception.mode model: the plant's ground truth as measurements (Section V).
 
@@ -117,7 +135,8 @@ class ModelSensing:
         return self.initial()
 
     def initial(self) -> Sensed:
-        return Sensed(self.meas.n, self.meas.s_px, self.meas.contact)
+        meas = self.meas
+        return Sensed(meas.n, meas.s_px, meas.contact, bscan_penetration_mm(meas))
 
     def normal(self) -> FloatArray:
         return self.plant.normal_estimate()

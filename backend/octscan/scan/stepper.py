@@ -113,6 +113,7 @@ class ScanStepper:
             m=m_est,
             contact=sensed.contact,
             q_command=self.q_cmd,
+            penetration_mm=sensed.penetration_mm,
         )
         try:
             out = self.controller.step(obs)
