@@ -31,7 +31,8 @@ control:
     release_mm: 0.1
     dwell_steps: null              # null: 30 (model), 0 (images)
     relief: true
-    penetration_setpoint_mm: 0.05  # in contact, retract a B-scan-measured penetration above this
+    regulate_penetration: true     # regulate the penetration the B-scan shows (in contact)
+    penetration_setpoint_mm: null  # null: 0.05 (model), off (images): the arc reads ~0.09 on the rigid board
   normal_filter_gain: 0.01         # filter on the tissue normal m; 1: m as each step draws it
   horizon_steps: 5.0               # N of eq. (20)
   visibility_rect_px: [40.0, 40.0, 600.0, 440.0]

@@ -135,9 +135,13 @@ class ContactHysteresisConfig(_Model):
     (docs/interpretations.md, Contact and tissue)."""
     relief: bool = True
     """A retraction after which contact is still detected is followed by another."""
-    penetration_setpoint_mm: float | None = Field(0.05, ge=0, le=ETA_MAX_MM, allow_inf_nan=False)
-    """In contact, retract a penetration the OCT B-scan measures above this, by the excess and at
-    most |eta_3| per step (control/contact_hysteresis.py); null: the rules above alone."""
+    regulate_penetration: bool = True
+    """In contact, regulate the penetration the OCT B-scan measures to penetration_setpoint_mm
+    (control/contact_hysteresis.py); false: the rules above alone, whatever is measured."""
+    penetration_setpoint_mm: float | None = Field(None, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    """eta = setpoint - measured penetration, bounded to [eta_3, setpoint] [mm]. null: the mode's
+    default, 0.05 with perception.mode model, off with images (the contact arc reads ~0.09 mm on
+    the twin's rigid board; docs/interpretations.md, Contact and tissue)."""
 
 
 class SolverConfig(_Model):

@@ -72,3 +72,56 @@ def test_losing_the_contact_resets_the_memory():
     memory = remember(ContactMemory(), III, False, 0.3)
     assert memory.in_contact and memory.push_mm == pytest.approx(0.3)
     assert remember(memory, II, False, 0.0) == ContactMemory()
+
+
+# The push of the approach, measured: a penetration the B-scan shows is regulated to the setpoint.
+REGULATED = HysteresisSettings(dwell_steps=3, relief=True, penetration_setpoint_mm=0.05)
+
+
+def test_a_measured_penetration_above_the_setpoint_is_retracted_by_its_excess():
+    # The approach ended 0.12 mm into the tissue: one step takes the 0.07 mm excess back.
+    eta, retract = contact_eta(PAPER, REGULATED, ContactMemory(), III, penetration_mm=0.12)
+    assert eta == pytest.approx(-0.07)
+    assert not retract
+
+
+def test_the_regulated_retraction_is_never_more_than_eta_3():
+    eta, _ = contact_eta(PAPER, REGULATED, ContactMemory(), III, penetration_mm=0.4)
+    assert eta == pytest.approx(PAPER.contact_mm)
+
+
+def test_below_the_setpoint_it_pushes_gently_back_towards_it():
+    eta, _ = contact_eta(PAPER, REGULATED, ContactMemory(), III, penetration_mm=0.01)
+    assert eta == pytest.approx(0.04)
+    # Never more than the setpoint itself, however shallow the measured touch.
+    eta, _ = contact_eta(PAPER, REGULATED, ContactMemory(), III, penetration_mm=1e-5)
+    assert 0.0 < eta <= 0.05
+
+
+def test_with_a_penetration_measured_the_dwell_and_relief_do_not_break_the_contact():
+    memory = ContactMemory(in_contact=True, push_mm=0.0, since_retract=10, retracted=True)
+    eta, retract = contact_eta(PAPER, REGULATED, memory, III, penetration_mm=0.05)
+    assert eta == pytest.approx(0.0) and not retract
+
+
+def test_a_measured_zero_a_rigid_board_keeps_the_rules():
+    # Nothing measured (a rigid board the instrument rests on): hold, dwell and relief as before.
+    memory = ContactMemory()
+    etas = []
+    for _ in range(5):
+        eta, retracted = contact_eta(PAPER, REGULATED, memory, III, penetration_mm=0.0)
+        etas.append(eta)
+        memory = remember(memory, III, retracted, min(eta, 0.0))
+    assert etas == [0.0, 0.0, 0.0, -0.1, -0.1]
+
+
+def test_its_own_push_past_release_retracts_by_eta_3_whatever_the_measurement():
+    memory = ContactMemory(in_contact=True, push_mm=0.15, since_retract=1)
+    eta, retract = contact_eta(PAPER, REGULATED, memory, III, penetration_mm=0.02)
+    assert eta == pytest.approx(-0.1) and retract
+
+
+def test_without_a_setpoint_the_measurement_is_ignored():
+    off = HysteresisSettings(dwell_steps=0, penetration_setpoint_mm=None)
+    eta, _ = contact_eta(PAPER, off, ContactMemory(), III, penetration_mm=0.15)
+    assert eta == 0.0

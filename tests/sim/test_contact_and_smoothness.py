@@ -31,6 +31,21 @@ def test_the_default_eta_is_section_v_in_both_perception_modes():
         assert (levels.no_object_mm, levels.near_mm, levels.contact_mm) == (2.0, 0.2, -0.1)
 
 
+def test_the_penetration_is_regulated_in_model_mode_and_left_alone_in_images_mode():
+    def setpoint(*overrides: str) -> float | None:
+        return build_scenario(
+            load_config(None, list(overrides))
+        ).controller.contact_hysteresis.penetration_setpoint_mm
+
+    assert setpoint("perception.mode=model") == 0.05
+    assert setpoint("perception.mode=images") is None
+    assert (
+        setpoint("perception.mode=images", "control.contact_hysteresis.penetration_setpoint_mm=0.1")
+        == 0.1
+    )
+    assert setpoint("control.contact_hysteresis.regulate_penetration=false") is None
+
+
 def test_model_mode_keeps_the_contact_with_the_papers_eta():
     m = _metrics(*PAPER_ETA)
     assert m["done"]
@@ -49,6 +64,23 @@ def test_images_mode_keeps_the_contact_with_the_papers_eta():
     m = _metrics("perception.mode=images", *PAPER_ETA, "path.bscan_spacing_mm=1.0")
     assert m["done"]
     assert m["contact_ratio"] >= 0.95
+
+
+@pytest.mark.parametrize("psi", [0, 84])
+def test_on_penetrable_tissue_the_probe_stays_at_the_surface_and_in_contact(psi):
+    # Table I's setup on a tissue the probe goes into: the approach's push (up to eta_2 =
+    # 0.2 mm) is taken back to the 0.05 mm setpoint the B-scan's penetration is regulated to.
+    table1 = (
+        "sim.tissue=penetrable",
+        f"sim.normal_noise_cone_deg={psi}",
+        "path.bscan_spacing_mm=1.0",
+    )
+    m = _metrics(*PAPER_ETA, *table1)
+    assert m["done"]
+    assert m["contact_ratio"] >= 0.95
+    assert m["depth_err_mm_mean"] < 0.09  # Table I's ψ = 0 depth mean in the paper
+    held = _metrics(*PAPER_ETA, *table1, "control.contact_hysteresis.regulate_penetration=false")
+    assert m["depth_err_mm_mean"] < 0.6 * held["depth_err_mm_mean"]
 
 
 def test_sim_run_reports_the_smoothness_of_every_joint():

@@ -26,6 +26,7 @@ from octscan.kinematics.camera import PinholeCamera
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.perception.estimator import ImageEstimator, StepEstimate
 from octscan.perception.joint_history import JointHistory
+from octscan.perception.oct_penetration import penetration_mm
 from octscan.scan.scenario import Scenario
 from octscan.scan.sensing import Sensed, StepTruth
 from octscan.types import FloatArray
@@ -122,7 +123,14 @@ class ImageSensing:
     # -- the Sensing interface ------------------------------------------------------------------
     def _sensed(self) -> Sensed:
         e = self.estimate
-        return Sensed(e.probe.n, e.probe.s_ck_px, e.contact)
+        det = e.contact_detection
+        # The penetration the step's B-scan shows (its contact arc); None when none arrived.
+        pressed = (
+            None
+            if det is None
+            else penetration_mm(det, self.scenario.config.robot.sheath_radius_mm)
+        )
+        return Sensed(e.probe.n, e.probe.s_ck_px, e.contact, pressed)
 
     def initial(self) -> Sensed:
         return self._sensed()

@@ -68,16 +68,33 @@ see (penetrable tissue, disturbed normal); through the images it costs contact o
 rigid board and is left out (docs/interpretations.md, Contact and tissue)."""
 
 
+PENETRATION_SETPOINT_MM: dict[str, float | None] = {"model": 0.05, "images": None}
+"""``control.contact_hysteresis.penetration_setpoint_mm`` by perception mode when it is null: in
+the kinematic simulation the B-scan's penetration is the geometry's; through the twin's images the
+contact arc reads ~0.09 mm on a board the sheath only touches, so regulating it would lift the
+probe off (docs/interpretations.md, Contact and tissue)."""
+
+
 def hysteresis_settings(config: Config) -> HysteresisSettings:
     """The contact hysteresis of the config, dwell_steps by the perception mode where null."""
     h = config.control.contact_hysteresis
-    dwell = DWELL_STEPS[config.perception.mode] if h.dwell_steps is None else h.dwell_steps
+    mode = config.perception.mode
+    dwell = DWELL_STEPS[mode] if h.dwell_steps is None else h.dwell_steps
+    setpoint = (
+        (
+            PENETRATION_SETPOINT_MM[mode]
+            if h.penetration_setpoint_mm is None
+            else h.penetration_setpoint_mm
+        )
+        if h.regulate_penetration
+        else None
+    )
     return HysteresisSettings(
         enabled=h.enabled,
         release_mm=h.release_mm,
         dwell_steps=dwell,
         relief=h.relief,
-        penetration_setpoint_mm=h.penetration_setpoint_mm,
+        penetration_setpoint_mm=setpoint,
     )
 
 
