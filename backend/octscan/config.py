@@ -166,6 +166,12 @@ class ControlConfig(_Model):
     normal_filter_gain: float = Field(0.01, gt=0, le=1, allow_inf_nan=False)
     """Gain of the first-order filter on the tissue normal m (control/normal_filter.py); 1: m as
     each step estimates it (the paper)."""
+    lens_step_bound_mm: float | None = Field(None, gt=0, allow_inf_nan=False)
+    """Limit the lens' motion along the tissue per tracking step to this [mm]
+    (control/limits/lens_step.py). null: path.bscan_spacing_mm in perception.mode images, no
+    limit in model mode (docs/interpretations.md, B-scan spacing)."""
+    lens_step_bound: bool = True
+    """false: no limit on the lens' motion along the tissue, whatever lens_step_bound_mm says."""
     horizon_steps: float = Field(5.0, gt=1.0)
     visibility_rect_px: list[float] = [40.0, 40.0, 600.0, 440.0]
     """(u_min, v_min, u_max, v_max) in the current image."""

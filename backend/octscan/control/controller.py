@@ -15,6 +15,7 @@ from octscan.control.contact_hysteresis import (
 )
 from octscan.control.contact_state import ContactState, EtaLevels
 from octscan.control.limits.actuators import increment_bounds
+from octscan.control.limits.lens_step import limit_lens_step
 from octscan.control.limits.visibility import visibility_rows
 from octscan.control.normal_filter import filter_normal
 from octscan.control.qp import QpProblem, QpTerms, Weights, build_qp
@@ -55,6 +56,11 @@ class ControllerParams:
     """When a contact step retracts (contact_hysteresis.py); disabled: at every one (IV-D)."""
     normal_filter_gain: float = 1.0
     """Gain of the filter on m (normal_filter.py); 1: m as it comes (the paper)."""
+    lens_step_bound_mm: float | None = None
+    """The lens' motion along the tissue per step is limited to this (limits/lens_step.py) on
+    the steps whose image error is within ``lens_step_within_px``; None: no limit."""
+    lens_step_within_px: float = 10.0
+    """Beyond this image error (an approach to a point, not tracking) the limit does not act."""
 
 
 @dataclass(frozen=True)
@@ -167,16 +173,22 @@ class Controller:
                 "QP data is not finite (a measurement or the model gave NaN/inf)", problem
             )
         solution = self.solver.solve(problem)
+        m = self.normal(obs)
+        dq = np.array(solution.dq, dtype=float)
+        bound = self.params.lens_step_bound_mm
+        if bound is not None and (
+            float(np.linalg.norm(obs.s_m_px - obs.p_d_px)) <= self.params.lens_step_within_px
+        ):
+            dq = limit_lens_step(obs.model.J_r, m, dq, bound)
         t2 = time.perf_counter()
         _, retracted = self._eta(obs)
-        m = self.normal(obs)
-        push_mm = -float(m @ obs.model.J_r @ solution.dq)
+        push_mm = -float(m @ obs.model.J_r @ dq)
         self.contact_memory = remember(self.contact_memory, obs.contact, retracted, push_mm)
-        self.dq_previous = np.array(solution.dq, dtype=float)
+        self.dq_previous = dq
         self.m_filtered = m
         self.steps_filtered += 1
         return ControlStep(
-            dq=solution.dq,
+            dq=dq,
             problem=problem,
             solution=solution,
             eta_mm=eta,

@@ -98,6 +98,16 @@ def hysteresis_settings(config: Config) -> HysteresisSettings:
     )
 
 
+def lens_step_bound_mm(config: Config) -> float | None:
+    """The limit on the lens' motion along the tissue per step, by mode where null [mm]."""
+    c = config.control
+    if not c.lens_step_bound:
+        return None
+    if c.lens_step_bound_mm is not None:
+        return c.lens_step_bound_mm
+    return config.path.bscan_spacing_mm if config.perception.mode == "images" else None
+
+
 def eta_levels(config: Config) -> EtaLevels:
     """eta_1..3 of the config, eta_3 by the perception mode where it is null."""
     e = config.control.eta
@@ -141,6 +151,8 @@ def build_scenario(config: Config) -> Scenario:
         ),
         contact_hysteresis=hysteresis_settings(config),
         normal_filter_gain=c.normal_filter_gain,
+        lens_step_bound_mm=lens_step_bound_mm(config),
+        lens_step_within_px=c.image_threshold_px,
     )
     s = c.solver
     return Scenario(
