@@ -34,6 +34,8 @@ control:
     regulate_penetration: true     # regulate the penetration the B-scan shows (in contact)
     penetration_setpoint_mm: null  # null: 0.05 (model), off (images): the arc reads ~0.09 on the rigid board
   normal_filter_gain: 0.01         # filter on the tissue normal m; 1: m as each step draws it
+  lens_step_bound: true            # limit the lens' motion along the tissue per tracking step
+  lens_step_bound_mm: null         # null: path.bscan_spacing_mm in images mode below path.spacing_mm, else none
   horizon_steps: 5.0               # N of eq. (20)
   visibility_rect_px: [40.0, 40.0, 600.0, 440.0]
   use_thresholds: true             # Algorithm 1; false = Fig. 6 (b)

@@ -168,8 +168,8 @@ class ControlConfig(_Model):
     each step estimates it (the paper)."""
     lens_step_bound_mm: float | None = Field(None, gt=0, allow_inf_nan=False)
     """Limit the lens' motion along the tissue per tracking step to this [mm]
-    (control/limits/lens_step.py). null: path.bscan_spacing_mm in perception.mode images, no
-    limit in model mode (docs/interpretations.md, B-scan spacing)."""
+    (control/limits/lens_step.py). null: path.bscan_spacing_mm in perception.mode images when it
+    is below path.spacing_mm, no limit otherwise (docs/interpretations.md, B-scan spacing)."""
     lens_step_bound: bool = True
     """false: no limit on the lens' motion along the tissue, whatever lens_step_bound_mm says."""
     horizon_steps: float = Field(5.0, gt=1.0)

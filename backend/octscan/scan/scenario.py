@@ -99,13 +99,22 @@ def hysteresis_settings(config: Config) -> HysteresisSettings:
 
 
 def lens_step_bound_mm(config: Config) -> float | None:
-    """The limit on the lens' motion along the tissue per step, by mode where null [mm]."""
+    """The limit on the lens' motion along the tissue per step [mm] (None: no limit).
+
+    Where ``control.lens_step_bound_mm`` is null: path.bscan_spacing_mm in images mode when the
+    B-scans are to be closer than the path's points (sub-points), none otherwise: in model mode
+    the lens follows its commands without the registration's jumps, and at the paper's one step
+    per point a limit of b = the points' spacing leaves the lens behind its desired point
+    (docs/interpretations.md, B-scan spacing).
+    """
     c = config.control
     if not c.lens_step_bound:
         return None
     if c.lens_step_bound_mm is not None:
         return c.lens_step_bound_mm
-    return config.path.bscan_spacing_mm if config.perception.mode == "images" else None
+    p = config.path
+    sub_points = p.bscan_spacing_mm < p.spacing_mm
+    return p.bscan_spacing_mm if config.perception.mode == "images" and sub_points else None
 
 
 def eta_levels(config: Config) -> EtaLevels:
