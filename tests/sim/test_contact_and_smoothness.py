@@ -3,19 +3,25 @@
 - Section IV-D wants the contact "maintained as long as possible" with eta_3 = -0.1 mm: with the
   contact hysteresis >= 95 % of the circle's tracking steps end in contact, in the kinematic
   model and through the twin's images; without it the probe chatters (Fig. 4 (d)).
+- On a penetrable tissue the push of the approach (up to eta_2 = 0.2 mm) is not held: the
+  penetration the B-scan shows is regulated to 0.05 mm, the depth mean stays below the paper's
+  and the contact is kept.
 - At psi = 84 deg insertion d travels at most three times its net motion and seldom sits at its
   step bound (the filter on m); taking each step's m as it comes, d is bang-bang.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import pytest
 
 from octscan.config import load_config
+from octscan.control.contact_state import ContactState
 from octscan.scan.metrics import JOINTS, scan_metrics
 from octscan.scan.scenario import build_scenario
+from octscan.scan.sensing import Measurement, bscan_penetration_mm
 from octscan.sim.runner import run_scan
 
 PAPER_ETA = ("control.eta.no_object_mm=2", "control.eta.near_mm=0.2", "control.eta.contact_mm=-0.1")
@@ -44,6 +50,22 @@ def test_the_penetration_is_regulated_in_model_mode_and_left_alone_in_images_mod
         == 0.1
     )
     assert setpoint("control.contact_hysteresis.regulate_penetration=false") is None
+
+
+@pytest.mark.parametrize(
+    ("state", "gap_mm", "shown_mm"),
+    [
+        (ContactState.CONTACT, -0.12, 0.12),  # pressed in: the B-scan shows r - d_OCT = -gap
+        (ContactState.CONTACT, -8e-15, 0.0),  # the rigid board's round-off reads 0
+        (ContactState.NEAR, 0.05, 0.0),
+        (ContactState.NO_OBJECT, math.inf, 0.0),
+    ],
+)
+def test_model_mode_shows_the_penetration_a_bscan_would(state, gap_mm, shown_mm):
+    sc = build_scenario(load_config(None, []))
+    probe = sc.model.probe(sc.q_initial)
+    meas = Measurement(probe.n, probe.s_ck_px, state, gap_mm, probe, 0.0)
+    assert bscan_penetration_mm(meas) == pytest.approx(shown_mm)
 
 
 def test_model_mode_keeps_the_contact_with_the_papers_eta():
