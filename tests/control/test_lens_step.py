@@ -18,7 +18,7 @@ from octscan.config import load_config
 from octscan.control.contact_state import ContactState
 from octscan.control.controller import Controller, Observation
 from octscan.control.limits.lens_step import limit_lens_step, tangent_motion_mm
-from octscan.scan.scenario import build_scenario
+from octscan.scan.scenario import build_scenario, lens_step_bound_mm
 
 RNG = np.random.default_rng(3)
 J_R = RNG.normal(size=(3, 5))
@@ -55,7 +55,7 @@ def test_a_bound_must_be_positive():
 
 def test_the_default_is_the_bscan_spacing_in_images_mode_with_sub_points_else_off():
     def bound(*overrides: str) -> float | None:
-        return build_scenario(load_config(None, list(overrides))).controller.lens_step_bound_mm
+        return lens_step_bound_mm(load_config(None, list(overrides)))
 
     assert bound("perception.mode=model") is None
     assert bound("perception.mode=images") == 0.1
@@ -67,7 +67,7 @@ def test_the_default_is_the_bscan_spacing_in_images_mode_with_sub_points_else_of
     assert bound("control.lens_step_bound_mm=0.2") == 0.2
 
 
-def _observation(scenario, error_px: float) -> Observation:
+def _observation(scenario, error_px: float, bound_mm: float | None) -> Observation:
     model = scenario.model.probe(scenario.q_initial)
     return Observation(
         model=model,
@@ -76,16 +76,16 @@ def _observation(scenario, error_px: float) -> Observation:
         p_d_px=model.s_ck_px + np.array([error_px, 0.0]),
         m=scenario.plane.m,
         contact=ContactState.CONTACT,
+        lens_step_bound_mm=bound_mm,
     )
 
 
 @pytest.mark.parametrize(("error_px", "limited"), [(5.0, True), (40.0, False)])
 def test_the_controller_limits_tracking_steps_not_approaches(error_px, limited):
-    scenario = build_scenario(load_config(None, ["control.lens_step_bound_mm=0.05"]))
-    obs = _observation(scenario, error_px)
-    free = build_scenario(load_config(None, []))
+    scenario = build_scenario(load_config(None, []))
+    obs = _observation(scenario, error_px, 0.05)
     step = Controller(scenario.controller).step(obs)
-    unlimited = Controller(free.controller).step(obs)
+    unlimited = Controller(scenario.controller).step(_observation(scenario, error_px, None))
     moved = tangent_motion_mm(obs.model.J_r, step.m, step.dq)
     moved_free = tangent_motion_mm(obs.model.J_r, unlimited.m, unlimited.dq)
     assert moved_free > 0.05  # the QP alone asks for more than the limit

@@ -56,11 +56,9 @@ class ControllerParams:
     """When a contact step retracts (contact_hysteresis.py); disabled: at every one (IV-D)."""
     normal_filter_gain: float = 1.0
     """Gain of the filter on m (normal_filter.py); 1: m as it comes (the paper)."""
-    lens_step_bound_mm: float | None = None
-    """The lens' motion along the tissue per step is limited to this (limits/lens_step.py) on
-    the steps whose image error is within ``lens_step_within_px``; None: no limit."""
     lens_step_within_px: float = 10.0
-    """Beyond this image error (an approach to a point, not tracking) the limit does not act."""
+    """Beyond this image error (an approach to a point, not tracking) the limit on the lens'
+    motion (``Observation.lens_step_bound_mm``) does not act."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +88,10 @@ class Observation:
     penetration_mm: float | None = None
     """How far the sheath is pressed into the tissue, as the OCT B-scan shows it [mm] (None:
     not measured); the contact hysteresis regulates it (contact_hysteresis.py)."""
+    lens_step_bound_mm: float | None = None
+    """The lens' motion along the tissue this step is limited to (limits/lens_step.py) [mm],
+    when the image error is within ``ControllerParams.lens_step_within_px``; None: no limit. The
+    scan's, set with the sub-points the desired point advances by (scan/stepper.py)."""
 
 
 @dataclass(frozen=True)
@@ -175,7 +177,7 @@ class Controller:
         solution = self.solver.solve(problem)
         m = self.normal(obs)
         dq = np.array(solution.dq, dtype=float)
-        bound = self.params.lens_step_bound_mm
+        bound = obs.lens_step_bound_mm
         if bound is not None and (
             float(np.linalg.norm(obs.s_m_px - obs.p_d_px)) <= self.params.lens_step_within_px
         ):

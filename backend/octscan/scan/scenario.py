@@ -160,7 +160,6 @@ def build_scenario(config: Config) -> Scenario:
         ),
         contact_hysteresis=hysteresis_settings(config),
         normal_filter_gain=c.normal_filter_gain,
-        lens_step_bound_mm=lens_step_bound_mm(config),
         lens_step_within_px=c.image_threshold_px,
     )
     s = c.solver

@@ -29,7 +29,7 @@ from octscan.scan.result import (
     TIMELINE_COLUMNS,
     ScanResult,
 )
-from octscan.scan.scenario import Scenario
+from octscan.scan.scenario import Scenario, lens_step_bound_mm
 from octscan.scan.sensing import Sensing
 from octscan.scan.stall import StallWatch
 
@@ -67,6 +67,7 @@ class ScanStepper:
             scenario.path_axis_mm, scenario.thresholds, cfg.control.initial_positioning_steps,
             cfg.path.bscan_spacing_mm,
         )  # fmt: skip
+        self.lens_step_bound_mm = lens_step_bound_mm(cfg)  # with the sub-points (images mode)
         self.q_cmd = scenario.q_initial.copy()
         self.result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
         self.sensed = sensing.initial()
@@ -114,6 +115,7 @@ class ScanStepper:
             contact=sensed.contact,
             q_command=self.q_cmd,
             penetration_mm=sensed.penetration_mm,
+            lens_step_bound_mm=self.lens_step_bound_mm,
         )
         try:
             out = self.controller.step(obs)
