@@ -135,6 +135,13 @@ class ContactHysteresisConfig(_Model):
     (docs/interpretations.md, Contact and tissue)."""
     relief: bool = True
     """A retraction after which contact is still detected is followed by another."""
+    regulate_penetration: bool = True
+    """In contact, regulate the penetration the OCT B-scan measures to penetration_setpoint_mm
+    (control/contact_hysteresis.py); false: the rules above alone, whatever is measured."""
+    penetration_setpoint_mm: float | None = Field(None, gt=0, le=ETA_MAX_MM, allow_inf_nan=False)
+    """eta = setpoint - measured penetration, bounded to [eta_3, setpoint] [mm]. null: the mode's
+    default, 0.05 with perception.mode model, off with images (the contact arc reads ~0.09 mm on
+    the twin's rigid board; docs/interpretations.md, Contact and tissue)."""
 
 
 class SolverConfig(_Model):
@@ -159,6 +166,12 @@ class ControlConfig(_Model):
     normal_filter_gain: float = Field(0.01, gt=0, le=1, allow_inf_nan=False)
     """Gain of the first-order filter on the tissue normal m (control/normal_filter.py); 1: m as
     each step estimates it (the paper)."""
+    lens_step_bound_mm: float | None = Field(None, gt=0, allow_inf_nan=False)
+    """Limit the lens' motion along the tissue per tracking step to this [mm]
+    (control/limits/lens_step.py). null: path.bscan_spacing_mm in perception.mode images when it
+    is below path.spacing_mm, no limit otherwise (docs/interpretations.md, B-scan spacing)."""
+    lens_step_bound: bool = True
+    """false: no limit on the lens' motion along the tissue, whatever lens_step_bound_mm says."""
     horizon_steps: float = Field(5.0, gt=1.0)
     visibility_rect_px: list[float] = [40.0, 40.0, 600.0, 440.0]
     """(u_min, v_min, u_max, v_max) in the current image."""

@@ -68,13 +68,53 @@ see (penetrable tissue, disturbed normal); through the images it costs contact o
 rigid board and is left out (docs/interpretations.md, Contact and tissue)."""
 
 
+PENETRATION_SETPOINT_MM: dict[str, float | None] = {"model": 0.05, "images": None}
+"""``control.contact_hysteresis.penetration_setpoint_mm`` by perception mode when it is null: in
+the kinematic simulation the B-scan's penetration is the geometry's; through the twin's images the
+contact arc reads ~0.09 mm on a board the sheath only touches, so regulating it would lift the
+probe off (docs/interpretations.md, Contact and tissue)."""
+
+
 def hysteresis_settings(config: Config) -> HysteresisSettings:
     """The contact hysteresis of the config, dwell_steps by the perception mode where null."""
     h = config.control.contact_hysteresis
-    dwell = DWELL_STEPS[config.perception.mode] if h.dwell_steps is None else h.dwell_steps
-    return HysteresisSettings(
-        enabled=h.enabled, release_mm=h.release_mm, dwell_steps=dwell, relief=h.relief
+    mode = config.perception.mode
+    dwell = DWELL_STEPS[mode] if h.dwell_steps is None else h.dwell_steps
+    setpoint = (
+        (
+            PENETRATION_SETPOINT_MM[mode]
+            if h.penetration_setpoint_mm is None
+            else h.penetration_setpoint_mm
+        )
+        if h.regulate_penetration
+        else None
     )
+    return HysteresisSettings(
+        enabled=h.enabled,
+        release_mm=h.release_mm,
+        dwell_steps=dwell,
+        relief=h.relief,
+        penetration_setpoint_mm=setpoint,
+    )
+
+
+def lens_step_bound_mm(config: Config) -> float | None:
+    """The limit on the lens' motion along the tissue per step [mm] (None: no limit).
+
+    Where ``control.lens_step_bound_mm`` is null: path.bscan_spacing_mm in images mode when the
+    B-scans are to be closer than the path's points (sub-points), none otherwise: in model mode
+    the lens follows its commands without the registration's jumps, and at the paper's one step
+    per point a limit of b = the points' spacing leaves the lens behind its desired point
+    (docs/interpretations.md, B-scan spacing).
+    """
+    c = config.control
+    if not c.lens_step_bound:
+        return None
+    if c.lens_step_bound_mm is not None:
+        return c.lens_step_bound_mm
+    p = config.path
+    sub_points = p.bscan_spacing_mm < p.spacing_mm
+    return p.bscan_spacing_mm if config.perception.mode == "images" and sub_points else None
 
 
 def eta_levels(config: Config) -> EtaLevels:
@@ -120,6 +160,7 @@ def build_scenario(config: Config) -> Scenario:
         ),
         contact_hysteresis=hysteresis_settings(config),
         normal_filter_gain=c.normal_filter_gain,
+        lens_step_within_px=c.image_threshold_px,
     )
     s = c.solver
     return Scenario(
