@@ -174,6 +174,16 @@ class ControlConfig(_Model):
     steps at 50 Hz; the longest any point of Table I's 40 runs took is 22 (docs/controller.md)."""
     home_lift_mm: float = Field(3.0, gt=0, le=20)
     """How far ``octscan home`` first lifts the lens off the tissue, along its normal m."""
+    visibility_reconfigure: bool = True
+    """When eq. (20) holds the probe at an edge of ``visibility_rect_px`` for
+    ``visibility_hold_steps`` steps at one point, lift off along m (``home_lift_mm``), move in
+    joint space to a configuration with the lens on the next reachable point inside the
+    rectangle, descend, and resume (control/reconfigure.py); false: the probe stays held."""
+    visibility_hold_steps: int = Field(10, ge=1)
+    """Steps at one point with a visibility row active before the lift-and-reconfigure."""
+    visibility_lookahead_points: int = Field(30, ge=1)
+    """How many path points ahead of the held one the reconfiguration may aim at; those passed
+    over are skipped, ``unreachable inside the visibility rectangle``."""
     solver: SolverConfig = SolverConfig()
 
     @field_validator("visibility_rect_px", mode="after")

@@ -22,6 +22,7 @@ from octscan.control.limits.visibility import outside_reason
 from octscan.control.sub_points import SubPointProgress, desired_point
 from octscan.control.verified_solver import VerifiedQpSolver
 from octscan.errors import SolverError
+from octscan.scan.edge_reconfigure import MODE_RECONFIGURE, EdgeReconfigurer
 from octscan.scan.result import (
     DQ_COLUMNS,
     PERCEPTION_COLUMNS,
@@ -30,7 +31,7 @@ from octscan.scan.result import (
     ScanResult,
 )
 from octscan.scan.scenario import Scenario
-from octscan.scan.sensing import Sensing
+from octscan.scan.sensing import Sensed, Sensing
 from octscan.scan.stall import StallWatch
 
 
@@ -79,6 +80,10 @@ class ScanStepper:
             clock if clock is not None else (lambda: self.steps * period_s),
         )
         """No progress on k for ``control.stall_timeout_s``: the scan ends, stalled."""
+        self.reconfigurer = (
+            EdgeReconfigurer(scenario) if cfg.control.visibility_reconfigure else None
+        )
+        """Held at a visibility edge: the lift-and-reconfigure (scan/edge_reconfigure.py)."""
         self._skip_outside()
 
     def _desired_px(self, k: int, fraction: float) -> np.ndarray:
@@ -97,12 +102,11 @@ class ScanStepper:
         """One step; returns its timeline row (None if finished or the QP failed)."""
         if self.finished:
             return None
+        if self.reconfigurer is not None and self.reconfigurer.playing:
+            return self._reconfigure_step()
         sensing, progress, result = self.sensing, self.progress, self.result
-        path = self.scenario.path_axis_mm
-        m_true = self.scenario.plane.m
         mode = progress.mode
         k, fraction, at_point = progress.k, progress.fraction, progress.at_point
-        t_d = desired_point(path, k, fraction)
         m_est = sensing.normal()
         sensed = self.sensed
         obs = Observation(
@@ -135,7 +139,68 @@ class ScanStepper:
             sensed.contact is ContactState.CONTACT,
         )
         held = progress.finish_step(*estimates)
-        # Ground truth for the metrics.
+        control_fields: dict[str, float | int | str] = {
+            "mode": mode.value,
+            "eta_mm": out.eta_mm,
+            "solver": out.solution.source,
+            "osqp_iterations": out.solution.osqp_iterations,
+            "step_ms": out.step_time_s * 1e3,
+            "solve_ms": out.solution.solve_time_s * 1e3,
+        }
+        values = self._record(k, fraction, at_point, sensed, held, out.dq, control_fields)
+        self.steps += 1
+        self._skip_outside()
+        result.counts = self.controller.solver.counts
+        result.done = progress.done
+        positioning = progress.step_index <= progress.initial_steps
+        rows = active_rows(out.solution.y)
+        stalled = self.stall.step(progress.k, rows, positioning)
+        if self.reconfigurer is not None and not progress.done:
+            self.reconfigurer.after_step(self.steps, progress, self.q_cmd, out.m, rows)
+        budget_spent = self.steps >= self.scenario.config.control.max_steps
+        if not progress.done and (stalled or budget_spent):
+            self._stop_unfinished(stalled, failed_thresholds(progress.thresholds, *estimates))
+        return values
+
+    def _reconfigure_step(self) -> dict[str, float | int | str]:
+        """One step of a lift-and-reconfigure: its commanded q instead of the QP's."""
+        assert self.reconfigurer is not None
+        progress = self.progress
+        k, fraction, at_point = progress.k, progress.fraction, progress.at_point
+        q_next = self.reconfigurer.next_q()
+        dq = q_next - self.q_cmd
+        self.q_cmd = q_next
+        self.sensing.command(q_next)
+        sensed = self.sensed = self.sensing.sense(q_next, dq)
+        control_fields: dict[str, float | int | str] = {
+            "mode": MODE_RECONFIGURE, "eta_mm": math.nan, "solver": MODE_RECONFIGURE,
+            "osqp_iterations": 0, "step_ms": math.nan, "solve_ms": math.nan,
+        }  # fmt: skip
+        values = self._record(k, fraction, at_point, sensed, False, dq, control_fields)
+        self.steps += 1
+        self.stall.restart()
+        if not self.reconfigurer.playing:
+            # At rest on the target: the smoothing term starts from 0, the points are tested.
+            self.controller.dq_previous = np.zeros(5)
+            self._skip_outside()
+        if not progress.done and self.steps >= self.scenario.config.control.max_steps:
+            self._stop_unfinished(False, ())
+        return values
+
+    def _record(
+        self,
+        k: int,
+        fraction: float,
+        at_point: bool,
+        sensed: Sensed,
+        held: bool,
+        dq: np.ndarray,
+        control_fields: dict[str, float | int | str],
+    ) -> dict[str, float | int | str]:
+        """The step's timeline row on the ground truth, each step measured after its motion."""
+        sensing = self.sensing
+        t_d = desired_point(self.scenario.path_axis_mm, k, fraction)
+        m_true = self.scenario.plane.m
         true = sensing.truth(k)
         if fraction < 1.0 and k > 0:
             p_d_true = desired_point(np.array([sensing.truth(k - 1).p_d_px, true.p_d_px]), 1,
@@ -144,17 +209,12 @@ class ScanStepper:
         err = true.t_c0_mm - t_d
         values: dict[str, float | int | str] = {
             "step": self.steps,
-            "mode": mode.value,
             "k": k,
             "at_point": int(at_point),
             "contact_state": int(true.contact),
             "contact_detected": int(sensed.contact),
-            "eta_mm": out.eta_mm,
             "thresholds_held": int(held),
-            "solver": out.solution.source,
-            "osqp_iterations": out.solution.osqp_iterations,
-            "step_ms": out.step_time_s * 1e3,
-            "solve_ms": out.solution.solve_time_s * 1e3,
+            **control_fields,
             "orientation_err": abs(float(true.n @ m_true)),
             "image_err_px": float(np.linalg.norm(true.s_px - true.p_d_px)),
             "depth_err_mm": abs(float(m_true @ err)),
@@ -172,24 +232,15 @@ class ScanStepper:
             values[name] = true.perception.get(name, math.nan)
         for names, vector in (
             (Q_COLUMNS, self.q_cmd),
-            (DQ_COLUMNS, out.dq),
+            (DQ_COLUMNS, dq),
             (("t_x_mm", "t_y_mm", "t_z_mm"), true.t_c0_mm),
             (("td_x_mm", "td_y_mm", "td_z_mm"), t_d),
             (("n_x", "n_y", "n_z"), true.n),
         ):
             values.update(zip(names, map(float, vector), strict=True))
-        row = result.timeline
+        row = self.result.timeline
         for name in TIMELINE_COLUMNS:
             row[name].append(values[name])
-        self.steps += 1
-        self._skip_outside()
-        result.counts = self.controller.solver.counts
-        result.done = progress.done
-        positioning = progress.step_index <= progress.initial_steps
-        stalled = self.stall.step(progress.k, active_rows(out.solution.y), positioning)
-        budget_spent = self.steps >= self.scenario.config.control.max_steps
-        if not progress.done and (stalled or budget_spent):
-            self._stop_unfinished(stalled, failed_thresholds(progress.thresholds, *estimates))
         return values
 
     def _skip_outside(self) -> None:

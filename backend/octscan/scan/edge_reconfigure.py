@@ -1,0 +1,113 @@
+"""When the scan is held at a visibility edge: plan and play a lift-and-reconfigure.
+
+The scan stepper asks :class:`EdgeReconfigurer` after each QP step whether eq. (20) has held the
+probe at the same point for ``control.visibility_hold_steps`` steps; if so it plans
+(:func:`octscan.control.reconfigure.plan_reconfiguration`) a motion to the first reachable
+desired point among the held one and the next ``control.visibility_lookahead_points`` (the
+points passed over are skipped, :data:`REASON_UNREACHABLE`), and the stepper plays its commanded
+q, one per step, instead of the QP. Algorithm 1 resumes at the target.
+
+Where it runs: on the stepper's thread, once per hold (SLSQP, a few ms to a few hundred ms;
+``sim run`` reports the longest as ``reconfigure_plan_ms_max``). The live controller's loop
+must not wait on it: the service builds its steppers with ``control.visibility_reconfigure``
+off (docs/interpretations.md, "Lift and reconfigure").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from octscan.control.reconfigure import EdgeHold, Reconfiguration, plan_reconfiguration
+from octscan.control.sub_points import SubPointProgress, desired_point
+from octscan.scan.scenario import Scenario
+from octscan.types import FloatArray
+
+REASON_UNREACHABLE = "unreachable inside the visibility rectangle"
+"""Why a point passed over by a reconfiguration is skipped: no configuration with the lens on
+it, inside the rectangle, that the lift-and-reconfigure reaches (docs/interpretations.md)."""
+MODE_RECONFIGURE = "reconfigure"
+"""The timeline's mode of the steps that play a reconfiguration (no tracking steps)."""
+
+
+@dataclass(frozen=True)
+class ReconfigureRecord:
+    """One reconfiguration, for the report."""
+
+    step: int
+    k_held: int
+    k_target: int
+    steps: int
+    plan_ms: float
+    camera_move_mm: float
+    alpha_move_rad: float
+
+
+class EdgeReconfigurer:
+    """The probe held at a visibility edge: plan a lift-and-reconfigure and play it."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        cfg = scenario.config.control
+        self.scenario = scenario
+        self.hold = EdgeHold(cfg.visibility_hold_steps)
+        self.lookahead = cfg.visibility_lookahead_points
+        self.lift_mm = cfg.home_lift_mm
+        self.records: list[ReconfigureRecord] = []
+        self._steps: list[FloatArray] = []
+
+    @property
+    def playing(self) -> bool:
+        """A planned motion has steps left."""
+        return bool(self._steps)
+
+    def next_q(self) -> FloatArray:
+        """The next step's commanded q."""
+        return self._steps.pop(0)
+
+    def after_step(
+        self,
+        step: int,
+        progress: SubPointProgress,
+        q_cmd: FloatArray,
+        m: FloatArray,
+        rows: tuple[str, ...],
+    ) -> Reconfiguration | None:
+        """After a QP step: if held at an edge, plan, skip the points passed over, start playing.
+
+        Returns the plan (None if not held, or held with nothing reachable: the stall watch
+        then ends the scan as before).
+        """
+        if progress.done or not self.hold.update(progress.k, rows):
+            return None
+        self.hold.reset()
+        k, path = progress.k, self.scenario.path_axis_mm
+        last = min(len(path) - 1, k + self.lookahead)
+        candidates = [desired_point(path, k, progress.fraction)] + [
+            desired_point(path, i, 1.0 / int(progress.parts[i])) for i in range(k + 1, last + 1)
+        ]
+        ctrl = self.scenario.controller
+        limits = ctrl.limits
+        found = plan_reconfiguration(
+            self.scenario.model, q_cmd, self.scenario.q_initial, candidates, m, self.lift_mm,
+            ctrl.visibility_rect_px, limits.q_min, limits.q_max, limits.dq_max,
+        )  # fmt: skip
+        if found is None:
+            return None
+        index, plan = found
+        for _ in range(index):
+            progress.skip(REASON_UNREACHABLE)
+        self._steps = list(plan.q_steps)
+        q_cmd = np.asarray(q_cmd, dtype=float)
+        self.records.append(
+            ReconfigureRecord(
+                step=step,
+                k_held=k,
+                k_target=progress.k,
+                steps=len(plan.q_steps),
+                plan_ms=plan.plan_time_s * 1e3,
+                camera_move_mm=float(np.linalg.norm(plan.q_target[3:] - q_cmd[3:])),
+                alpha_move_rad=float(plan.q_target[0] - q_cmd[0]),
+            )
+        )
+        return plan
