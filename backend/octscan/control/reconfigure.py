@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from octscan.control.home_motion import lift_configuration, step_towards
+from octscan.control.home_motion import step_towards
 from octscan.kinematics.robot import RobotModel
 from octscan.types import FloatArray
 
@@ -119,13 +119,19 @@ def solve_point_ik(
 
 
 def ik_starts(q: FloatArray, q_initial: FloatArray) -> list[FloatArray]:
-    """SLSQP starts: q, q with alpha mirrored (the other branch), q_initial, straight mirrored."""
+    """SLSQP starts: q and q with alpha mirrored (the other branch), each also with q_c = 0.
+
+    Then q_initial.
+    """
     q = np.asarray(q, dtype=float)
     mirrored = q.copy()
     mirrored[0] = -q[0]
-    flipped = np.asarray(q_initial, dtype=float).copy()
-    flipped[0] = -flipped[0]
-    return [q, mirrored, np.asarray(q_initial, dtype=float), flipped]
+    starts = [q, mirrored]
+    for start in (q, mirrored):
+        centred = start.copy()
+        centred[3:] = 0.0
+        starts.append(centred)
+    return [*starts, np.asarray(q_initial, dtype=float)]
 
 
 def line_steps(q_from: FloatArray, q_to: FloatArray, dq_max: FloatArray) -> list[FloatArray]:
@@ -174,9 +180,12 @@ def project_lifted(
     margin_px: float = 2.0,
     hold_angles: bool = False,
 ) -> FloatArray | None:
-    """The q nearest ``q_ref`` (in steps of dq_max) with the lens ``min_height_mm`` above the
-    tissue and inside the rectangle; None if SLSQP finds none. ``hold_angles``: alpha and beta
-    weigh 100 times more (d and the camera make the height)."""
+    """The q nearest ``q_ref`` (in steps of dq_max), the lens lifted and inside the rectangle.
+
+    The lens ``min_height_mm`` above the tissue plane through ``anchor_mm``; None if SLSQP finds
+    no such q. ``hold_angles``: alpha and beta weigh 100 times more (d and the camera make the
+    height).
+    """
     q_ref = np.asarray(q_ref, dtype=float)
     w = 1.0 / np.asarray(dq_max, dtype=float) ** 2
     if hold_angles:
@@ -282,7 +291,7 @@ def _projected_route(
 
 
 def _nearest_turn(q: FloatArray, alpha_now: float, lo: float, hi: float) -> FloatArray:
-    """q with alpha moved by whole turns (the instrument's roll) nearest ``alpha_now``, in range."""
+    """The q with alpha moved by whole turns (the roll) nearest ``alpha_now``, if in range."""
     q = q.copy()
     turns = np.round((alpha_now - q[0]) / (2.0 * np.pi))
     alpha = q[0] + 2.0 * np.pi * turns

@@ -15,6 +15,7 @@ off (docs/interpretations.md, "Lift and reconfigure").
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,8 @@ class EdgeReconfigurer:
         self.lift_mm = cfg.home_lift_mm
         self.records: list[ReconfigureRecord] = []
         self._steps: list[FloatArray] = []
+        self._tried_until = -1
+        """The last point of a lookahead that a plan found nothing in (not tried again)."""
 
     @property
     def playing(self) -> bool:
@@ -72,8 +75,9 @@ class EdgeReconfigurer:
         q_cmd: FloatArray,
         m: FloatArray,
         rows: tuple[str, ...],
+        reason_of: Callable[[int], str],
     ) -> Reconfiguration | None:
-        """After a QP step: if held at an edge, plan, skip the points passed over, start playing.
+        """After a QP step: if held at an edge, :meth:`reach` from there.
 
         Returns the plan (None if not held, or held with nothing reachable: the stall watch
         then ends the scan as before).
@@ -81,6 +85,23 @@ class EdgeReconfigurer:
         if progress.done or not self.hold.update(progress.k, rows):
             return None
         self.hold.reset()
+        return self.reach(step, progress, q_cmd, m, reason_of)
+
+    def reach(
+        self,
+        step: int,
+        progress: SubPointProgress,
+        q_cmd: FloatArray,
+        m: FloatArray,
+        reason_of: Callable[[int], str],
+    ) -> Reconfiguration | None:
+        """Plan to the first reachable of the desired point and the next points; start playing.
+
+        The points passed over are skipped with ``reason_of(k)`` (outside the rectangle in the
+        current image) or, if that is '', :data:`REASON_UNREACHABLE`. None if none is reachable
+        (nothing skipped, nothing played); the points up to the lookahead are then not tried
+        again from :meth:`reach_outside`.
+        """
         k, path = progress.k, self.scenario.path_axis_mm
         last = min(len(path) - 1, k + self.lookahead)
         candidates = [desired_point(path, k, progress.fraction)] + [
@@ -93,10 +114,11 @@ class EdgeReconfigurer:
             ctrl.visibility_rect_px, limits.q_min, limits.q_max, limits.dq_max,
         )  # fmt: skip
         if found is None:
+            self._tried_until = last
             return None
         index, plan = found
         for _ in range(index):
-            progress.skip(REASON_UNREACHABLE)
+            progress.skip(reason_of(progress.k) or REASON_UNREACHABLE)
         self._steps = list(plan.q_steps)
         q_cmd = np.asarray(q_cmd, dtype=float)
         self.records.append(
@@ -111,3 +133,20 @@ class EdgeReconfigurer:
             )
         )
         return plan
+
+    def reach_outside(
+        self,
+        step: int,
+        progress: SubPointProgress,
+        q_cmd: FloatArray,
+        m: FloatArray,
+        reason_of: Callable[[int], str],
+    ) -> bool:
+        """The desired point is outside the rectangle in the current image: reach it instead.
+
+        :meth:`reach` it (or a later point) rather than skip it, unless a plan from here failed
+        already.
+        """
+        if progress.k <= self._tried_until:
+            return False
+        return self.reach(step, progress, q_cmd, m, reason_of) is not None

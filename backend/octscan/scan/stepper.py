@@ -156,7 +156,9 @@ class ScanStepper:
         rows = active_rows(out.solution.y)
         stalled = self.stall.step(progress.k, rows, positioning)
         if self.reconfigurer is not None and not progress.done:
-            self.reconfigurer.after_step(self.steps, progress, self.q_cmd, out.m, rows)
+            self.reconfigurer.after_step(
+                self.steps, progress, self.q_cmd, out.m, rows, self._outside_reason
+            )
         budget_spent = self.steps >= self.scenario.config.control.max_steps
         if not progress.done and (stalled or budget_spent):
             self._stop_unfinished(stalled, failed_thresholds(progress.thresholds, *estimates))
@@ -253,11 +255,26 @@ class ScanStepper:
         rect = self.scenario.controller.visibility_rect_px
         while not progress.done:
             reason = outside_reason(self.sensing.desired_px(progress.k), rect)
-            if not reason:
+            if not reason or self._reach_outside():
                 break
             progress.skip(reason)
         self.result.skipped = dict(progress.skipped)
         self.result.done = progress.done
+
+    def _outside_reason(self, k: int) -> str:
+        """Why point k is outside the rectangle in the current image ('' if inside)."""
+        return outside_reason(
+            self.sensing.desired_px(k), self.scenario.controller.visibility_rect_px
+        )
+
+    def _reach_outside(self) -> bool:
+        """A lift-and-reconfigure to the point outside (or a later one) started, if enabled."""
+        reconfigurer, last = self.reconfigurer, self.last
+        if reconfigurer is None or reconfigurer.playing or last is None:
+            return False
+        return reconfigurer.reach_outside(
+            self.steps, self.progress, self.q_cmd, last.m, self._outside_reason
+        )
 
     def _stop_unfinished(self, stalled: bool, failed: tuple[str, ...]) -> None:
         """The path not done: stalled at point k, or the step budget spent; the reason says why."""
