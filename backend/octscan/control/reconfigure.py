@@ -118,10 +118,16 @@ def solve_point_ik(
     return best
 
 
-def ik_starts(q: FloatArray, q_initial: FloatArray) -> list[FloatArray]:
-    """SLSQP starts: q and q with alpha mirrored (the other branch), each also with q_c = 0.
+ROLL_GRID_RAD = (-1.0, -0.5, 0.5, 1.0)
+"""The alpha of the grid of SLSQP starts (both branches of the bent instrument)."""
 
-    Then q_initial.
+
+def ik_starts(q: FloatArray, q_initial: FloatArray, q_max: FloatArray) -> list[FloatArray]:
+    """SLSQP starts for :func:`solve_point_ik`.
+
+    q and q with alpha mirrored (the other branch), each also with q_c = 0; q_initial; and a
+    grid over alpha (:data:`ROLL_GRID_RAD`) with the instrument bent to 0.85 beta_max at 0.78
+    d_max, the camera at 0 (a bent instrument reaching down to the tissue).
     """
     q = np.asarray(q, dtype=float)
     mirrored = q.copy()
@@ -131,7 +137,10 @@ def ik_starts(q: FloatArray, q_initial: FloatArray) -> list[FloatArray]:
         centred = start.copy()
         centred[3:] = 0.0
         starts.append(centred)
-    return [*starts, np.asarray(q_initial, dtype=float)]
+    starts.append(np.asarray(q_initial, dtype=float))
+    for alpha in ROLL_GRID_RAD:
+        starts.append(np.array([alpha, 0.85 * q_max[1], 0.78 * q_max[2], 0.0, 0.0]))
+    return starts
 
 
 def line_steps(q_from: FloatArray, q_to: FloatArray, dq_max: FloatArray) -> list[FloatArray]:
@@ -321,7 +330,7 @@ def plan_reconfiguration(
     """
     t0 = time.perf_counter()
     q_now = np.asarray(q_now, dtype=float)
-    starts = ik_starts(q_now, q_initial)
+    starts = ik_starts(q_now, q_initial, q_max)
     for i, point in enumerate(candidates_mm):
         q_target = solve_point_ik(model, point, m, rect_px, q_min, q_max, starts)
         if q_target is None:

@@ -202,8 +202,9 @@ class LifecyclePart(ControllerCore):
         else:
             sensing = ImageSensing(sc, plant)
         scan.sensing = sensing
-        # The stall watch on this process's clock (control.stall_timeout_s of real time).
-        scan.stepper = ScanStepper(sc, sensing, clock=time.monotonic)
+        # The stall watch on this process's clock (control.stall_timeout_s of real time). No
+        # lift-and-reconfigure: its SLSQP plan (up to seconds) must not run on the loop thread.
+        scan.stepper = ScanStepper(sc, sensing, clock=time.monotonic, reconfigure=False)
         scan.begun_at_s = time.monotonic()
         if scan.recorder is not None:  # what the start's measurement read, for a replay
             scan.recorder.put_json("/reads_start", jsonable(_reads(sensing)), time.time_ns())

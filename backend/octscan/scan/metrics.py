@@ -8,12 +8,14 @@ orientation |n^T m|, image ||p_i - p_i,d|| [px] (in the current camera image), d
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 
 from octscan.control.contact_state import ContactState
 from octscan.scan.bscan_spacing import bscan_spacing_metrics
+from octscan.scan.edge_reconfigure import MODE_RECONFIGURE
 from octscan.scan.result import PERCEPTION_COLUMNS, ScanResult, tracking_mask
 
 ERROR_KEYS = ("orientation_err", "image_err_px", "depth_err_mm", "err3d_mm")
@@ -47,13 +49,16 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     )
     # ...at the point itself, not at a sub-point short of it (control/sub_points.py).
     ok &= result.column("at_point").astype(bool)
+    # ...by Algorithm 1, not by the descent of a lift-and-reconfigure (scan/edge_reconfigure.py).
+    ok &= result.column("mode") != MODE_RECONFIGURE
     reached = np.zeros(len(sc.path_axis_mm), dtype=bool)
     reached[result.column("k")[ok].astype(int)] = True
     out["path_coverage"] = float(reached.mean())
     out.update(skip_metrics(result, reached))
     out.update(tracking_bscan_spacing(result, track))
-    step_ms = result.column("step_ms")
-    solve_us = result.column("solve_ms") * 1e3
+    # The QP steps' times (a reconfiguration's steps, which solve no QP, are NaN).
+    step_ms = _finite(result.column("step_ms"))
+    solve_us = _finite(result.column("solve_ms")) * 1e3
     out["step_ms_p50"] = _stat(step_ms, np.median)
     out["step_ms_p99"] = _stat(step_ms, lambda v: np.percentile(v, 99))
     out["solve_us_p50"] = _stat(solve_us, np.median)
@@ -77,6 +82,7 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     cam = np.hypot(result.column("true_qx_mm"), result.column("true_qy_mm"))
     out["camera_travel_mm_max"] = _stat(cam, np.max)
     out.update(smoothness_metrics(q, dq, sc.q_initial, lim.dq_max))
+    out.update(reconfigure_metrics(result))
     out["transport"] = cfg.sim.transport
     out["wall_time_s"] = result.wall_time_s
     out["simulated_time_s"] = len(result.timeline["step"]) * cfg.twin.control_period_s
@@ -85,6 +91,26 @@ def scan_metrics(result: ScanResult) -> dict[str, Any]:
     out["normal_noise_cone_deg"] = cfg.sim.normal_noise_cone_deg
     out.update(perception_metrics(result))
     return out
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=float)
+    return values[np.isfinite(values)]
+
+
+def reconfigure_metrics(result: ScanResult) -> dict[str, Any]:
+    """The lift-and-reconfigures of the scan (``control.visibility_reconfigure``).
+
+    How many, their steps, the longest plan [ms] and each one (at which step, from which point
+    to which).
+    """
+    records = result.reconfigurations
+    return {
+        "reconfigurations": len(records),
+        "reconfigure_steps": int(np.sum(result.column("mode") == MODE_RECONFIGURE)),
+        "reconfigure_plan_ms_max": max((r.plan_ms for r in records), default=0.0),
+        "reconfigure_records": [asdict(r) for r in records],
+    }
 
 
 def skip_metrics(result: ScanResult, reached: np.ndarray) -> dict[str, Any]:

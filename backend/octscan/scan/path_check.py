@@ -313,8 +313,13 @@ def dry_run_config(
         }
     )
     control = config.control.model_copy(
-        # No stall watch: the check gives each point a step budget of its own.
-        update={"max_steps": max(1, max_steps), "stall_timeout_s": math.inf}
+        # No stall watch: the check gives each point a step budget of its own. No
+        # lift-and-reconfigure: the live loop makes none (controller/lifecycle.py).
+        update={
+            "max_steps": max(1, max_steps),
+            "stall_timeout_s": math.inf,
+            "visibility_reconfigure": False,
+        }  # fmt: skip
         | ({} if positioning else {"initial_positioning_steps": 0})
     )
     perception = config.perception.model_copy(update={"mode": "model"})

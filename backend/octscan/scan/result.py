@@ -7,6 +7,7 @@ files and figures, the service's reports and recordings.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -64,6 +65,8 @@ class ScanResult:
     """Why the scan stopped before its path was done ('' if it did not): a step that could not
     be solved, a stall (``control.stall_timeout_s``) or the step budget (``control.max_steps``),
     with what held it back."""
+    reconfigurations: list[Any] = field(default_factory=list)
+    """The lift-and-reconfigures played (scan/edge_reconfigure.py's ReconfigureRecord)."""
     stalled: bool = False
     """The path not done, the robot fine: stalled at a point, or the step budget spent."""
     wall_time_s: float = 0.0

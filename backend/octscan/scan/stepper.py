@@ -50,11 +50,15 @@ class ScanStepper:
         sensing: Sensing,
         keep_problems: bool = False,
         clock: Callable[[], float] | None = None,
+        reconfigure: bool | None = None,
     ) -> None:
         """Algorithm 1 on ``scenario``'s path, observed through ``sensing``.
 
         ``clock`` [s]: the stall watch's (``control.stall_timeout_s``); default the simulated
         time, steps x ``twin.control_period_s``. The live controller gives its own clock.
+        ``reconfigure``: the lift-and-reconfigure at a visibility edge; default
+        ``control.visibility_reconfigure`` (the live loop passes False: its plan is no
+        real-time computation).
         """
         cfg = scenario.config
         self.scenario = scenario
@@ -80,10 +84,12 @@ class ScanStepper:
             clock if clock is not None else (lambda: self.steps * period_s),
         )
         """No progress on k for ``control.stall_timeout_s``: the scan ends, stalled."""
-        self.reconfigurer = (
-            EdgeReconfigurer(scenario) if cfg.control.visibility_reconfigure else None
-        )
+        if reconfigure is None:
+            reconfigure = cfg.control.visibility_reconfigure
+        self.reconfigurer = EdgeReconfigurer(scenario) if reconfigure else None
         """Held at a visibility edge: the lift-and-reconfigure (scan/edge_reconfigure.py)."""
+        if self.reconfigurer is not None:
+            self.result.reconfigurations = self.reconfigurer.records
         self._skip_outside()
 
     def _desired_px(self, k: int, fraction: float) -> np.ndarray:
