@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from octscan.control.home_motion import step_towards
 from octscan.kinematics.robot import RobotModel
 from octscan.types import FloatArray
 
@@ -144,13 +143,14 @@ def ik_starts(q: FloatArray, q_initial: FloatArray, q_max: FloatArray) -> list[F
 
 
 def line_steps(q_from: FloatArray, q_to: FloatArray, dq_max: FloatArray) -> list[FloatArray]:
-    """The commanded q of each step from ``q_from`` to ``q_to`` on a line, |Delta q| <= dq_max."""
-    q, out = np.asarray(q_from, dtype=float), []
-    target = np.asarray(q_to, dtype=float)
-    while not np.array_equal(q, target):
-        q = step_towards(q, target, dq_max)
-        out.append(q)
-    return out
+    """The commanded q of each step from ``q_from`` to ``q_to`` on a line, |Delta q| <= dq_max.
+
+    As few equal steps as the bound allows; the last is ``q_to`` exactly (none if equal).
+    """
+    q_from, q_to = np.asarray(q_from, dtype=float), np.asarray(q_to, dtype=float)
+    delta = q_to - q_from
+    n = int(np.ceil(np.max(np.abs(delta) / np.asarray(dq_max, dtype=float)) - 1e-9))
+    return [q_from + delta * (i / n) for i in range(1, n)] + [q_to.copy()] if n > 0 else []
 
 
 def _height_mm(model: RobotModel, q: FloatArray, m: FloatArray, anchor_mm: FloatArray) -> float:

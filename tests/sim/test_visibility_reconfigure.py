@@ -1,0 +1,74 @@
+"""The circle with a visibility rectangle that cuts it (issue 16, item 2; eq. 20).
+
+Eq. (20) holds the probe at the edge; a lift-and-reconfigure (control/reconfigure.py) takes it
+to the other branch of the inverse kinematics with the lens inside the whole way, and Algorithm
+1 resumes: the scan completes, the probe never leaves the rectangle, the points inside are
+scanned within the thresholds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from octscan.scan.edge_reconfigure import MODE_RECONFIGURE
+from octscan.scan.metrics import scan_metrics
+from octscan.sim.runner import run_scan
+
+CUTS = {
+    "right edge 480": "[40,40,480,440]",
+    "top edge 130": "[40,130,600,440]",
+    "both": "[40,130,480,440]",
+}
+
+
+@pytest.mark.parametrize("rect", list(CUTS.values()), ids=list(CUTS))
+def test_the_circle_cut_by_the_rectangle_completes_with_the_probe_inside(make_scenario, rect):
+    sc = make_scenario(f"control.visibility_rect_px={rect}")
+    result = run_scan(sc)
+    m = scan_metrics(result)
+    assert m["done"], m["stopped_by"]
+    assert m["visibility_excursion_px_max"] <= 1.0
+    assert m["path_coverage_inside"] >= 0.99
+    # The points skipped count against the coverage of the whole path too.
+    assert m["path_coverage"] >= 0.99
+    # Each point covered was reached within Algorithm 1's thresholds (path_coverage); the image
+    # error of every tracking step is within its threshold.
+    assert m["image_err_px_max"] < sc.thresholds.image_px
+    # It took a reconfiguration: the probe was held at the edge.
+    assert m["reconfigurations"] >= 1
+    # Every step, the reconfiguration's too, within dq_max and q in [q_min, q_max].
+    assert m["joint_limit_violations"] == 0
+
+
+def test_the_reconfiguration_lifts_off_and_keeps_the_lens_inside(make_scenario):
+    sc = make_scenario(f"control.visibility_rect_px={CUTS['right edge 480']}")
+    result = run_scan(sc)
+    mode = result.column("mode")
+    playing = mode == MODE_RECONFIGURE
+    assert playing.any()
+    u, v = result.column("s_u_px"), result.column("s_v_px")
+    u0, v0, u1, v1 = sc.controller.visibility_rect_px
+    assert np.all((u[playing] >= u0) & (u[playing] <= u1) & (v[playing] >= v0) & (v[playing] <= v1))
+    # Off the tissue in the middle of the move, not dragged along it.
+    gap = result.column("gap_mm")[playing]
+    assert np.max(gap) >= 0.5 * sc.config.control.home_lift_mm
+    # Algorithm 1 resumes after it: the last steps track.
+    assert mode[-1] != MODE_RECONFIGURE
+
+
+def test_without_the_reconfiguration_the_cut_circle_stalls_at_the_edge(make_scenario):
+    sc = make_scenario(
+        f"control.visibility_rect_px={CUTS['right edge 480']}",
+        "control.visibility_reconfigure=false",
+    )
+    m = scan_metrics(run_scan(sc))
+    assert not m["done"] and m["stopped_by"].startswith("stalled")
+    assert "visibility" in m["stopped_by"]
+    assert m["reconfigurations"] == 0 and m["path_coverage_inside"] < 0.9
+
+
+def test_the_uncut_circle_makes_no_reconfiguration(make_scenario):
+    m = scan_metrics(run_scan(make_scenario()))
+    assert m["done"] and m["path_coverage"] == 1.0
+    assert m["reconfigurations"] == 0 and m["reconfigure_steps"] == 0
