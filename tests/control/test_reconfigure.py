@@ -69,10 +69,10 @@ def test_line_steps_reach_the_target_within_the_step_bound():
     assert np.all(np.abs(np.diff([np.zeros(5), *steps], axis=0)) <= dq_max + 1e-12)
 
 
-def test_the_edge_hold_counts_visibility_steps_at_one_point():
+def test_the_edge_hold_counts_visibility_steps_at_one_desired_point():
     hold = EdgeHold(3)
     at_edge = ("visibility_u_max", "q_y_max")
-    assert not hold.update(5, at_edge) and not hold.update(5, ("beta_max",))
-    assert not hold.update(5, at_edge)
-    assert hold.update(5, at_edge)
-    assert not hold.update(6, at_edge)  # k advanced: the count starts again
+    assert not hold.update((5, 1), at_edge) and not hold.update((5, 1), ("beta_max",))
+    assert not hold.update((5, 1), at_edge)
+    assert hold.update((5, 1), at_edge)
+    assert not hold.update((5, 2), at_edge)  # the desired point advanced: the count starts again

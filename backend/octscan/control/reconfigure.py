@@ -353,23 +353,24 @@ def plan_reconfiguration(
 
 
 class EdgeHold:
-    """The probe held at a visibility edge: a visibility row active, k not advancing.
+    """The probe held at a visibility edge: a visibility row active, the desired point still.
 
-    :meth:`update` after each QP step; true once ``hold_steps`` steps at the same point had a
-    visibility row of eq. (20) active.
+    :meth:`update` after each QP step with where the desired point is (Algorithm 1's k, and the
+    sub-point on its segment, control/sub_points.py); true once ``hold_steps`` steps at the same
+    desired point had a visibility row of eq. (20) active.
     """
 
     def __init__(self, hold_steps: int) -> None:
         self.hold_steps = hold_steps
-        self._k: int | None = None
+        self._at: tuple[int, int] | None = None
         self._count = 0
 
-    def update(self, k: int, rows: Sequence[str]) -> bool:
-        if k != self._k:
-            self._k, self._count = k, 0
+    def update(self, at: tuple[int, int], rows: Sequence[str]) -> bool:
+        if at != self._at:
+            self._at, self._count = at, 0
         if any(name.startswith("visibility") for name in rows):
             self._count += 1
         return self._count >= self.hold_steps
 
     def reset(self) -> None:
-        self._k, self._count = None, 0
+        self._at, self._count = None, 0

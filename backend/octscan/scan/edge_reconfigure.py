@@ -82,7 +82,7 @@ class EdgeReconfigurer:
         Returns the plan (None if not held, or held with nothing reachable: the stall watch
         then ends the scan as before).
         """
-        if progress.done or not self.hold.update(progress.k, rows):
+        if progress.done or not self.hold.update((progress.k, progress.j), rows):
             return None
         self.hold.reset()
         return self.reach(step, progress, q_cmd, m, reason_of)
