@@ -57,6 +57,8 @@ class EdgeReconfigurer:
         self.records: list[ReconfigureRecord] = []
         self._steps: list[FloatArray] = []
         self._tried_until = -1
+        self._placed_at: tuple[int, int] | None = None
+        """The desired point (k, sub-point) the last reconfiguration put the lens on."""
         """The last point of a lookahead that a plan found nothing in (not tried again)."""
 
     @property
@@ -82,10 +84,13 @@ class EdgeReconfigurer:
         Returns the plan (None if not held, or held with nothing reachable: the stall watch
         then ends the scan as before).
         """
-        if progress.done or not self.hold.update((progress.k, progress.j), rows):
+        at = (progress.k, progress.j)
+        if progress.done or not self.hold.update(at, rows):
             return None
         self.hold.reset()
-        return self.reach(step, progress, q_cmd, m, reason_of)
+        # Held again at the desired point a reconfiguration put the lens on (the true robot is
+        # not the model the plan was made on): no second plan to it, the next points only.
+        return self.reach(step, progress, q_cmd, m, reason_of, passed=int(at == self._placed_at))
 
     def reach(
         self,
@@ -94,8 +99,12 @@ class EdgeReconfigurer:
         q_cmd: FloatArray,
         m: FloatArray,
         reason_of: Callable[[int], str],
+        passed: int = 0,
     ) -> Reconfiguration | None:
         """Plan to the first reachable of the desired point and the next points; start playing.
+
+        ``passed``: 1 to leave the desired point itself out (it is then skipped if a later point
+        is reached).
 
         The points passed over are skipped with ``reason_of(k)`` (outside the rectangle in the
         current image) or, if that is '', :data:`REASON_UNREACHABLE`. None if none is reachable
@@ -107,6 +116,7 @@ class EdgeReconfigurer:
         candidates = [desired_point(path, k, progress.fraction)] + [
             desired_point(path, i, 1.0 / int(progress.parts[i])) for i in range(k + 1, last + 1)
         ]
+        candidates = candidates[passed:]
         ctrl = self.scenario.controller
         limits = ctrl.limits
         found = plan_reconfiguration(
@@ -117,9 +127,10 @@ class EdgeReconfigurer:
             self._tried_until = last
             return None
         index, plan = found
-        for _ in range(index):
+        for _ in range(index + passed):
             progress.skip(reason_of(progress.k) or REASON_UNREACHABLE)
         self._steps = list(plan.q_steps)
+        self._placed_at = (progress.k, progress.j)
         q_cmd = np.asarray(q_cmd, dtype=float)
         self.records.append(
             ReconfigureRecord(
