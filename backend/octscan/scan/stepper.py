@@ -161,7 +161,7 @@ class ScanStepper:
         positioning = progress.step_index <= progress.initial_steps
         rows = active_rows(out.solution.y)
         stalled = self.stall.step(progress.k, rows, positioning)
-        if self.reconfigurer is not None and not progress.done:
+        if self.reconfigurer is not None and not progress.done and not positioning:
             self.reconfigurer.after_step(
                 self.steps, progress, self.q_cmd, out.m, rows, self._outside_reason
             )
