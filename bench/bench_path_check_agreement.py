@@ -1,6 +1,7 @@
 """Benchmark: does the path check's per-point verdict agree with the twin's run?
 
     .venv/bin/python bench/bench_path_check_agreement.py [--paths 10] [--seed 0] [--json out.json]
+        [--only I ...]
 
 ``--paths`` random polylines are drawn in the 640 x 480 image (seeded): six in ten run towards
 a random image corner, from 30-60 % of the way out from the centre to 85-100 % of it, through
@@ -26,6 +27,12 @@ For each path:
    unreached, which the check, resuming, does not predict.) A point is *reached* in the run
    when Algorithm 1's thresholds held at it (line 14, the controller's own estimates).
 
+Both the checks and the run take one tracking step per desired point
+(``path.bscan_spacing_mm`` pinned to ``path.spacing_mm``, as the check pins it itself: with the
+default 0.1 mm sub-points a point would take ten steps of the run's 40-step budget per point,
+and the verdict is per point either way), and neither has the stall watch
+(``control.stall_timeout_s``): the resume rule stands in for it.
+
 Per point the verdict (reachable or not) is compared with the run's outcome (reached or not):
 agreement, false "reachable" (predicted reachable, not reached) and false "unreachable"
 (predicted unreachable, reached), per path and overall, for both checks.
@@ -43,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from dataclasses import replace
@@ -122,8 +130,11 @@ def twin_run(scan: Scenario, steps_per_point: int) -> tuple[list[bool], int, flo
     n_points = len(scan.path_axis_mm)
     control = scan.config.control
     budget = control.initial_positioning_steps + n_points * (steps_per_point + 1)
+    # No stall watch (control.stall_timeout_s): the resume rule gives each point its budget, as
+    # the check does; the watch would end the run at the first stuck point.
+    update = {"max_steps": budget, "stall_timeout_s": math.inf}
     scan = replace(scan, config=scan.config.model_copy(
-        update={"control": control.model_copy(update={"max_steps": budget})}))  # fmt: skip
+        update={"control": control.model_copy(update=update)}))  # fmt: skip
     start = time.perf_counter()
     sensing = ImageSensing(scan, TwinPlant(scan.config))
     stepper = ScanStepper(scan, sensing)
@@ -152,6 +163,8 @@ def skip_point(stepper: ScanStepper) -> None:
     progress = stepper.progress
     progress.k += 1
     progress._held_last = False  # the next step positions, as after any step that did not hold
+    if hasattr(progress, "j"):
+        progress.j = 1  # the next point's first sub-point (control/sub_points.py)
 
 
 def compare(check: PathCheck, reached: list[bool]) -> dict[str, Any]:
@@ -222,14 +235,23 @@ def _bits(values: list[bool]) -> str:
 
 
 def bench(
-    paths: int, seed: int, steps_per_point: int, repeats: int, draw: str = "corner"
+    paths: int,
+    seed: int,
+    steps_per_point: int,
+    repeats: int,
+    draw: str = "corner",
+    only: list[int] | None = None,
 ) -> dict[str, Any]:
     config = load_config(None, ["perception.mode=images", f"sim.seed={seed}"])
-    base = build_scenario(config)
+    # One tracking step per desired point, as the check takes (see the module docstring).
+    path_cfg = config.path.model_copy(update={"bscan_spacing_mm": config.path.spacing_mm})
+    base = build_scenario(config.model_copy(update={"path": path_cfg}))
     rng = np.random.default_rng(seed)
     runs = []
     for i in range(paths):
         points = DRAWS[draw](rng, base.camera.width_px, base.camera.height_px)
+        if only is not None and i not in only:
+            continue  # drawn all the same, so that path i is the same path with or without it
         scan = scan_scenario(base, build_path(base, points, base.q_initial, None))
         ideal = check_path(scan, max_steps_per_point=steps_per_point, errors=NO_MODEL_ERRORS)
         margin = check_path(scan, max_steps_per_point=steps_per_point)
@@ -298,6 +320,8 @@ def main() -> int:
                     help="steps at a point before it is given up (the check's rule)")  # fmt: skip
     ap.add_argument("--draw", choices=sorted(DRAWS), default="corner")
     ap.add_argument("--timing-repeats", type=int, default=5)
+    ap.add_argument("--only", type=int, action="append",
+                    help="run only path I of the draw (repeatable)")  # fmt: skip
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     if args.paths < 0:
@@ -309,7 +333,11 @@ def main() -> int:
     if args.steps_per_point < 1:
         print("error: --steps-per-point must be >= 1", file=sys.stderr)
         return 2
-    out = bench(args.paths, args.seed, args.steps_per_point, args.timing_repeats, args.draw)
+    if args.only and not all(0 <= i < args.paths for i in args.only):
+        print(f"error: --only takes path indices in 0 .. {args.paths - 1}", file=sys.stderr)
+        return 2
+    out = bench(args.paths, args.seed, args.steps_per_point, args.timing_repeats, args.draw,
+                args.only)  # fmt: skip
     for name, o in out["overall"].items() if args.paths else ():
         print(
             f"{name}: agreement {o['agree']}/{o['points']} = {o['agreement']:.3f}, false "

@@ -9,7 +9,7 @@ margin; the 10-path agreement is bench/bench_path_check_agreement.py's).
 from __future__ import annotations
 
 from octscan.config import load_config
-from octscan.scan.path_check import check_path
+from octscan.scan.path_check import check_path, dry_run_tissue
 from octscan.scan.scan_path import build_path, scan_scenario
 from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
@@ -36,3 +36,39 @@ def test_the_margin_path_check_agrees_with_the_twin_where_the_ideal_check_does_n
     assert run.done and run.stopped_by == ""
     assert margin.reachable_fraction == 1.0
     assert all(p.reachable for p in margin.per_point)
+
+
+TOWARDS_BOTTOM_RIGHT_PX = [[464.6, 347.7], [519.7, 417.6], [602.4, 450.4]]
+"""bench_path_check_agreement's path 2 of ``--seed 1``: from the start's probe (270, 269) px
+the first point is ~200 px away; the path runs to the bottom edge of the rectangle (v = 440)."""
+
+
+def test_in_images_mode_the_check_sees_the_probe_where_the_images_do() -> None:
+    """The initial positioning presses the model's sheath ~18 mm into the rigid tissue.
+
+    The rigid tissue moves the lens back onto the surface for the B-scans and the ground truth,
+    but the images mode sees the kinematic pose (the twin draws the instrument there; the
+    registration fits the kinematic model). The check's dry run, on a rigid tissue, called the
+    whole path reachable; the twin's run reaches the first 18 points and stalls at the bottom
+    edge. On the tissue as the images see it the check predicts just that.
+    """
+    overrides = ["perception.mode=images", "sim.seed=1", "path.bscan_spacing_mm=1.0",
+                 "control.stall_timeout_s=1.0"]  # fmt: skip
+    base = build_scenario(load_config(None, overrides))
+    assert base.config.sim.tissue == "rigid"
+    assert dry_run_tissue(base.config) == "penetrable"
+    assert dry_run_tissue(load_config(None, [])) == "rigid"  # model mode senses the lens itself
+    scan = scan_scenario(base, build_path(base, TOWARDS_BOTTOM_RIGHT_PX, base.q_initial, None))
+    check = check_path(scan)
+    predicted = [p.reachable for p in check.per_point]
+    run = run_scan(scan)
+    tl = run.timeline
+    reached = sorted({int(k) for k, held, at in zip(tl["k"], tl["thresholds_held"],
+                                                    tl["at_point"], strict=True) if held and at})  # fmt: skip
+    assert run.stalled and not run.done
+    stuck = max(int(k) for k in tl["k"])
+    # The run reaches a prefix and stalls at the next point; the check says the same.
+    assert reached == list(range(stuck))
+    assert predicted[:stuck] == [True] * stuck
+    assert not any(predicted[stuck:])
+    assert "bottom edge" in check.per_point[stuck].reason

@@ -87,6 +87,9 @@ class PointCheck:
     """Contact (state III) after the last step."""
     q_end: tuple[float, ...]
     """The commanded q after the last step [rad, rad, mm, mm, mm]."""
+    pushed_mm: float = float("nan")
+    """How far the model put the sheath past the rigid tissue after the last step [mm] (the
+    tissue absorbed it by deflecting the instrument; 0 when it did not, NaN when undecided)."""
 
 
 @dataclass(frozen=True)
@@ -133,6 +136,7 @@ class _PointSteps:
     orientation_err: float = float("nan")
     image_err_px: float = float("nan")
     contact: bool = False
+    pushed_mm: float = float("nan")
 
 
 def check_path(
@@ -285,6 +289,26 @@ def stretches_of(points: list[PointCheck]) -> list[Stretch]:
     return out
 
 
+def dry_run_tissue(config: Config) -> str:
+    """The dry run's tissue: as configured, but a rigid one is penetrable in images mode.
+
+    A rigid tissue (:func:`octscan.world.contact_model.rest_on_surface`) takes the sheath the
+    model would put into it by moving the lens back onto the surface: the B-scans and the ground
+    truth see the lens there. The images mode's probe, though, is the kinematic model registered
+    on the markers (:mod:`octscan.perception.registration`), and the twin draws the instrument
+    at its kinematic pose (twin/sensors.py: the deflection moves no pixel), so what the
+    controller sees of the probe is where its kinematics put it, even pressed into the tissue.
+    In ``perception.mode: model`` the controller senses the lens on the surface. The dry run,
+    whose controller senses its plant's probe, therefore takes the tissue as penetrable in images
+    mode: contact where the sheath touches or is pressed in, the probe at its kinematic pose
+    (docs/interpretations.md, the path check's margin).
+    """
+    tissue = config.sim.tissue
+    if config.perception.mode == "images" and tissue == "rigid":
+        return "penetrable"
+    return tissue
+
+
 def dry_run_config(
     config: Config, max_steps: int, positioning: bool, errors: ModelErrors | None = None
 ) -> Config:
@@ -292,9 +316,9 @@ def dry_run_config(
 
     The errors are set explicitly on the ``sim.*`` keys (the in-process plant reads its backlash
     and J_c errors there); with none they are left at null, which ``perception.mode: model``
-    reads as none (octscan.world.model_errors). The tissue stays as configured; no sub-points
-    between the desired points. Without ``positioning`` the initial positioning is left out (a
-    scan resumed mid-path).
+    reads as none (octscan.world.model_errors). The tissue is :func:`dry_run_tissue`'s; no
+    sub-points between the desired points. Without ``positioning`` the initial positioning is
+    left out (a scan resumed mid-path).
     """
     e = errors
     sim = config.sim.model_copy(
@@ -310,6 +334,7 @@ def dry_run_config(
             "focal_error_ratio": None if e is None else e.focal_error_ratio,
             "principal_point_error_px": None if e is None else list(e.principal_point_error_px),
             "transport": "inprocess",
+            "tissue": dry_run_tissue(config),
         }
     )
     control = config.control.model_copy(
@@ -362,6 +387,7 @@ def _record(
     seen.orientation_err = float(row["orientation_err"])
     seen.image_err_px = float(row["image_err_px"])
     seen.contact = int(row["contact_detected"]) == ContactState.CONTACT
+    seen.pushed_mm = float(row["pushed_mm"])
 
 
 def _verdict(scenario: Scenario, k: int, seen: _PointSteps, reached: bool) -> PointCheck:
@@ -386,6 +412,7 @@ def _verdict(scenario: Scenario, k: int, seen: _PointSteps, reached: bool) -> Po
         image_err_px=seen.image_err_px,
         contact=seen.contact,
         q_end=tuple(float(v) for v in seen.q_end),
+        pushed_mm=seen.pushed_mm,
     )
 
 
