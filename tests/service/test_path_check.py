@@ -156,8 +156,11 @@ def test_one_verdict_per_point_and_stretches_cover_each_point_once(
 def test_noise_never_enters_the_check_and_without_errors_it_is_the_ideal_models() -> None:
     """Measurement noise does not enter the prediction; with no model errors (``errors=
     NO_MODEL_ERRORS``, or perception.mode model's none) the check is the ideal model's."""
-    # The same controller in both modes (eta_3 and the contact hysteresis's dwell are by mode).
-    same = ["control.eta.contact_mm=-0.1", "control.contact_hysteresis.dwell_steps=30"]
+    # The same controller in both modes (eta_3 and the contact hysteresis's dwell are by mode),
+    # and the same tissue: the images mode's dry run takes a rigid one as penetrable (its probe
+    # is the kinematic pose the images show, scan/path_check.py's dry_run_tissue).
+    same = ["control.eta.contact_mm=-0.1", "control.contact_hysteresis.dwell_steps=30",
+            "sim.tissue=penetrable"]  # fmt: skip
     ideal = check_path(scan_of(POLYLINE_PX, overrides=same))
     noisy = check_path(
         scan_of(
