@@ -63,8 +63,8 @@ def test_in_images_mode_the_check_sees_the_probe_where_the_images_do() -> None:
     predicted = [p.reachable for p in check.per_point]
     run = run_scan(scan)
     tl = run.timeline
-    reached = sorted({int(k) for k, held, at in zip(tl["k"], tl["thresholds_held"],
-                                                    tl["at_point"], strict=True) if held and at})  # fmt: skip
+    rows = zip(tl["k"], tl["thresholds_held"], tl["at_point"], strict=True)
+    reached = sorted({int(k) for k, held, at in rows if held and at})
     assert run.stalled and not run.done
     stuck = max(int(k) for k in tl["k"])
     # The run reaches a prefix and stalls at the next point; the check says the same.
