@@ -8,7 +8,8 @@ backlash, J_c scale and rotation, bending and probe lengths, camera intrinsics, 
 :func:`octscan.world.model_errors.model_errors` reads them from ``sim.*``: none in
 ``perception.mode: model``, the twin's in ``perception.mode: images``). No measurement noise
 (``perception.mode: model`` on that robot's ground truth), the tissue is ``sim.tissue`` as
-configured, the start is ``scenario.q_initial`` (the current configuration). It runs in
+configured except that the images mode sees a rigid one as penetrable (:func:`dry_run_tissue`),
+the start is ``scenario.q_initial`` (the current configuration). It runs in
 process, step after step, as fast as it goes. ``errors=NO_MODEL_ERRORS`` gives the check on the
 ideal model (the true robot is the model).
 
