@@ -157,6 +157,7 @@ service:                           # octscan serve
   bridge_lost_after_s: 0.25        # no bridge heartbeat this long: bridge lost, scan fault (latched); the bridge itself holds at 0.1 s
   path_check_budget_s: 1.5         # a path check decides what it can in this long (a worker); the rest: "not checked"
   report_timeout_s: 120.0          # a scan report rendered in a worker past this long is given up
+  reconfigure_plan_budget_s: 5.0   # a live lift-and-reconfigure search (worker; robot held) past this is given up
   camera_stale_frames: 3           # images mode: no frame for this many periods holds the robot (0: never)
   penetration_limit_mm: 0.35       # contact arc says the sheath is pressed in deeper: retract, hold
   retract_mm: 1.0                  # how far a retraction moves the lens off the tissue

@@ -580,6 +580,10 @@ class ServiceConfig(_Model):
     report_timeout_s: float = Field(120.0, gt=0, le=3600)
     """A scan's report (rendered in a worker process after the scan's end is said) is given up
     past this long, its worker killed; the scan's other files are written before it."""
+    reconfigure_plan_budget_s: float = Field(5.0, gt=0, le=600)
+    """A live scan's lift-and-reconfigure search (in a worker, the robot held meanwhile) given
+    up past this long: the scan goes on as without it. 141 ms to 1.5 s measured in ``sim run``
+    on a loaded machine; the first search also waits for its worker to start."""
     camera_stale_frames: int = Field(3, ge=0, le=1000)
     """perception.mode images: no endoscope frame for this many camera periods holds the robot
     (a gap event) until frames come again; 0: never."""

@@ -22,6 +22,7 @@ from octscan.controller.scan_outputs import OutputWriter
 from octscan.controller.scans import Scan, ScanState
 from octscan.controller.streams import Latest
 from octscan.perception.joint_history import JointHistory
+from octscan.scan.reconfigure_planner import WorkerPlanner
 from octscan.scan.scan_path import ScanPath
 from octscan.scan.scenario import Scenario
 
@@ -54,6 +55,7 @@ class ControllerCore:
     client: BridgeClient
     watch: BridgeWatch
     outputs: OutputWriter
+    reconfigure_planner: WorkerPlanner
     _lock: threading.RLock
     _along_lock: threading.Lock
     _scans: dict[str, Scan]

@@ -202,9 +202,11 @@ class LifecyclePart(ControllerCore):
         else:
             sensing = ImageSensing(sc, plant)
         scan.sensing = sensing
-        # The stall watch on this process's clock (control.stall_timeout_s of real time). No
-        # lift-and-reconfigure: its SLSQP plan (up to seconds) must not run on the loop thread.
-        scan.stepper = ScanStepper(sc, sensing, clock=time.monotonic, reconfigure=False)
+        # The stall watch on this process's clock (control.stall_timeout_s of real time). The
+        # lift-and-reconfigure's search (up to seconds of SLSQP) runs in a worker process, the
+        # loop holding the robot until its answer (scan/reconfigure_planner.py).
+        scan.stepper = ScanStepper(sc, sensing, clock=time.monotonic,
+                                   planner=self.reconfigure_planner)  # fmt: skip
         scan.begun_at_s = time.monotonic()
         if scan.recorder is not None:  # what the start's measurement read, for a replay
             scan.recorder.put_json("/reads_start", jsonable(_reads(sensing)), time.time_ns())

@@ -46,6 +46,7 @@ from octscan.controller.telemetry import TelemetryPart
 from octscan.heap import return_freed_memory
 from octscan.perception.joint_history import JointHistory
 from octscan.realtime import RealtimeThreads, raise_thread_priority
+from octscan.scan.reconfigure_planner import WorkerPlanner
 from octscan.scan.scan_path import ScanPath
 from octscan.scan.scenario import Scenario, build_scenario
 
@@ -153,6 +154,12 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart, HomePart):
             config.service.report_timeout_s, self.event, on_freed=return_freed_memory
         )
         """Writes ended scans' files; their reports in a worker process (never on the loop)."""
+        self.reconfigure_planner = WorkerPlanner(
+            config.service.reconfigure_plan_budget_s,
+            on_error=lambda text: self.event("reconfigure", text),
+        )
+        """The lift-and-reconfigure's searches (scan/reconfigure_planner.py): a worker process
+        started at the first search; the loop holds the robot and polls meanwhile."""
         self._load_finished_scans()
         self._thread = threading.Thread(target=self._loop, name="octscan-control", daemon=True)
         self._thread.start()
@@ -384,5 +391,6 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart, HomePart):
         if scan is not None and scan.state not in FINAL_STATES:
             self._finish(scan, ScanState.ABORTED, "the controller stopped")
         self.outputs.close()
+        self.reconfigure_planner.close()
         self.watch.close()
         self.client.close()

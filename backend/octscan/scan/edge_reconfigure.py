@@ -7,10 +7,11 @@ desired point among the held one and the next ``control.visibility_lookahead_poi
 points passed over are skipped, :data:`REASON_UNREACHABLE`), and the stepper plays its commanded
 q, one per step, instead of the QP. Algorithm 1 resumes at the target.
 
-Where it runs: on the stepper's thread, once per hold (SLSQP, a few ms to a few hundred ms;
-``sim run`` reports the longest as ``reconfigure_plan_ms_max``). The live controller's loop
-must not wait on it: the service builds its steppers with ``control.visibility_reconfigure``
-off (docs/interpretations.md, "Lift and reconfigure").
+Where it runs: the search (SLSQP, a few ms to over a second; ``sim run`` reports the longest
+as ``reconfigure_plan_ms_max``) is the :class:`~octscan.scan.reconfigure_planner.Planner`'s:
+on the stepper's thread in ``sim run`` (:class:`~octscan.scan.reconfigure_planner.InlinePlanner`),
+in a worker process for the live loop, which holds the robot and polls once per step until the
+answer (:attr:`EdgeReconfigurer.planning`; docs/interpretations.md, "Lift and reconfigure").
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from octscan.control.reconfigure import EdgeHold, Reconfiguration, plan_reconfiguration
+from octscan.control.reconfigure import EdgeHold, Reconfiguration
 from octscan.control.sub_points import SubPointProgress, desired_point
+from octscan.scan.reconfigure_planner import InlinePlanner, Planner
 from octscan.scan.scenario import Scenario
 from octscan.types import FloatArray
 
@@ -30,6 +32,8 @@ REASON_UNREACHABLE = "unreachable inside the visibility rectangle"
 it, inside the rectangle, that the lift-and-reconfigure reaches (docs/interpretations.md)."""
 MODE_RECONFIGURE = "reconfigure"
 """The timeline's mode of the steps that play a reconfiguration (no tracking steps)."""
+MODE_PLANNING = "planning"
+"""The timeline's solver of the steps held while a reconfiguration's search runs (live)."""
 
 
 @dataclass(frozen=True)
@@ -45,12 +49,27 @@ class ReconfigureRecord:
     alpha_move_rad: float
 
 
+@dataclass(frozen=True)
+class _Pending:
+    """A search submitted: where the scan was held, and what its answer applies to."""
+
+    step: int
+    k_held: int
+    passed: int
+    last: int
+    q_cmd: FloatArray
+
+
 class EdgeReconfigurer:
     """The probe held at a visibility edge: plan a lift-and-reconfigure and play it."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, planner: Planner | None = None) -> None:
+        """``planner``: who runs the search (default: inline, on the caller's thread)."""
         cfg = scenario.config.control
         self.scenario = scenario
+        self.planner: Planner = InlinePlanner() if planner is None else planner
+        self._pending: _Pending | None = None
+        """A search submitted and not answered yet (the robot held meanwhile)."""
         self.hold = EdgeHold(cfg.visibility_hold_steps)
         self.lookahead = cfg.visibility_lookahead_points
         self.lift_mm = cfg.home_lift_mm
@@ -60,6 +79,11 @@ class EdgeReconfigurer:
         self._placed_at: tuple[int, int] | None = None
         """The desired point (k, sub-point) the last reconfiguration put the lens on."""
         """The last point of a lookahead that a plan found nothing in (not tried again)."""
+
+    @property
+    def planning(self) -> bool:
+        r"""A search is under way: the stepper holds the robot and :meth:`poll`\ s each step."""
+        return self._pending is not None
 
     @property
     def playing(self) -> bool:
@@ -109,7 +133,8 @@ class EdgeReconfigurer:
         The points passed over are skipped with ``reason_of(k)`` (outside the rectangle in the
         current image) or, if that is '', :data:`REASON_UNREACHABLE`. None if none is reachable
         (nothing skipped, nothing played); the points up to the lookahead are then not tried
-        again from :meth:`reach_outside`.
+        again from :meth:`reach_outside`. None too while a search in a worker runs
+        (:attr:`planning`): :meth:`poll` then gives its answer.
         """
         k, path = progress.k, self.scenario.path_axis_mm
         last = min(len(path) - 1, k + self.lookahead)
@@ -119,23 +144,44 @@ class EdgeReconfigurer:
         candidates = candidates[passed:]
         ctrl = self.scenario.controller
         limits = ctrl.limits
-        found = plan_reconfiguration(
-            self.scenario.model, q_cmd, self.scenario.q_initial, candidates, m, self.lift_mm,
-            ctrl.visibility_rect_px, limits.q_min, limits.q_max, limits.dq_max,
-        )  # fmt: skip
+        self.planner.submit({
+            "model": self.scenario.model, "q_now": np.asarray(q_cmd, dtype=float),
+            "q_initial": self.scenario.q_initial, "candidates_mm": candidates, "m": m,
+            "lift_mm": self.lift_mm, "rect_px": ctrl.visibility_rect_px, "q_min": limits.q_min,
+            "q_max": limits.q_max, "dq_max": limits.dq_max,
+        })  # fmt: skip
+        self._pending = _Pending(step, k, passed, last, np.array(q_cmd, dtype=float))
+        return self.poll(progress, reason_of)
+
+    def poll(
+        self, progress: SubPointProgress, reason_of: Callable[[int], str]
+    ) -> Reconfiguration | None:
+        """The search's answer, if it has come: its plan started, or its points marked tried.
+
+        With a plan, the points it passes over are skipped and its steps are played; with none,
+        the points up to the lookahead are not tried again. None while the search runs, or if it
+        found nothing.
+        """
+        pending = self._pending
+        if pending is None:
+            return None
+        ready, found = self.planner.poll()
+        if not ready:
+            return None
+        self._pending = None
         if found is None:
-            self._tried_until = last
+            self._tried_until = pending.last
             return None
         index, plan = found
-        for _ in range(index + passed):
+        for _ in range(index + pending.passed):
             progress.skip(reason_of(progress.k) or REASON_UNREACHABLE)
         self._steps = list(plan.q_steps)
         self._placed_at = (progress.k, progress.j)
-        q_cmd = np.asarray(q_cmd, dtype=float)
+        q_cmd = pending.q_cmd
         self.records.append(
             ReconfigureRecord(
-                step=step,
-                k_held=k,
+                step=pending.step,
+                k_held=pending.k_held,
                 k_target=progress.k,
                 steps=len(plan.q_steps),
                 plan_ms=plan.plan_time_s * 1e3,
@@ -158,6 +204,8 @@ class EdgeReconfigurer:
         :meth:`reach` it (or a later point) rather than skip it, unless a plan from here failed
         already.
         """
+        if self.planning:
+            return True
         if progress.k <= self._tried_until:
             return False
-        return self.reach(step, progress, q_cmd, m, reason_of) is not None
+        return self.reach(step, progress, q_cmd, m, reason_of) is not None or self.planning

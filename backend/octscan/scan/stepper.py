@@ -22,7 +22,8 @@ from octscan.control.limits.visibility import outside_reason
 from octscan.control.sub_points import SubPointProgress, desired_point
 from octscan.control.verified_solver import VerifiedQpSolver
 from octscan.errors import SolverError
-from octscan.scan.edge_reconfigure import MODE_RECONFIGURE, EdgeReconfigurer
+from octscan.scan.edge_reconfigure import MODE_PLANNING, MODE_RECONFIGURE, EdgeReconfigurer
+from octscan.scan.reconfigure_planner import Planner
 from octscan.scan.result import (
     DQ_COLUMNS,
     PERCEPTION_COLUMNS,
@@ -33,6 +34,7 @@ from octscan.scan.result import (
 from octscan.scan.scenario import Scenario, lens_step_bound_mm
 from octscan.scan.sensing import Sensed, Sensing
 from octscan.scan.stall import StallWatch
+from octscan.types import FloatArray
 
 
 class ScanStepper:
@@ -51,6 +53,7 @@ class ScanStepper:
         keep_problems: bool = False,
         clock: Callable[[], float] | None = None,
         reconfigure: bool | None = None,
+        planner: Planner | None = None,
     ) -> None:
         """Algorithm 1 on ``scenario``'s path, observed through ``sensing``.
 
@@ -77,6 +80,8 @@ class ScanStepper:
         self.result = ScanResult(scenario=scenario, timeline={c: [] for c in TIMELINE_COLUMNS})
         self.sensed = sensing.initial()
         self.steps = 0
+        self.planning_steps = 0
+        """Steps held while a reconfiguration's search ran (:meth:`_planning_step`)."""
         self.last: ControlStep | None = None
         """The last step's controller output (Delta q, the QP and its solution)."""
         period_s = cfg.twin.control_period_s
@@ -87,7 +92,7 @@ class ScanStepper:
         """No progress on k for ``control.stall_timeout_s``: the scan ends, stalled."""
         if reconfigure is None:
             reconfigure = cfg.control.visibility_reconfigure
-        self.reconfigurer = EdgeReconfigurer(scenario) if reconfigure else None
+        self.reconfigurer = EdgeReconfigurer(scenario, planner) if reconfigure else None
         """Held at a visibility edge: the lift-and-reconfigure (scan/edge_reconfigure.py)."""
         if self.reconfigurer is not None:
             self.result.reconfigurations = self.reconfigurer.records
@@ -101,6 +106,16 @@ class ScanStepper:
         return desired_point(pair, 1, fraction)
 
     @property
+    def moving_steps(self) -> int:
+        """The steps that count against ``control.max_steps``.
+
+        All but those held while a reconfiguration's search ran in a worker (each bounded by
+        ``service.reconfigure_plan_budget_s``; their number depends on the machine, not on the
+        path).
+        """
+        return self.steps - self.planning_steps
+
+    @property
     def finished(self) -> bool:
         """The path is done, stalled, the step budget spent, or a step could not be solved."""
         return self.progress.done or bool(self.result.stopped_by)
@@ -109,6 +124,8 @@ class ScanStepper:
         """One step; returns its timeline row (None if finished or the QP failed)."""
         if self.finished:
             return None
+        if self.reconfigurer is not None and self.reconfigurer.planning:
+            return self._planning_step()
         if self.reconfigurer is not None and self.reconfigurer.playing:
             return self._reconfigure_step()
         sensing, progress, result = self.sensing, self.progress, self.result
@@ -168,33 +185,45 @@ class ScanStepper:
             self.reconfigurer.after_step(
                 self.steps, progress, self.q_cmd, out.m, rows, self._outside_reason
             )
-        budget_spent = self.steps >= self.scenario.config.control.max_steps
+        budget_spent = self.moving_steps >= self.scenario.config.control.max_steps
         if not progress.done and (stalled or budget_spent):
             self._stop_unfinished(stalled, failed_thresholds(progress.thresholds, *estimates))
         return values
 
-    def _reconfigure_step(self) -> dict[str, float | int | str]:
+    def _planning_step(self) -> dict[str, float | int | str]:
+        """The search for a lift-and-reconfigure runs (in a worker): hold, then poll it."""
+        assert self.reconfigurer is not None
+        return self._reconfigure_step(self.q_cmd, MODE_PLANNING)
+
+    def _reconfigure_step(
+        self, q_next: FloatArray | None = None, solver: str = MODE_RECONFIGURE
+    ) -> dict[str, float | int | str]:
         """One step of a lift-and-reconfigure: its commanded q instead of the QP's."""
         assert self.reconfigurer is not None
         progress = self.progress
         k, fraction, at_point = progress.k, progress.fraction, progress.at_point
-        q_next = self.reconfigurer.next_q()
+        if q_next is None:
+            q_next = self.reconfigurer.next_q()
         dq = q_next - self.q_cmd
         self.q_cmd = q_next
         self.sensing.command(q_next)
         sensed = self.sensed = self.sensing.sense(q_next, dq)
         control_fields: dict[str, float | int | str] = {
-            "mode": MODE_RECONFIGURE, "eta_mm": math.nan, "solver": MODE_RECONFIGURE,
+            "mode": MODE_RECONFIGURE, "eta_mm": math.nan, "solver": solver,
             "osqp_iterations": 0, "step_ms": math.nan, "solve_ms": math.nan,
         }  # fmt: skip
         values = self._record(k, fraction, at_point, sensed, False, dq, control_fields)
         self.steps += 1
         self.stall.restart()
-        if not self.reconfigurer.playing:
+        if self.reconfigurer.planning:
+            self.reconfigurer.poll(self.progress, self._outside_reason)
+        elif not self.reconfigurer.playing:
             # At rest on the target: the smoothing term starts from 0, the points are tested.
             self.controller.dq_previous = np.zeros(5)
             self._skip_outside()
-        if not progress.done and self.steps >= self.scenario.config.control.max_steps:
+        if solver == MODE_PLANNING:
+            self.planning_steps += 1
+        if not progress.done and self.moving_steps >= self.scenario.config.control.max_steps:
             self._stop_unfinished(False, ())
         return values
 
@@ -279,8 +308,10 @@ class ScanStepper:
     def _reach_outside(self) -> bool:
         """A lift-and-reconfigure to the point outside (or a later one) started, if enabled."""
         reconfigurer, last = self.reconfigurer, self.last
-        if reconfigurer is None or reconfigurer.playing or last is None:
+        if reconfigurer is None or last is None:
             return False
+        if reconfigurer.playing or reconfigurer.planning:
+            return reconfigurer.planning
         return reconfigurer.reach_outside(
             self.steps, self.progress, self.q_cmd, last.m, self._outside_reason
         )
