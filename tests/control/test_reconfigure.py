@@ -10,6 +10,7 @@ from octscan.control.reconfigure import (
     ik_starts,
     line_steps,
     plan_reconfiguration,
+    shrink_rect,
     solve_point_ik,
 )
 from octscan.scan.scenario import build_scenario
@@ -76,3 +77,33 @@ def test_the_edge_hold_counts_visibility_steps_at_one_desired_point():
     assert not hold.update((5, 1), at_edge)
     assert hold.update((5, 1), at_edge)
     assert not hold.update((5, 2), at_edge)  # the desired point advanced: the count starts again
+
+
+def test_a_margin_keeps_the_move_and_the_target_that_far_inside():
+    sc = _scenario()
+    lim, m = sc.controller.limits, sc.plane.m
+    starts = ik_starts(sc.q_initial, sc.q_initial, lim.q_max)
+    q0 = solve_point_ik(sc.model, sc.path_axis_mm[90], m, RECT, lim.q_min, lim.q_max, starts)
+    assert q0 is not None
+    found = plan_reconfiguration(sc.model, q0, sc.q_initial, [sc.path_axis_mm[115]], m, 3.0,
+                                 RECT, lim.q_min, lim.q_max, lim.dq_max, margin_px=6.0,
+                                 target_margin_px=4.0)  # fmt: skip
+    assert found is not None
+    _, plan = found
+    u, v = sc.model.probe(plan.q_target).s_ck_px
+    inner = shrink_rect(RECT, 6.0 + 4.0 - 1e-6)
+    assert inner[0] <= u <= inner[2] and inner[1] <= v <= inner[3]
+    # Every step inside the rectangle; the lifted move (between the lift and the descent,
+    # >= lift / 4 above the tissue) inside the one shrunk by the margin.
+    inside_margin = shrink_rect(RECT, 6.0 - 1e-6)
+    for q in plan.q_steps:
+        probe = sc.model.probe(q)
+        u, v = probe.s_ck_px
+        assert RECT[0] <= u <= RECT[2] and RECT[1] <= v <= RECT[3]
+        if float(m @ (probe.t_c0_oct - sc.path_axis_mm[115])) >= 0.75:
+            assert inside_margin[0] <= u <= inside_margin[2]
+            assert inside_margin[1] <= v <= inside_margin[3]
+
+
+def test_shrink_rect_moves_each_side_inwards():
+    assert shrink_rect((40.0, 40.0, 480.0, 440.0), 2.0) == (42.0, 42.0, 478.0, 438.0)

@@ -11,8 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from octscan.scan.edge_reconfigure import MODE_RECONFIGURE
+from octscan.config import load_config
+from octscan.scan.edge_reconfigure import IMAGES_QP_MARGIN_PX, MODE_RECONFIGURE, qp_params
 from octscan.scan.metrics import scan_metrics
+from octscan.scan.scenario import build_scenario
 from octscan.sim.runner import run_scan
 
 CUTS = {
@@ -72,3 +74,14 @@ def test_the_uncut_circle_makes_no_reconfiguration(make_scenario):
     m = scan_metrics(run_scan(make_scenario()))
     assert m["done"] and m["path_coverage"] == 1.0
     assert m["reconfigurations"] == 0 and m["reconfigure_steps"] == 0
+
+
+def test_in_images_mode_eq_20_holds_the_registered_lens_inside_a_margin():
+    rect = "control.visibility_rect_px=[40,40,480,440]"
+    model = build_scenario(load_config(None, [rect]))
+    images = build_scenario(load_config(None, [rect, "perception.mode=images"]))
+    assert qp_params(model).visibility_rect_px == (40.0, 40.0, 480.0, 440.0)
+    m = IMAGES_QP_MARGIN_PX
+    assert qp_params(images).visibility_rect_px == (40 + m, 40 + m, 480 - m, 440 - m)
+    # The metrics measure against the configured rectangle.
+    assert images.controller.visibility_rect_px == (40.0, 40.0, 480.0, 440.0)

@@ -56,6 +56,12 @@ class Reconfiguration:
     plan_time_s: float
 
 
+def shrink_rect(rect_px: Sequence[float], margin_px: float) -> tuple[float, float, float, float]:
+    """The rectangle (u0, v0, u1, v1) with each side moved ``margin_px`` inwards [px]."""
+    u0, v0, u1, v1 = (float(x) for x in rect_px)
+    return (u0 + margin_px, v0 + margin_px, u1 - margin_px, v1 - margin_px)
+
+
 def _inside_margins(s_px: FloatArray, rect_px: Sequence[float]) -> FloatArray:
     """>= 0 for each side of the rectangle the image point is inside of [px]."""
     u0, v0, u1, v1 = rect_px
@@ -238,6 +244,7 @@ def plan_motion(
     q_max: FloatArray,
     dq_max: FloatArray,
     straighten_rad: Sequence[float] = (0.8, 0.4, 0.0),
+    outer_rect_px: Sequence[float] | None = None,
 ) -> list[FloatArray] | None:
     """The commanded q of each step from ``q_now`` to ``q_target``: lift, move, descend.
 
@@ -249,7 +256,9 @@ def plan_motion(
     is projected onto the same set (lens lifted, inside), from the previous step's projection
     (so that the motion is continuous). None if a projection fails or a step leaves the
     rectangle or comes within ``lift_mm / 4`` of the tissue on the move (on the lift and the
-    descent: goes more than ``lift_mm / 4`` into it).
+    descent: goes more than ``lift_mm / 4`` into it). ``outer_rect_px``: the rectangle the lift
+    and the descent are checked against (default ``rect_px``; a larger one where ``rect_px`` is
+    shrunk by a margin the start, held at the edge, is not inside of).
     """
     q_now = np.asarray(q_now, dtype=float)
     q_target = np.asarray(q_target, dtype=float)
@@ -261,7 +270,8 @@ def plan_motion(
     floor = 0.25 * lift_mm
     lift = line_steps(q_now, up_now, dq_max)
     descend = line_steps(up_target, q_target, dq_max)
-    if not steps_allowed(model, lift + descend, rect_px, m, anchor_mm, -floor):
+    outer = rect_px if outer_rect_px is None else outer_rect_px
+    if not steps_allowed(model, lift + descend, outer, m, anchor_mm, -floor):
         return None
     for beta in straighten_rad:
         route = [up_now]
@@ -321,25 +331,34 @@ def plan_reconfiguration(
     q_max: FloatArray,
     dq_max: FloatArray,
     min_change: float = 0.05,
+    margin_px: float = 0.0,
+    target_margin_px: float = 2.0,
 ) -> tuple[int, Reconfiguration] | None:
     """The first of ``candidates_mm`` (path points, F_c0) reachable by a lift-and-reconfigure.
 
     Returns (its index in ``candidates_mm``, the plan), or None if none is. A target within
     ``min_change`` (max |Delta q_i|, rad / mm) of ``q_now`` is no reconfiguration: the QP, held
     there, would hold again; that candidate is passed over.
+
+    ``margin_px``: the motion is planned in ``rect_px`` shrunk by it on each side (its lift and
+    descent checked against ``rect_px`` itself), room for the robot's error against the model
+    when the plan is played open loop; ``target_margin_px``: how far inside that the target puts
+    the lens (room for Algorithm 1, resuming there).
     """
     t0 = time.perf_counter()
     q_now = np.asarray(q_now, dtype=float)
     starts = ik_starts(q_now, q_initial, q_max)
+    inner = shrink_rect(rect_px, margin_px)
     for i, point in enumerate(candidates_mm):
-        q_target = solve_point_ik(model, point, m, rect_px, q_min, q_max, starts)
+        q_target = solve_point_ik(model, point, m, inner, q_min, q_max, starts,
+                                  margin_px=target_margin_px)  # fmt: skip
         if q_target is None:
             continue
         q_target = _nearest_turn(q_target, q_now[0], q_min[0], q_max[0])
         if np.max(np.abs(q_target - q_now)) < min_change:
             continue
         steps = plan_motion(model, q_now, q_target, m, np.asarray(point, dtype=float), lift_mm,
-                            rect_px, q_min, q_max, dq_max)  # fmt: skip
+                            inner, q_min, q_max, dq_max, outer_rect_px=rect_px)  # fmt: skip
         if steps is None:
             continue
         starts = [q_target, *starts]

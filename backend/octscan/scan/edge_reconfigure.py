@@ -16,18 +16,34 @@ off (docs/interpretations.md, "Lift and reconfigure").
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from octscan.control.reconfigure import EdgeHold, Reconfiguration, plan_reconfiguration
+from octscan.control.controller import ControllerParams
+from octscan.control.reconfigure import (
+    EdgeHold,
+    Reconfiguration,
+    plan_reconfiguration,
+    shrink_rect,
+)
 from octscan.control.sub_points import SubPointProgress, desired_point
 from octscan.scan.scenario import Scenario
+from octscan.scan.sensing import Sensing
 from octscan.types import FloatArray
 
 REASON_UNREACHABLE = "unreachable inside the visibility rectangle"
 """Why a point passed over by a reconfiguration is skipped: no configuration with the lens on
 it, inside the rectangle, that the lift-and-reconfigure reaches (docs/interpretations.md)."""
+IMAGES_MARGIN_PX = 6.0
+"""perception.mode images: the motion is planned this far inside the rectangle (from the
+registered q, the twin's lens stays within a few px of the model's when played open loop)."""
+IMAGES_TARGET_MARGIN_PX = 2.0
+"""perception.mode images: the target puts the lens this far inside that."""
+IMAGES_QP_MARGIN_PX = 2.0
+"""perception.mode images: eq. (20) holds the registered lens this far inside the rectangle
+(the registered lens is off the true one in the image by up to ~1.5 px while the markers are
+tracked; :func:`qp_params`)."""
 MODE_RECONFIGURE = "reconfigure"
 """The timeline's mode of the steps that play a reconfiguration (no tracking steps)."""
 
@@ -45,12 +61,28 @@ class ReconfigureRecord:
     alpha_move_rad: float
 
 
+def qp_params(scenario: Scenario) -> ControllerParams:
+    """The controller's parameters, in images mode with eq. (20)'s rectangle shrunk.
+
+    By :data:`IMAGES_QP_MARGIN_PX` on each side; the metrics still measure against the
+    configured rectangle.
+    """
+    params = scenario.controller
+    if scenario.config.perception.mode != "images":
+        return params
+    return replace(params, visibility_rect_px=shrink_rect(params.visibility_rect_px,
+                                                          IMAGES_QP_MARGIN_PX))  # fmt: skip
+
+
 class EdgeReconfigurer:
     """The probe held at a visibility edge: plan a lift-and-reconfigure and play it."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, sensing: Sensing | None = None) -> None:
         cfg = scenario.config.control
         self.scenario = scenario
+        self.sensing = sensing
+        """Where the plan starts and aims in images mode: the registered q and the image."""
+        self.images = scenario.config.perception.mode == "images" and sensing is not None
         self.hold = EdgeHold(cfg.visibility_hold_steps)
         self.lookahead = cfg.visibility_lookahead_points
         self.lift_mm = cfg.home_lift_mm
@@ -113,15 +145,21 @@ class EdgeReconfigurer:
         """
         k, path = progress.k, self.scenario.path_axis_mm
         last = min(len(path) - 1, k + self.lookahead)
-        candidates = [desired_point(path, k, progress.fraction)] + [
-            desired_point(path, i, 1.0 / int(progress.parts[i])) for i in range(k + 1, last + 1)
+        at = [(k, progress.fraction)] + [
+            (i, 1.0 / int(progress.parts[i])) for i in range(k + 1, last + 1)
         ]
-        candidates = candidates[passed:]
+        q_cmd = np.asarray(q_cmd, dtype=float)
+        candidates = [self._target_mm(i, fraction, q_cmd, m) for i, fraction in at[passed:]]
         ctrl = self.scenario.controller
         limits = ctrl.limits
+        # Images mode: planned from the registered q (the model's lens where the images put it),
+        # played as commands with the command's offset to it (backlash, lengths) kept.
+        q_from = self.sensing.model(q_cmd).q if self.images and self.sensing else q_cmd
+        margins = (IMAGES_MARGIN_PX, IMAGES_TARGET_MARGIN_PX) if self.images else (0.0, 2.0)
         found = plan_reconfiguration(
-            self.scenario.model, q_cmd, self.scenario.q_initial, candidates, m, self.lift_mm,
+            self.scenario.model, q_from, self.scenario.q_initial, candidates, m, self.lift_mm,
             ctrl.visibility_rect_px, limits.q_min, limits.q_max, limits.dq_max,
+            margin_px=margins[0], target_margin_px=margins[1],
         )  # fmt: skip
         if found is None:
             self._tried_until = last
@@ -129,9 +167,9 @@ class EdgeReconfigurer:
         index, plan = found
         for _ in range(index + passed):
             progress.skip(reason_of(progress.k) or REASON_UNREACHABLE)
-        self._steps = list(plan.q_steps)
+        offset = q_cmd - np.asarray(q_from, dtype=float)
+        self._steps = [np.clip(q + offset, limits.q_min, limits.q_max) for q in plan.q_steps]
         self._placed_at = (progress.k, progress.j)
-        q_cmd = np.asarray(q_cmd, dtype=float)
         self.records.append(
             ReconfigureRecord(
                 step=step,
@@ -144,6 +182,29 @@ class EdgeReconfigurer:
             )
         )
         return plan
+
+    def _target_mm(self, k: int, fraction: float, q_cmd: FloatArray, m: FloatArray) -> FloatArray:
+        """The desired sub-point (F_c0) a reconfiguration puts the lens on.
+
+        Model mode: the path's point. Images mode: where the image puts it, the ray through the
+        desired pixel (the board's, as Algorithm 1 tracks it) in the current camera, on the
+        plane through the path's point with normal m, carried to F_c0 by the commanded camera
+        (the model's F_c0 is off the twin's by J_c's error times the camera's travel).
+        """
+        path = self.scenario.path_axis_mm
+        point = desired_point(path, k, fraction)
+        if not self.images or self.sensing is None:
+            return point
+        px = self.sensing.desired_px(k)
+        if fraction < 1.0 and k > 0:
+            pair = np.array([self.sensing.desired_px(k - 1), px])
+            px = desired_point(pair, 1, fraction)
+        camera = np.array([q_cmd[3], q_cmd[4], 0.0])
+        ray = self.scenario.camera.ray(px)
+        along = float(m @ ray)
+        if abs(along) < 1e-6:
+            return point
+        return camera + ray * float(m @ (point - camera)) / along
 
     def reach_outside(
         self,

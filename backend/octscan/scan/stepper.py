@@ -22,7 +22,7 @@ from octscan.control.limits.visibility import outside_reason
 from octscan.control.sub_points import SubPointProgress, desired_point
 from octscan.control.verified_solver import VerifiedQpSolver
 from octscan.errors import SolverError
-from octscan.scan.edge_reconfigure import MODE_RECONFIGURE, EdgeReconfigurer
+from octscan.scan.edge_reconfigure import MODE_RECONFIGURE, EdgeReconfigurer, qp_params
 from octscan.scan.result import (
     DQ_COLUMNS,
     PERCEPTION_COLUMNS,
@@ -65,7 +65,7 @@ class ScanStepper:
         self.sensing = sensing
         self.keep_problems = keep_problems
         self.controller = Controller(
-            scenario.controller, VerifiedQpSolver(scenario.osqp, scenario.tolerances)
+            qp_params(scenario), VerifiedQpSolver(scenario.osqp, scenario.tolerances)
         )
         # The desired point advances by at most path.bscan_spacing_mm (control/sub_points.py).
         self.progress = SubPointProgress(
@@ -86,7 +86,7 @@ class ScanStepper:
         """No progress on k for ``control.stall_timeout_s``: the scan ends, stalled."""
         if reconfigure is None:
             reconfigure = cfg.control.visibility_reconfigure
-        self.reconfigurer = EdgeReconfigurer(scenario) if reconfigure else None
+        self.reconfigurer = EdgeReconfigurer(scenario, sensing) if reconfigure else None
         """Held at a visibility edge: the lift-and-reconfigure (scan/edge_reconfigure.py)."""
         if self.reconfigurer is not None:
             self.result.reconfigurations = self.reconfigurer.records
