@@ -85,3 +85,19 @@ def test_in_images_mode_eq_20_holds_the_registered_lens_inside_a_margin():
     assert qp_params(images).visibility_rect_px == (40 + m, 40 + m, 480 - m, 440 - m)
     # The metrics measure against the configured rectangle.
     assert images.controller.visibility_rect_px == (40.0, 40.0, 480.0, 440.0)
+
+
+def test_in_images_mode_the_right_edge_cut_circle_completes_with_the_true_probe_inside(
+    make_scenario,
+):
+    # The twin's images and its robot's model errors: the plan from the registered q, aimed by
+    # the image; eq. (20) on the registered lens 5 px inside. Measured on the twin's truth.
+    sc = make_scenario(f"control.visibility_rect_px={CUTS['right edge 480']}",
+                       "perception.mode=images")  # fmt: skip
+    m = scan_metrics(run_scan(sc))
+    assert m["done"], m["stopped_by"]
+    assert m["visibility_excursion_px_max"] <= 1.0
+    assert m["path_coverage_inside"] >= 0.99
+    assert m["reconfigurations"] >= 1
+    assert m["image_err_px_max"] < sc.thresholds.image_px
+    assert m["joint_limit_violations"] == 0

@@ -40,10 +40,11 @@ IMAGES_MARGIN_PX = 6.0
 registered q, the twin's lens stays within a few px of the model's when played open loop)."""
 IMAGES_TARGET_MARGIN_PX = 2.0
 """perception.mode images: the target puts the lens this far inside that."""
-IMAGES_QP_MARGIN_PX = 2.0
+IMAGES_QP_MARGIN_PX = 5.0
 """perception.mode images: eq. (20) holds the registered lens this far inside the rectangle
-(the registered lens is off the true one in the image by up to ~1.5 px while the markers are
-tracked; :func:`qp_params`)."""
+(:func:`qp_params`): the registered lens is off the true one in the image by up to ~1.5 px
+while both markers are tracked and by up to ~5 px while one is lost (a 2 px margin let the
+true lens 2.8 px out on the top edge 130, where marker 0 is lost for hundreds of steps)."""
 MODE_RECONFIGURE = "reconfigure"
 """The timeline's mode of the steps that play a reconfiguration (no tracking steps)."""
 
