@@ -1,0 +1,42 @@
+"""A live scan cut by its visibility rectangle completes: the lift-and-reconfigure off the loop.
+
+The twin, a controller and the web runtime (the layout ``octscan demo`` runs). The paper's circle
+with the rectangle's right edge at 480 px: eq. (20) holds the probe at the edge, the loop holds
+the robot while a worker process searches for the other branch (scan/reconfigure_planner.py),
+then plays the lift-and-reconfigure and Algorithm 1 resumes (docs/interpretations.md, "Lift and
+reconfigure").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from octscan.controller.recording import read_recording
+from twin_service import service_on_twin, wait_final
+
+RIGHT_EDGE_480 = [40.0, 40.0, 480.0, 440.0]
+
+
+def test_a_live_circle_cut_by_the_rectangle_completes_with_the_probe_inside(tmp_path) -> None:
+    with service_on_twin(tmp_path / "scans") as (client, runtime, config):
+        r = client.post(
+            "/api/path", json={"preset": "circle", "visibility_rect_px": RIGHT_EDGE_480}
+        )
+        assert r.status_code == 200, r.text
+        start = client.post("/api/scan/start")
+        assert start.status_code == 200, start.text
+        scan_id = start.json()["id"]
+        final = wait_final(client, scan_id, timeout_s=180.0)
+        assert final["state"] == "done", final
+        metrics = client.get(f"/api/scans/{scan_id}/metrics").json()
+        assert metrics["reconfigurations"] >= 1, metrics["stopped_by"]
+        assert metrics["path_coverage_inside"] >= 0.99
+        assert metrics["visibility_excursion_px_max"] <= 1.0
+        assert metrics["joint_limit_violations"] == 0
+        # The robot was held (the same q commanded) while the worker searched.
+        directory = runtime.scan(scan_id).directory
+        commands = [m.json()["q"] for m in read_recording(directory / "scan.mcap")
+                    if m.topic == "/cmd/joints"]  # fmt: skip
+        assert len(commands) > metrics["steps"] // 2
+        steps = np.abs(np.diff(np.asarray(commands), axis=0)).max(axis=1)
+        assert np.sum(steps == 0.0) >= 1
