@@ -156,12 +156,17 @@ def test_one_verdict_per_point_and_stretches_cover_each_point_once(
 def test_noise_never_enters_the_check_and_without_errors_it_is_the_ideal_models() -> None:
     """Measurement noise does not enter the prediction; with no model errors (``errors=
     NO_MODEL_ERRORS``, or perception.mode model's none) the check is the ideal model's."""
-    # The same controller in both modes (eta_3 and the contact hysteresis's dwell are by mode),
+    # The same controller in both modes (eta_3, the contact hysteresis's dwell and its
+    # penetration regulation are by mode),
     # and the same tissue: the images mode's dry run takes a rigid one as penetrable (its probe
     # is the kinematic pose the images show, scan/path_check.py's dry_run_tissue).
     same = ["control.eta.contact_mm=-0.1", "control.contact_hysteresis.dwell_steps=30",
+            "control.contact_hysteresis.regulate_penetration=false",
             "sim.tissue=penetrable"]  # fmt: skip
-    ideal = check_path(scan_of(POLYLINE_PX, overrides=same))
+    # Images mode's QP keeps the lens IMAGES_QP_MARGIN_PX inside the configured rectangle
+    # (scan/edge_reconfigure.py's qp_params): the model-mode run gets that rectangle itself.
+    inner = "control.visibility_rect_px=[45,45,595,435]"
+    ideal = check_path(scan_of(POLYLINE_PX, overrides=[*same, inner]))
     noisy = check_path(
         scan_of(
             POLYLINE_PX,

@@ -52,8 +52,10 @@ def test_in_images_mode_the_check_sees_the_probe_where_the_images_do() -> None:
     whole path reachable; the twin's run reaches the first 18 points and stalls at the bottom
     edge. On the tissue as the images see it the check predicts just that.
     """
+    # Without the lift-and-reconfigure (which the check does not plan: it would carry the run
+    # past the edge, docs/service.md): the claim here is the tissue the dry run sees.
     overrides = ["perception.mode=images", "sim.seed=1", "path.bscan_spacing_mm=1.0",
-                 "control.stall_timeout_s=1.0"]  # fmt: skip
+                 "control.stall_timeout_s=1.0", "control.visibility_reconfigure=false"]  # fmt: skip
     base = build_scenario(load_config(None, overrides))
     assert base.config.sim.tissue == "rigid"
     assert dry_run_tissue(base.config) == "penetrable"
