@@ -172,6 +172,13 @@ class ControlConfig(_Model):
     is below path.spacing_mm, no limit otherwise (docs/interpretations.md, B-scan spacing)."""
     lens_step_bound: bool = True
     """false: no limit on the lens' motion along the tissue, whatever lens_step_bound_mm says."""
+    max_push_mm: float | None = Field(None, gt=0, allow_inf_nan=False)
+    """Never command the lens further than this past the tissue surface the controller believes
+    in [mm]: a row of the QP on the predicted push -m^T J_r Delta q, re-solved for the
+    kinematics' curvature and checked on the model (control/limits/push.py;
+    docs/interpretations.md, the push bound). 0.5 is the value measured in docs/results.md.
+    null (the default for now): no bound, eq. (6) as the paper writes it, where the soft contact
+    task lets a far image error push the tissue by millimetres."""
     horizon_steps: float = Field(5.0, gt=1.0)
     visibility_rect_px: list[float] = [40.0, 40.0, 600.0, 440.0]
     """(u_min, v_min, u_max, v_max) in the current image."""

@@ -114,6 +114,8 @@ class RecordedStep:
     problem: QpProblem
     eta_mm: float
     dq_applied: np.ndarray
+    """The solver's answer to ``problem`` (before the lens-step and push scalings of
+    Controller.step, which act after the solve and are tested on their own)."""
 
 
 @dataclass(frozen=True)
@@ -152,7 +154,7 @@ def record_run(overrides: tuple[str, ...], max_steps: int = MAX_STEPS) -> Record
     steps = []
     for problem, (obs, out) in zip(result.problems, steps_obs, strict=True):
         assert problem is out.problem
-        steps.append(RecordedStep(obs, problem, out.eta_mm, np.array(out.dq)))  # type: ignore[arg-type]
+        steps.append(RecordedStep(obs, problem, out.eta_mm, np.array(out.solution.dq)))  # type: ignore[arg-type]
     return RecordedRun(overrides, scenario, steps)
 
 

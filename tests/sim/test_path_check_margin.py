@@ -51,9 +51,13 @@ def test_in_images_mode_the_check_sees_the_probe_where_the_images_do() -> None:
     registration fits the kinematic model). The check's dry run, on a rigid tissue, called the
     whole path reachable; the twin's run reaches the first 18 points and stalls at the bottom
     edge. On the tissue as the images see it the check predicts just that.
+
+    The push is the unbounded controller's (``control.max_push_mm: null``, eq. 6 as the paper
+    writes it); with the push bound (control/limits/push.py) the run pushes 0.5 mm at most and
+    scans the whole path (docs/results.md, the push bound).
     """
     overrides = ["perception.mode=images", "sim.seed=1", "path.bscan_spacing_mm=1.0",
-                 "control.stall_timeout_s=1.0"]  # fmt: skip
+                 "control.stall_timeout_s=1.0", "control.max_push_mm=null"]  # fmt: skip
     base = build_scenario(load_config(None, overrides))
     assert base.config.sim.tissue == "rigid"
     assert dry_run_tissue(base.config) == "penetrable"

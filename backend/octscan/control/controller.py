@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,9 +17,10 @@ from octscan.control.contact_hysteresis import (
 from octscan.control.contact_state import ContactState, EtaLevels
 from octscan.control.limits.actuators import increment_bounds
 from octscan.control.limits.lens_step import limit_lens_step
+from octscan.control.limits.push import PUSH_TOL_MM, push_mm, push_row, push_step_scale
 from octscan.control.limits.visibility import visibility_rows
 from octscan.control.normal_filter import filter_normal
-from octscan.control.qp import QpProblem, QpTerms, Weights, build_qp
+from octscan.control.qp import PUSH_ROW, QpProblem, QpTerms, Weights, build_qp
 from octscan.control.tasks.camera_displacement import camera_displacement_term
 from octscan.control.tasks.contact import contact_term
 from octscan.control.tasks.image_position import image_position_term
@@ -29,6 +31,9 @@ from octscan.control.verified_solver import VerifiedQpSolver, VerifiedSolution
 from octscan.errors import SolverError
 from octscan.kinematics.robot import ProbeKinematics
 from octscan.types import FloatArray
+
+PUSH_CORRECTIONS = 3
+"""Re-solves with the push row lowered by the curvature's excess, at most (Controller.step)."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +64,11 @@ class ControllerParams:
     lens_step_within_px: float = 10.0
     """Beyond this image error (an approach to a point, not tracking) the limit on the lens'
     motion (``Observation.lens_step_bound_mm``) does not act."""
+    max_push_mm: float | None = None
+    """The bound on the lens' push past the tissue surface (limits/push.py) [mm]; None: no bound
+    (eq. 6 as the paper writes it). It acts where the observation gives the surface."""
+    sheath_radius_mm: float = 0.0
+    """The sheath's radius, for the height at which it touches the surface [mm]."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +102,17 @@ class Observation:
     """The lens' motion along the tissue this step is limited to (limits/lens_step.py) [mm],
     when the image error is within ``ControllerParams.lens_step_within_px``; None: no limit. The
     scan's, set with the sub-points the desired point advances by (scan/stepper.py)."""
+    surface_point_mm: FloatArray | None = None
+    """A point of the tissue surface the controller believes in, F_c0 (3,) [mm]; with
+    ``surface_normal`` the plane the push bound (``ControllerParams.max_push_mm``) holds the lens
+    of ``model`` to. None: no push bound this step."""
+    surface_normal: FloatArray | None = None
+    """That plane's unit normal, out of the tissue (3,); None: the step's m. Not the tasks' m:
+    a normal disturbed by psi (Table I) tilts a plane through a point 10-20 mm away from the lens
+    by millimetres there, and the bound would act on a push that is not there."""
+    model_at: Callable[[FloatArray], ProbeKinematics] | None = None
+    """The kinematic model at any q, for the push bound's check of the step's end (the row is
+    the Jacobian's prediction; limits/push.py). None: the row alone."""
 
 
 @dataclass(frozen=True)
@@ -162,7 +183,13 @@ class Controller:
         lower, upper = increment_bounds(
             q_ref, p.limits.q_min, p.limits.q_max, p.limits.dq_min, p.limits.dq_max
         )
-        return build_qp(terms, p.weights, visibility, lower, upper), eta
+        push = None
+        if p.max_push_mm is not None and obs.surface_point_mm is not None:
+            m_s = m if obs.surface_normal is None else obs.surface_normal
+            now = push_mm(model.t_c0_oct, model.n, m_s, obs.surface_point_mm, p.sheath_radius_mm)
+            push = push_row(model.J_r, m_s, believed_push_mm(now, obs.contact), p.max_push_mm,
+                            lower, upper)  # fmt: skip
+        return build_qp(terms, p.weights, visibility, lower, upper, push), eta
 
     def step(self, obs: Observation) -> ControlStep:
         """Algorithm 1, lines 8-11: build the QP and solve it to a verified optimum."""
@@ -176,12 +203,19 @@ class Controller:
             )
         solution = self.solver.solve(problem)
         m = self.normal(obs)
+        push_at = self._push_at(obs, m)
+        if push_at is not None:
+            problem, solution = self._correct_push(problem, solution, *push_at)
         dq = np.array(solution.dq, dtype=float)
         bound = obs.lens_step_bound_mm
         if bound is not None and (
             float(np.linalg.norm(obs.s_m_px - obs.p_d_px)) <= self.params.lens_step_within_px
         ):
             dq = limit_lens_step(obs.model.J_r, m, dq, bound)
+        if push_at is not None:
+            at, limit = push_at
+            scale = push_step_scale(lambda s: at(s * dq), limit)
+            dq = dq if scale == 1.0 else dq * scale
         t2 = time.perf_counter()
         _, retracted = self._eta(obs)
         push_mm = -float(m @ obs.model.J_r @ dq)
@@ -198,6 +232,67 @@ class Controller:
             build_time_s=t1 - t0,
             step_time_s=t2 - t0,
         )
+
+    def _push_at(
+        self, obs: Observation, m: FloatArray
+    ) -> tuple[Callable[[FloatArray], float], float] | None:
+        """The push after a step Delta q on the model, and its limit max(b, p) (None: no bound)."""
+        p, point, model_at = self.params, obs.surface_point_mm, obs.model_at
+        if p.max_push_mm is None or point is None or model_at is None:
+            return None
+        m_s = m if obs.surface_normal is None else obs.surface_normal
+        q, r = obs.model.q, p.sheath_radius_mm
+
+        def at(dq: FloatArray) -> float:
+            probe = model_at(q + dq)
+            return push_mm(probe.t_c0_oct, probe.n, m_s, point, r)
+
+        now = push_mm(obs.model.t_c0_oct, obs.model.n, m_s, point, r)
+        believed = believed_push_mm(now, obs.contact)
+        # The model's push may exceed the believed one by what the B-scan corrected.
+        return at, max(p.max_push_mm, believed) + (now - believed)
+
+    def _correct_push(
+        self,
+        problem: QpProblem,
+        solution: VerifiedSolution,
+        at: Callable[[FloatArray], float],
+        limit_mm: float,
+    ) -> tuple[QpProblem, VerifiedSolution]:
+        """Re-solve with the push row lowered by what the kinematics' curvature added.
+
+        The row bounds the Jacobian's prediction; a step that bends the lens along an arc ends
+        deeper than predicted, and at the bound (row upper 0) the scaling alone would stop the
+        step. Lowering the row's upper bound by the excess (up to ``PUSH_CORRECTIONS`` times)
+        lets the step move on the surface; a correction the solver cannot solve is not taken.
+        """
+        if problem.l.size <= PUSH_ROW:
+            return problem, solution
+        for _ in range(PUSH_CORRECTIONS):
+            excess = at(np.asarray(solution.dq, dtype=float)) - limit_mm
+            if not excess > PUSH_TOL_MM:
+                break
+            upper = problem.u.copy()
+            upper[PUSH_ROW] -= excess
+            lowered = replace(problem, u=upper)
+            again = self.solver.solve(lowered)
+            if again.source == "hold":
+                break
+            problem, solution = lowered, again
+        return problem, solution
+
+
+def believed_push_mm(model_push_mm: float, contact: ContactState) -> float:
+    """The push the controller believes in: its model's, unless the B-scan says otherwise.
+
+    Out of contact (states I and II) the sheath presses nothing, whatever the model says: a
+    model whose lens is past the surface without contact is off (model errors; the plane not
+    where it was believed), and the push is taken as 0 there, so that the bound lets the lens
+    approach by ``max_push_mm`` per step until the contact is seen. In contact the model's.
+    """
+    if contact is ContactState.CONTACT:
+        return model_push_mm
+    return min(model_push_mm, 0.0)
 
 
 def _finite(problem: QpProblem) -> bool:

@@ -16,7 +16,7 @@ import daqp
 import numpy as np
 
 from octscan.control.osqp_solver import RawSolution
-from octscan.control.qp import N_VISIBILITY_ROWS, QpProblem
+from octscan.control.qp import N_ROWS, N_VISIBILITY_ROWS, QpProblem
 from octscan.control.tasks.base import N_DOF
 
 _DAQP_OPTIMAL = (1, 2)
@@ -27,12 +27,13 @@ def solve_exact(problem: QpProblem) -> RawSolution:
     """Solve ``problem`` with daqp; duals returned with osqp's sign convention.
 
     daqp takes the simple bounds first (the last five rows of our A are the identity), then the
-    general rows.
+    general rows (eq. 20's, and the push bound's when there is one).
     """
     t0 = time.perf_counter()
-    A_general = np.ascontiguousarray(problem.A[:N_VISIBILITY_ROWS])
-    upper = np.concatenate([problem.box_upper, problem.u[:N_VISIBILITY_ROWS]])
-    lower = np.concatenate([problem.box_lower, problem.l[:N_VISIBILITY_ROWS]])
+    general = problem.general_rows
+    A_general = np.ascontiguousarray(problem.A[general])
+    upper = np.concatenate([problem.box_upper, problem.u[general]])
+    lower = np.concatenate([problem.box_lower, problem.l[general]])
     sense = np.zeros(upper.size, dtype=np.int32)
     x, _fval, exitflag, info = daqp.solve(
         np.ascontiguousarray(problem.M),
@@ -43,7 +44,9 @@ def solve_exact(problem: QpProblem) -> RawSolution:
         sense,
     )
     lam = np.asarray(info["lam"], dtype=float)
-    y = np.concatenate([lam[N_DOF:], lam[:N_DOF]])
+    y = np.zeros(problem.l.size)
+    y[N_VISIBILITY_ROWS:N_ROWS] = lam[:N_DOF]
+    y[general] = lam[N_DOF:]
     return RawSolution(
         x=np.asarray(x, dtype=float),
         y=y,

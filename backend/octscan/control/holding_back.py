@@ -9,6 +9,8 @@ thresholds (line 14) after the last one:
 1. a joint at the end of its range whose bound is active in the QP (eq. 8):
    ``joint limit: q_x min``;
 2. an active visibility row (eq. 20): ``visibility: the probe leaves the rectangle (left edge)``;
+   the push bound's row (limits/push.py): ``push bound: the lens at control.max_push_mm past
+   the tissue``;
 3. otherwise the thresholds that failed at the last step: ``orientation not reached
    (|n.m| > e_o,t)``, ``image position not reached (e_i > e_i,t)``, ``no contact``.
 """
@@ -21,14 +23,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from octscan.control.algorithm1 import Thresholds
-from octscan.control.qp import N_VISIBILITY_ROWS
+from octscan.control.qp import N_ROWS, N_VISIBILITY_ROWS
 from octscan.types import FloatArray
 
-QP_ROW_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
-"""The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, then the bounds of Delta q.
-The same names as ``octscan.controller.telemetry.CONSTRAINT_NAMES`` (a test keeps them so)."""
+QP_ROW_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y", "push")
+"""The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, the bounds of Delta q, then
+the push bound (``control.max_push_mm``, limits/push.py) when set. The same names as
+``octscan.controller.telemetry.CONSTRAINT_NAMES`` (a test keeps them so)."""
 
-JOINT_NAMES = QP_ROW_NAMES[N_VISIBILITY_ROWS:]
+JOINT_NAMES = QP_ROW_NAMES[N_VISIBILITY_ROWS:N_ROWS]
 """q = [alpha, beta, d, q_x, q_y]."""
 
 VISIBILITY_EDGES = {
@@ -50,6 +53,7 @@ REASON_ORIENTATION = "orientation not reached (|n.m| > e_o,t)"
 REASON_IMAGE = "image position not reached (e_i > e_i,t)"
 REASON_NO_CONTACT = "no contact"
 REASON_VISIBILITY = "visibility: the probe leaves the rectangle"
+REASON_PUSH = "push bound: the lens at control.max_push_mm past the tissue"
 THRESHOLD_REASONS = {
     "orientation": REASON_ORIENTATION,
     "image": REASON_IMAGE,
@@ -124,6 +128,8 @@ def holding_back(
     edges = [VISIBILITY_EDGES[n] for n in limiting if n in VISIBILITY_EDGES]
     if edges:
         parts.append(f"{REASON_VISIBILITY} ({', '.join(edges)})")
+    if "push_max" in limiting:
+        parts.append(REASON_PUSH)
     if not parts:
         parts = [THRESHOLD_REASONS[name] for name in failed]
     return "; ".join(parts) if parts else f"not reached within {steps} steps"

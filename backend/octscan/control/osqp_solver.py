@@ -1,7 +1,8 @@
 """The osqp backend: one workspace set up on the first step and updated in place after.
 
 The sparsity patterns are fixed once: the upper triangle of M (15 entries) and A with its
-visibility rows on the three instrument columns plus the identity (11 entries). Structural zeros
+visibility rows on the three instrument columns plus the identity (11 entries), and the push
+bound's row on all five columns when the problem has one (16). Structural zeros
 that happen to be numerically zero stay in the pattern, so ``update`` never changes the shape.
 osqp keeps its last primal-dual pair, which warm-starts the next solve.
 """
@@ -48,7 +49,7 @@ class OsqpSettings:
 
 @dataclass(frozen=True)
 class RawSolution:
-    """What a backend returned: x (5,), y (7,), its status and cost."""
+    """What a backend returned: x (5,), y (one per row of A), its status and cost."""
 
     x: FloatArray
     y: FloatArray
@@ -58,9 +59,9 @@ class RawSolution:
     solve_time_s: float
 
 
-def _pattern() -> tuple[
-    tuple[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]
-]:
+def _pattern(
+    push_row: bool,
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(rows, cols, indptr) of triu(M) and of A, in CSC (column-major) order."""
     p_rows, p_cols, p_ptr = [], [], [0]
     for j in range(N_DOF):
@@ -76,12 +77,16 @@ def _pattern() -> tuple[
                 a_cols.append(j)
         a_rows.append(N_VISIBILITY_ROWS + j)
         a_cols.append(j)
+        if push_row:
+            a_rows.append(N_ROWS)
+            a_cols.append(j)
         a_ptr.append(len(a_rows))
     as_arrays = (np.array(p_rows), np.array(p_cols), np.array(p_ptr))
     return as_arrays, (np.array(a_rows), np.array(a_cols), np.array(a_ptr))
 
 
-_P_PATTERN, _A_PATTERN = _pattern()
+_PATTERNS = {N_ROWS: _pattern(False), N_ROWS + 1: _pattern(True)}
+"""The patterns by the problem's number of rows (without and with the push bound)."""
 
 
 class OsqpQpSolver:
@@ -90,12 +95,15 @@ class OsqpQpSolver:
     def __init__(self, settings: OsqpSettings | None = None) -> None:
         self.settings = settings or OsqpSettings()
         self._solver: osqp.OSQP | None = None
+        self._rows = 0
+        """The number of rows the workspace was set up for."""
 
     def _setup(self, problem: QpProblem) -> None:
-        pr, pc, pp = _P_PATTERN
-        ar, ac, ap = _A_PATTERN
+        rows = problem.l.size
+        (pr, pc, pp), (ar, ac, ap) = _PATTERNS[rows]
         P = sp.csc_matrix((problem.M[pr, pc], pr, pp), shape=(N_DOF, N_DOF))
-        A = sp.csc_matrix((problem.A[ar, ac], ar, ap), shape=(N_ROWS, N_DOF))
+        A = sp.csc_matrix((problem.A[ar, ac], ar, ap), shape=(rows, N_DOF))
+        self._rows = rows
         s = self.settings
         self._solver = osqp.OSQP()
         self._solver.setup(
@@ -116,11 +124,10 @@ class OsqpQpSolver:
     def solve(self, problem: QpProblem) -> RawSolution:
         """Update the workspace with ``problem`` and solve it."""
         t0 = time.perf_counter()
-        if self._solver is None:
+        if self._solver is None or problem.l.size != self._rows:
             self._setup(problem)
         else:
-            pr, pc, _ = _P_PATTERN
-            ar, ac, _ = _A_PATTERN
+            (pr, pc, _), (ar, ac, _) = _PATTERNS[self._rows]
             # The workspace object's own update skips osqp.OSQP.update's bookkeeping for
             # derivatives, which the controller does not use.
             inner = self._solver._solver

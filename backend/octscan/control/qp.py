@@ -5,10 +5,11 @@ Standard form (the one osqp takes)::
     minimize    1/2 x^T M x + c^T x
     subject to  l <= A x <= u
 
-with x = Delta q (5,). The first two rows of A are the visibility constraint (eq. 20), the last
-five the identity carrying the actuator bounds (eq. 8). The duals ``y`` of a solution follow
-osqp's sign: y_i > 0 when the upper bound u_i is active, y_i < 0 when the lower bound l_i is, so
-that M x + c + A^T y = 0 at the optimum.
+with x = Delta q (5,). The first two rows of A are the visibility constraint (eq. 20), the next
+five the identity carrying the actuator bounds (eq. 8); with ``control.max_push_mm`` set, an
+eighth row bounds the push past the tissue surface (limits/push.py, not in the paper). The
+duals ``y`` of a solution follow osqp's sign: y_i > 0 when the upper bound u_i is active,
+y_i < 0 when the lower bound l_i is, so that M x + c + A^T y = 0 at the optimum.
 """
 
 from __future__ import annotations
@@ -17,12 +18,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from octscan.control.limits.push import PushRow
 from octscan.control.limits.visibility import VisibilityRows
 from octscan.control.tasks.base import N_DOF, QuadraticTerm
 from octscan.types import FloatArray
 
 N_VISIBILITY_ROWS = 2
 N_ROWS = N_VISIBILITY_ROWS + N_DOF
+"""Rows without the push bound (eqs. 8 and 20)."""
+PUSH_ROW = N_ROWS
+"""The index of the push bound's row, when there is one (limits/push.py)."""
 
 
 @dataclass(frozen=True)
@@ -40,7 +45,10 @@ class Weights:
 
 @dataclass(frozen=True)
 class QpProblem:
-    """min 1/2 x^T M x + c^T x  s.t.  l <= A x <= u;  M (5, 5), c (5,), A (7, 5), l, u (7,)."""
+    """min 1/2 x^T M x + c^T x  s.t.  l <= A x <= u;  M (5, 5), c (5,), A (7, 5), l, u (7,).
+
+    With the push bound, A (8, 5), l, u (8,): its row last (``PUSH_ROW``).
+    """
 
     M: FloatArray
     c: FloatArray
@@ -55,12 +63,17 @@ class QpProblem:
     @property
     def box_lower(self) -> FloatArray:
         """Delta q_l (5,)."""
-        return self.l[N_VISIBILITY_ROWS:]
+        return self.l[N_VISIBILITY_ROWS:N_ROWS]
 
     @property
     def box_upper(self) -> FloatArray:
         """Delta q_u (5,)."""
-        return self.u[N_VISIBILITY_ROWS:]
+        return self.u[N_VISIBILITY_ROWS:N_ROWS]
+
+    @property
+    def general_rows(self) -> list[int]:
+        """The rows other than the box: eq. (20)'s, and the push bound's when there is one."""
+        return [*range(N_VISIBILITY_ROWS), *range(N_ROWS, self.l.size)]
 
 
 @dataclass(frozen=True)
@@ -82,10 +95,12 @@ def build_qp(
     visibility: VisibilityRows,
     dq_lower: FloatArray,
     dq_upper: FloatArray,
+    push: PushRow | None = None,
 ) -> QpProblem:
     """Eq. (6): M = sum chi_j M_j, c = sum chi_j c_j, with constraints (20) and (8).
 
-    The smoothing term, when given, is one more (M, c) pair with its own weight.
+    The smoothing term, when given, is one more (M, c) pair with its own weight; the push bound,
+    when given, one more row after the box.
     """
     weighted = [
         (weights.orientation, terms.orientation),
@@ -104,4 +119,8 @@ def build_qp(
     A = np.vstack([visibility.A_c, np.eye(N_DOF)])
     lower = np.concatenate([visibility.lower_px, dq_lower])
     upper = np.concatenate([visibility.upper_px, dq_upper])
+    if push is not None:
+        A = np.vstack([A, push.a])
+        lower = np.append(lower, push.lower_mm)
+        upper = np.append(upper, push.upper_mm)
     return QpProblem(M=0.5 * (M + M.T), c=c, A=A, l=lower, u=upper)

@@ -47,7 +47,7 @@ class VerifiedSolution:
     dq: FloatArray
     """(5,) [rad, rad, mm, mm, mm]; zeros when held."""
     y: FloatArray
-    """Duals (7,), osqp's sign convention; zeros when held."""
+    """Duals (one per row of A), osqp's sign convention; zeros when held."""
     source: str
     """``"osqp"``, ``"exact"`` or ``"hold"``."""
     osqp_status: str

@@ -21,8 +21,9 @@ from octscan.scan.result import TIMELINE_COLUMNS
 from octscan.scan.sensing import ModelSensing
 from octscan.types import FloatArray
 
-CONSTRAINT_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y")
-"""The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, then the bounds of Delta q."""
+CONSTRAINT_NAMES = ("visibility_u", "visibility_v", "alpha", "beta", "d", "q_x", "q_y", "push")
+"""The rows of the QP's A (octscan.control.qp): eq. (20)'s two rows, the bounds of Delta q, then
+the push bound (control.max_push_mm) when set."""
 
 
 def active_constraints(y: FloatArray, tol: float = 1e-9) -> list[str]:

@@ -45,6 +45,10 @@ class KinematicSim:
             return rest_on_surface(probe, sc.plane, sc.config.robot.sheath_radius_mm, sc.camera)
         return probe, 0.0
 
+    def kinematic_probe(self) -> ProbeKinematics:
+        """The probe where the true robot's kinematics put it (a rigid tissue not applied)."""
+        return self.robot.probe()
+
     def measure(self) -> Measurement:
         sc = self.scenario
         probe, pushed_mm = self.true_probe()

@@ -59,7 +59,7 @@ from octscan.errors import ConfigError
 from octscan.scan.kinematic_sim import KinematicSim
 from octscan.scan.perturbed_model import plant_scenario, true_path_mm
 from octscan.scan.scenario import Scenario
-from octscan.scan.sensing import ModelSensing
+from octscan.scan.sensing import PlantPoseSensing
 from octscan.scan.stepper import ScanStepper
 from octscan.types import FloatArray
 from octscan.world.model_errors import ModelErrors, model_errors
@@ -187,7 +187,7 @@ def check_path(
         first = len(verdicts)
         segment = _segment(scenario, path_mm, first, q_now, budget, first == 0, errors)
         plant = KinematicSim(plant_scenario(segment, errors))
-        stepper = ScanStepper(segment, ModelSensing(segment, plant))
+        stepper = ScanStepper(segment, PlantPoseSensing(segment, plant))
         free_steps = initial_steps if first == 0 else 0
         seen = _PointSteps()
         while not stopped:

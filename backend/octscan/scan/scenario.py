@@ -161,6 +161,8 @@ def build_scenario(config: Config) -> Scenario:
         contact_hysteresis=hysteresis_settings(config),
         normal_filter_gain=c.normal_filter_gain,
         lens_step_within_px=c.image_threshold_px,
+        max_push_mm=c.max_push_mm,
+        sheath_radius_mm=r.sheath_radius_mm,
     )
     s = c.solver
     return Scenario(

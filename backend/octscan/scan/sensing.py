@@ -61,6 +61,12 @@ class Plant(Protocol):
     def close(self) -> None: ...
 
 
+class KinematicPlant(Plant, Protocol):
+    """A plant that also says where its kinematics put the probe (the in-process one)."""
+
+    def kinematic_probe(self) -> ProbeKinematics: ...
+
+
 @dataclass(frozen=True)
 class Sensed:
     """What the controller believes after a step's motion (for Algorithm 1's line 14)."""
@@ -144,6 +150,10 @@ class ModelSensing:
     def model(self, q_cmd: FloatArray) -> ProbeKinematics:
         return self.scenario.model.probe(q_cmd)
 
+    def surface_point_mm(self, q_cmd: FloatArray) -> FloatArray:
+        """The push bound's point of the tissue surface (controller.Observation): the plane's."""
+        return self.scenario.plane.point_mm
+
     def desired_px(self, k: int) -> FloatArray:
         return self.plant.desired_in_image(self.scenario.path_axis_mm[k])
 
@@ -166,3 +176,26 @@ class ModelSensing:
 
     def close(self) -> None:
         self.plant.close()
+
+
+class PlantPoseSensing(ModelSensing):
+    """Model sensing whose push bound holds the plant's lens, not the model's (path check).
+
+    The images mode's controller sees its probe registered on the markers, where the robot's
+    kinematics put it, and bounds that lens' push (control/limits/push.py). A dry run on a plant
+    with the images mode's model errors (scan/path_check.py) keeps the model's Jacobians at the
+    commanded q, whose lens is millimetres off the plant's (the camera's J_c error carries the
+    channel with it); bounding the model's lens would hold the plant's off the tissue. So the
+    surface is moved along m by the plant's lens height over the model's: the bound then holds
+    the plant's lens, as the images-mode controller holds its estimate.
+    """
+
+    def __init__(self, scenario: Scenario, plant: KinematicPlant) -> None:
+        super().__init__(scenario, plant)
+        self.kinematic_plant = plant
+
+    def surface_point_mm(self, q_cmd: FloatArray) -> FloatArray:
+        plane = self.scenario.plane
+        model_lens = self.scenario.model.probe(q_cmd).t_c0_oct
+        true_lens = self.kinematic_plant.kinematic_probe().t_c0_oct
+        return plane.point_mm - plane.m * float(plane.m @ (true_lens - model_lens))

@@ -93,6 +93,13 @@ class ScanStepper:
             self.result.reconfigurations = self.reconfigurer.records
         self._skip_outside()
 
+    def _surface_point_mm(self) -> np.ndarray:
+        """The push bound's point of the tissue surface (controller.Observation)."""
+        of_sensing = getattr(self.sensing, "surface_point_mm", None)
+        if of_sensing is None:
+            return self.scenario.plane.point_mm
+        return np.asarray(of_sensing(self.q_cmd), dtype=float)
+
     def _desired_px(self, k: int, fraction: float) -> np.ndarray:
         """The desired sub-point in the image: between the images of points k-1 and k."""
         if fraction >= 1.0 or k == 0:
@@ -126,6 +133,12 @@ class ScanStepper:
             q_command=self.q_cmd,
             penetration_mm=sensed.penetration_mm,
             lens_step_bound_mm=self.lens_step_bound_mm,
+            # The push bound's surface: the scene's plane, the one the path lies on (model mode)
+            # and the drawn path is back-projected onto (images mode); a sensing may move it
+            # (sensing.PlantPoseSensing, the path check's dry run).
+            surface_point_mm=self._surface_point_mm(),
+            surface_normal=self.scenario.plane.m,
+            model_at=self.scenario.model.probe,
         )
         try:
             out = self.controller.step(obs)
