@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from octscan.config import load_config
@@ -37,15 +39,22 @@ def test_the_ik_puts_the_lens_on_the_point_perpendicular_and_inside():
     assert np.all(q >= lim.q_min) and np.all(q <= lim.q_max)
 
 
-def test_a_planned_reconfiguration_keeps_every_step_within_bounds_and_the_lens_inside():
+def _plan_from_90_to_115(**margins: float) -> tuple[Any, Any, Any]:
+    """The circle's scenario, its IK at point 90 and a plan from there to point 115."""
     sc = _scenario()
     lim, m = sc.controller.limits, sc.plane.m
-    # Start on one branch at point 90, plan to point 115 (on the other).
     starts = ik_starts(sc.q_initial, sc.q_initial, lim.q_max)
     q0 = solve_point_ik(sc.model, sc.path_axis_mm[90], m, RECT, lim.q_min, lim.q_max, starts)
     assert q0 is not None
     found = plan_reconfiguration(sc.model, q0, sc.q_initial, [sc.path_axis_mm[115]], m, 3.0,
-                                 RECT, lim.q_min, lim.q_max, lim.dq_max)  # fmt: skip
+                                 RECT, lim.q_min, lim.q_max, lim.dq_max, **margins)  # fmt: skip
+    return sc, q0, found
+
+
+def test_a_planned_reconfiguration_keeps_every_step_within_bounds_and_the_lens_inside():
+    # Start on one branch at point 90, plan to point 115 (on the other).
+    sc, q0, found = _plan_from_90_to_115()
+    lim, m = sc.controller.limits, sc.plane.m
     assert found is not None
     index, plan = found
     assert index == 0
@@ -80,14 +89,8 @@ def test_the_edge_hold_counts_visibility_steps_at_one_desired_point():
 
 
 def test_a_margin_keeps_the_move_and_the_target_that_far_inside():
-    sc = _scenario()
-    lim, m = sc.controller.limits, sc.plane.m
-    starts = ik_starts(sc.q_initial, sc.q_initial, lim.q_max)
-    q0 = solve_point_ik(sc.model, sc.path_axis_mm[90], m, RECT, lim.q_min, lim.q_max, starts)
-    assert q0 is not None
-    found = plan_reconfiguration(sc.model, q0, sc.q_initial, [sc.path_axis_mm[115]], m, 3.0,
-                                 RECT, lim.q_min, lim.q_max, lim.dq_max, margin_px=6.0,
-                                 target_margin_px=4.0)  # fmt: skip
+    sc, q0, found = _plan_from_90_to_115(margin_px=6.0, target_margin_px=4.0)
+    m = sc.plane.m
     assert found is not None
     _, plan = found
     u, v = sc.model.probe(plan.q_target).s_ck_px
