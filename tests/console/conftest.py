@@ -193,6 +193,19 @@ class ConsolePage:
         )
         return str(self.page.locator("#check-summary").get_attribute("data-state"))
 
+    def home(self, timeout_s: float = 60.0) -> dict[str, Any]:
+        """Click Home and wait for that motion home to end; its final status."""
+        clicked_s = time.time()
+        self.page.click("#btn-home")
+        deadline = time.monotonic() + timeout_s
+        home = None
+        while time.monotonic() < deadline:
+            home = self.demo.api("api/status")["home"]
+            if home and home["started_at_s"] >= clicked_s - 1 and home["state"] in ("done", "stopped"):
+                return dict(home)
+            self.page.wait_for_timeout(100)
+        raise AssertionError(f"the motion home did not end within {timeout_s} s: {home}")
+
     def drawn(self) -> list[list[float]]:
         return list(self.page.evaluate("() => window.octscan.editor.points"))
 

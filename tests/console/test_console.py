@@ -232,14 +232,7 @@ def test_a_stalled_scan_says_why_and_home_brings_the_robot_back(console: Console
     )
     console.screenshot("stalled")
     assert page.locator("#btn-home").is_enabled()
-    clicked_s = time.time()
-    page.click("#btn-home")
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        home = console.demo.api("api/status")["home"]
-        if home and home["started_at_s"] >= clicked_s - 1 and home["state"] in ("done", "stopped"):
-            break
-        page.wait_for_timeout(100)
+    home = console.home()
     assert home["state"] == "done" and home["steps"] > 10, home
     q = console.demo.api("api/status")["telemetry"]["q"]
     assert abs(q[3]) < 0.2 and abs(q[4]) < 0.2, q  # the camera back at the start (0, 0)

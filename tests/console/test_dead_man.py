@@ -68,6 +68,11 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     # full run once saw no second pause within 5 s of the page hidden).
     demo.post("api/scan/abort")
     console.wait_mode("aborted", "done", timeout_s=20)
+    # Home first: Start sends the drawn pixels again, and from wherever the first scan left the
+    # camera they can land out of reach (a CI run saw the second scan stall at k = 0 on q_x min
+    # before the page was hidden).
+    page.wait_for_selector("#btn-home:enabled", timeout=20000)
+    assert console.home()["state"] == "done"
     page.wait_for_selector("#btn-start:enabled", timeout=20000)
     page.click("#btn-start")
     console.wait_mode("tracking", "positioning", timeout_s=30)
