@@ -201,7 +201,8 @@ class ConsolePage:
         home = None
         while time.monotonic() < deadline:
             home = self.demo.api("api/status")["home"]
-            if home and home["started_at_s"] >= clicked_s - 1 and home["state"] in ("done", "stopped"):
+            ended = home and home["state"] in ("done", "stopped")
+            if ended and home["started_at_s"] >= clicked_s - 1:
                 return dict(home)
             self.page.wait_for_timeout(100)
         raise AssertionError(f"the motion home did not end within {timeout_s} s: {home}")
