@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -20,6 +21,7 @@ from fastapi.testclient import TestClient
 
 from octscan.config import Config, load_config
 from octscan.controller.process import ControllerProcess
+from octscan.realtime import CONTROLLER_NICE, set_process_nice
 from octscan.service.access import Role, TokenStore
 from octscan.service.app import create_app
 from octscan.service.assembly import local_web, remote_web
@@ -62,6 +64,13 @@ def service_on_twin(
     gc.freeze()
     bridge = BridgeProcess(config.model_dump(mode="json"))
     controller = ControllerProcess(config) if split else None
+    nice_before = os.getpriority(os.PRIO_PROCESS, 0)
+    if not split:
+        # The controller in this process at `octscan controller`'s niceness, as its threads
+        # start (they inherit the calling thread's): beside a busy job on two cores, at an
+        # ordinary one, its loop waited behind the interpreter's lock held by a preempted
+        # thread of its own and the bridge's watchdog tripped (a fresh clone's run).
+        set_process_nice(CONTROLLER_NICE)
     web_context = remote_web(config) if split else local_web(config, recordings)
     web = web_context.__enter__()
     runtime: Any = web if web.controller is None else web.controller
@@ -104,6 +113,7 @@ def service_on_twin(
             controller.close()
         bridge.close()
         gc.unfreeze()
+        os.setpriority(os.PRIO_PROCESS, 0, nice_before)
 
 
 LOCAL_BASE_URL = "http://127.0.0.1"

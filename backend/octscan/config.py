@@ -190,7 +190,8 @@ class ControlConfig(_Model):
     stall_timeout_s: float = Field(3.0, gt=0)
     """No progress on k (Algorithm 1's desired point) for this long after the initial positioning
     ends the scan ``stalled``, its reason the constraints that held it back. ``sim run`` counts
-    simulated time (steps x ``twin.control_period_s``), the controller its own clock. 3 s is 150
+    simulated time (steps x ``twin.control_period_s``), the controller its own clock and as many
+    steps at the control period (a loop starved of the cores is late, not stalled). 3 s is 150
     steps at 50 Hz; the longest any point of Table I's 40 runs took is 22 (docs/controller.md)."""
     home_lift_mm: float = Field(3.0, gt=0, le=20)
     """How far ``octscan home`` first lifts the lens off the tissue, along its normal m."""

@@ -65,6 +65,23 @@ def test_the_watch_counts_from_the_end_of_the_positioning_and_each_advance_of_k(
     assert watch.stalled_for_s() == pytest.approx(2.0)
 
 
+def test_a_starved_loop_is_late_not_stalled() -> None:
+    """Live, the timeout is of the clock and of steps at the control period: a loop that ran 3
+    steps in 3 s (the host's cores taken) has not had the chance to progress."""
+    clock = FakeClock()
+    watch = StallWatch(3.0, clock, min_steps=150)
+    assert not watch.step(4, (), positioning=False)
+    for i in range(1, 150):
+        clock.now_s = 1.0 * i  # 1 s per step
+        assert not watch.step(4, ("orientation",), positioning=False)
+    clock.now_s += 1.0
+    assert watch.step(4, ("orientation",), positioning=False)  # the 150th step at k = 4
+    assert watch.stalled_steps() == 150
+    watch.restart()
+    clock.now_s += 0.02
+    assert not watch.step(4, (), positioning=False) and watch.stalled_steps() == 1
+
+
 def test_a_path_out_of_reach_ends_stalled_after_the_timeout_with_the_checks_reason() -> None:
     scenario = stuck_scan()
     result = run_scan(scenario)

@@ -38,7 +38,7 @@ from octscan.scan.result import (
 )
 from octscan.scan.scenario import Scenario, lens_step_bound_mm
 from octscan.scan.sensing import Sensed, Sensing
-from octscan.scan.stall import StallWatch
+from octscan.scan.stall import StallWatch, stall_steps
 from octscan.types import FloatArray
 
 
@@ -93,8 +93,10 @@ class ScanStepper:
         self.stall = StallWatch(
             cfg.control.stall_timeout_s,
             clock if clock is not None else (lambda: self.steps * period_s),
+            min_steps=stall_steps(cfg.control.stall_timeout_s, period_s),
         )
-        """No progress on k for ``control.stall_timeout_s``: the scan ends, stalled."""
+        """No progress on k for ``control.stall_timeout_s``, of the clock and of steps at the
+        control period: the scan ends, stalled."""
         if reconfigure is None:
             reconfigure = cfg.control.visibility_reconfigure
         self.reconfigurer = EdgeReconfigurer(scenario, sensing, planner) if reconfigure else None
