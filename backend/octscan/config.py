@@ -193,6 +193,11 @@ class ControlConfig(_Model):
     simulated time (steps x ``twin.control_period_s``), the controller its own clock and as many
     steps at the control period (a loop starved of the cores is late, not stalled). 3 s is 150
     steps at 50 Hz; the longest any point of Table I's 40 runs took is 22 (docs/controller.md)."""
+    qp_hold_fault_steps: int = Field(5, ge=1, le=50)
+    """The live scan ends in fault after this many consecutive steps without a verified QP
+    solution (each moves nothing: Delta q = 0, control/verified_solver.py); fewer hold and go
+    on, as ``sim run`` does. On a busy host a live step's solution occasionally failed to verify
+    ("solved inaccurate", the exact fallback too) where the next one did. 5 is 0.1 s at 50 Hz."""
     home_lift_mm: float = Field(3.0, gt=0, le=20)
     """How far ``octscan home`` first lifts the lens off the tissue, along its normal m."""
     visibility_reconfigure: bool = True

@@ -42,26 +42,56 @@ def _end_event(service: dict[str, Any], scan_id: str) -> dict[str, Any]:
     return dict(events[-1])
 
 
-def test_a_qp_without_solution_stops_the_scan_with_zero_motion(service):
-    scan_id, stepper = _running_stepper(service)
+def _failing_qp(stepper: Any, fail: Any) -> list[np.ndarray]:
+    """The stepper's QP made to fail at the steps where ``fail()`` says so; the commanded q
+    before each failed step."""
     solver = stepper.controller.solver
     solve = solver.solve
     held: list[np.ndarray] = []
 
     def failing(problem: Any) -> Any:
         out = solve(problem)
-        hold = replace(out, dq=np.zeros_like(out.dq), source="hold", osqp_status="max_iter_reached")
+        if not fail():
+            return out
         held.append(stepper.q_cmd.copy())  # where the robot is told to be before it
-        return hold
+        return replace(out, dq=np.zeros_like(out.dq), source="hold", osqp_status="max_iter_reached")
 
     solver.solve = failing
+    return held
+
+
+def test_a_qp_without_solution_stops_the_scan_with_zero_motion(service):
+    scan_id, stepper = _running_stepper(service)
+    held = _failing_qp(stepper, lambda: True)
     final = service["wait"](service["client"], scan_id, 10.0)
+    n = service["config"].control.qp_hold_fault_steps
     assert final["state"] == "fault"
-    assert final["reason"] == "QP not solved (osqp: max_iter_reached): zero motion"
-    assert len(held) == 1  # the first failed QP ends the scan
-    assert np.allclose(stepper.q_cmd, held[0], atol=1e-12)  # nothing moved on it
+    assert final["reason"] == f"QP not solved (osqp: max_iter_reached): zero motion for {n} steps"
+    assert len(held) == n  # control.qp_hold_fault_steps failed QPs in a row end the scan
+    assert np.allclose(stepper.q_cmd, held[0], atol=1e-12)  # nothing moved on them
     end = _end_event(service, scan_id)
     assert end["kind"] == "end" and end["state"] == "fault" and "QP not solved" in end["reason"]
+
+
+def test_a_qp_that_fails_now_and_then_holds_those_steps_and_the_scan_goes_on(service):
+    client = service["client"]
+    scan_id, stepper = _running_stepper(service)
+    n = service["config"].control.qp_hold_fault_steps
+    calls = iter(range(10**9))
+    # One failed step in every n + 3 for 60 steps: never n in a row.
+    held = _failing_qp(stepper, lambda: (i := next(calls)) < 60 and i % (n + 3) == 0)
+    deadline = time.monotonic() + 30
+    while len(held) < 60 // (n + 3):
+        assert time.monotonic() < deadline and client.get(f"/api/scans/{scan_id}").json()[
+            "state"
+        ] in ("positioning", "tracking"), client.get(f"/api/scans/{scan_id}").json()
+        time.sleep(0.05)
+    s = client.get(f"/api/scans/{scan_id}").json()
+    assert s["state"] in ("positioning", "tracking", "done"), s
+    texts = [e["text"] for e in client.get("/api/events?since=0").json()]
+    assert any("QP not solved (osqp: max_iter_reached)" in t and "holding" in t for t in texts)
+    client.post("/api/scan/abort")
+    service["wait"](client, scan_id, 20.0)
 
 
 def test_a_non_finite_measurement_stops_the_scan_with_the_reason(service):

@@ -27,6 +27,7 @@ import pytest
 import uvicorn
 
 from octscan.processes import free_loopback_port
+from octscan.scan.stall import stall_steps
 from octscan.service.access import Role
 from octscan.service.app import create_app
 from twin_service import POLYLINE, service_on_twin, wait_final, wait_until
@@ -90,7 +91,7 @@ def stalled(live: dict[str, Any]) -> dict[str, Any]:
     check = check_from_here(live, OUT_OF_REACH_PX)
     proc = cli(live, "scan", "--path", str(path_file), "--wait")
     telemetry = live["runtime"].telemetry
-    version, k_seen, k_changed_s, scan_id = 0, None, None, None
+    version, k_seen, k_changed_s, k_changed_step, scan_id = 0, None, None, None, None
     deadline = time.monotonic() + 120.0
     while proc.poll() is None and time.monotonic() < deadline:
         version, t = telemetry.wait_newer(version, 0.2)
@@ -98,13 +99,14 @@ def stalled(live: dict[str, Any]) -> dict[str, Any]:
             continue
         scan_id = t["scan_id"]
         if t["k"] != k_seen:  # the first step published at a new k: when k advanced
-            k_seen, k_changed_s = t["k"], float(t["time_s"])
+            k_seen, k_changed_s, k_changed_step = t["k"], float(t["time_s"]), t.get("step")
     out, err = proc.communicate(timeout=60.0)
     retake(live)
     assert scan_id is not None, err
     final = wait_final(live["client"], scan_id)
     return {"check": check, "code": proc.returncode, "out": out, "err": err, "final": final,
-            "k_last": k_seen, "k_changed_s": k_changed_s, "scan_id": scan_id}  # fmt: skip
+            "k_last": k_seen, "k_changed_s": k_changed_s, "k_changed_step": k_changed_step,
+            "scan_id": scan_id}  # fmt: skip
 
 
 def test_a_stuck_path_ends_stalled_within_the_timeout_and_scan_wait_exits_1(
@@ -119,12 +121,18 @@ def test_a_stuck_path_ends_stalled_within_the_timeout_and_scan_wait_exits_1(
     # What held it back, in the check's words: the camera at its range (d at its own, maybe).
     assert "joint limit: " in final["reason"] and "q_x min" in final["reason"], final
     assert 0 < final["k"] < final["path_points"] - 1  # it scanned the reachable half first
-    # Ended within stall_timeout_s + 1 s of its last progress on k (and not before the timeout).
-    timeout_s = live["config"].control.stall_timeout_s
+    # Ended once both the timeout and its steps at the control period had passed since its last
+    # progress on k (not before): within stall_timeout_s + 1 s, or, a loop slower than the
+    # control rate on a busy machine, at its steps.
+    config = live["config"]
+    timeout_s = config.control.stall_timeout_s
+    needed = stall_steps(timeout_s, config.twin.control_period_s)
     stuck_for_s = final["ended_at_s"] - stalled["k_changed_s"]
-    print(f"\nstalled at k = {final['k']}: ended {stuck_for_s:.2f} s after k last advanced "
-          f"(stall_timeout_s = {timeout_s:g})")  # fmt: skip
-    assert timeout_s - 0.1 <= stuck_for_s <= timeout_s + 1.0
+    stuck_steps = final["steps"] - stalled["k_changed_step"] - 1
+    print(f"\nstalled at k = {final['k']}: ended {stuck_for_s:.2f} s, {stuck_steps} steps after "
+          f"k last advanced (stall_timeout_s = {timeout_s:g}, {needed} steps)")  # fmt: skip
+    assert timeout_s - 0.1 <= stuck_for_s
+    assert stuck_for_s <= timeout_s + 1.0 or stuck_steps <= needed + 2
     # The command line: exit 1, progress on stderr while waiting, the metrics JSON last.
     assert stalled["code"] == 1, stalled["err"]
     prefix = f"octscan scan: {stalled['scan_id']} "

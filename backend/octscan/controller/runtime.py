@@ -367,10 +367,20 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart, HomePart):
         out = stepper.last
         if row is not None and out is not None and out.solution.source == "hold":
             # The verified QP gave no solution (osqp failed or its answer did not verify, and
-            # the exact solver failed too): this step moved nothing; the scan stops here.
+            # the exact solver failed too): this step moved nothing. A few such steps in a row
+            # hold; control.qp_hold_fault_steps of them end the scan.
             status = out.solution.osqp_status
-            self._finish(scan, ScanState.FAULT, f"QP not solved (osqp: {status}): zero motion")
-            return
+            scan.qp_holds += 1
+            if scan.qp_holds >= scan.scenario.config.control.qp_hold_fault_steps:
+                reason = f"QP not solved (osqp: {status}): zero motion"
+                if scan.qp_holds > 1:
+                    reason += f" for {scan.qp_holds} steps"
+                self._finish(scan, ScanState.FAULT, reason)
+                return
+            if scan.qp_holds == 1:
+                self.event("qp", f"QP not solved (osqp: {status}) at k = {row['k']}: holding")
+        elif row is not None:
+            scan.qp_holds = 0
         if stepper.finished:
             result = stepper.result
             if result.done:

@@ -79,6 +79,8 @@ class Scan:
     """Monotonic time the camera went stale (images mode: the robot holds), None while fresh."""
     penetration_mm: float = 0.0
     """The newest B-scan's penetration estimate (its contact arc)."""
+    qp_holds: int = 0
+    """Consecutive steps without a verified QP solution (``control.qp_hold_fault_steps``)."""
     begun_at_s: float | None = None
     """Monotonic time of the scan's begin (its metrics' wall time counts from it)."""
     final_steps: int = 0
