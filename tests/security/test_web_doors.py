@@ -32,7 +32,9 @@ FORGED = {"origin": OTHER_PORT, "sec-fetch-site": "same-site"}
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory, twin_service: Any) -> Iterator[Any]:
-    with twin_service(tmp_path_factory.mktemp("scans")) as (client, runtime, config):
+    """The layout ``octscan demo`` runs: the controller a process of its own (the 20,000-point
+    check's load falls on the web process and its check worker, never on the loop's)."""
+    with twin_service(tmp_path_factory.mktemp("scans"), split=True) as (client, runtime, config):
         yield client, config
 
 

@@ -42,6 +42,18 @@ def own_service(tmp_path: Path, twin_service: Any) -> Iterator[dict[str, Any]]:
         yield {"client": client, "runtime": runtime, "config": config}
 
 
+@pytest.fixture
+def split_service(tmp_path: Path, twin_service: Any) -> Iterator[dict[str, Any]]:
+    """A twin, an ``octscan controller`` process and a web runtime of this test alone: the
+    layout ``octscan demo`` runs, where the API's load falls on the web process, not the loop's.
+    (In one process, 6 threads flooding the API beside a busy job kept the loop off the
+    interpreter's lock until the bridge latched command_timeout.) At the default B-scan
+    spacing: a scan that outlasts the flood when its loop runs at full rate."""
+    spacing = "path.bscan_spacing_mm=0.1"
+    with twin_service(tmp_path / "scans", spacing, split=True) as (client, runtime, config):
+        yield {"client": client, "runtime": runtime, "config": config}
+
+
 FLOOD = 100
 """Requests in the flood before its E-stop (174-185 in 2 s on a quiet 2-core runner, 86 beside
 a busy loop)."""
@@ -242,9 +254,9 @@ def test_commands_delayed_below_the_watchdog_neither_hold_nor_stop_the_scan(
 
 
 def test_a_flooded_api_answers_without_5xx_and_the_scan_and_the_estop_still_work(
-    own_service: dict[str, Any],
+    split_service: dict[str, Any],
 ) -> None:
-    client, runtime = own_service["client"], own_service["runtime"]
+    client, runtime = split_service["client"], split_service["runtime"]
     scan_id = _start(client)
     stop = threading.Event()
     codes: dict[int, int] = {}
