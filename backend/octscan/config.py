@@ -205,6 +205,11 @@ class ControlConfig(_Model):
     visibility_lookahead_points: int = Field(30, ge=1)
     """How many path points ahead of the held one the reconfiguration may aim at; those passed
     over are skipped, ``unreachable inside the visibility rectangle``."""
+    visibility_search_max_iterations: int = Field(2000, ge=1, le=1_000_000)
+    """The SLSQP iterations one lift-and-reconfigure's search may spend over all its candidate
+    points, IK starts and motion projections (control/reconfigure.py, ``SearchBudget``); once
+    spent it tries no further point and finds no plan. A count, not a time: the scan's and the
+    path check's plans are the same on any machine, however loaded (docs/results.md)."""
     solver: SolverConfig = SolverConfig()
 
     @field_validator("visibility_rect_px", mode="after")

@@ -36,12 +36,38 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from octscan.kinematics.robot import RobotModel
+from octscan.kinematics.robot import ProbeKinematics, RobotModel
 from octscan.types import FloatArray
 
 IK_TOL = 1e-3
 """Residual accepted from SLSQP: [mm] on the lens position, on n . m, [px] inside the rectangle."""
 IK_MAX_ITER = 200
+
+
+class SearchBudget:
+    """The SLSQP iterations one search may still spend (a count: the same on any machine).
+
+    Every SLSQP run of a search (:func:`solve_point_ik`'s starts, :func:`project_lifted`'s
+    projections) takes at most what is left, and at most :data:`IK_MAX_ITER`; once it is spent
+    the search tries nothing more. ``limit`` None: unbounded.
+    """
+
+    def __init__(self, limit: int | None = None) -> None:
+        self.limit = limit
+        self.spent = 0
+
+    @property
+    def exhausted(self) -> bool:
+        return self.limit is not None and self.spent >= self.limit
+
+    def maxiter(self) -> int:
+        """The iterations the next SLSQP run may take."""
+        if self.limit is None:
+            return IK_MAX_ITER
+        return max(1, min(IK_MAX_ITER, self.limit - self.spent))
+
+    def take(self, iterations: int) -> None:
+        self.spent += max(1, int(iterations))
 
 
 @dataclass(frozen=True)
@@ -54,12 +80,31 @@ class Reconfiguration:
     target_mm: FloatArray
     """The path point (lens axis, F_c0) the target puts the lens on [mm]."""
     plan_time_s: float
+    search_iterations: int = 0
+    """SLSQP iterations the search spent (:class:`SearchBudget`), the failed candidates' too."""
 
 
 def shrink_rect(rect_px: Sequence[float], margin_px: float) -> tuple[float, float, float, float]:
     """The rectangle (u0, v0, u1, v1) with each side moved ``margin_px`` inwards [px]."""
     u0, v0, u1, v1 = (float(x) for x in rect_px)
     return (u0 + margin_px, v0 + margin_px, u1 - margin_px, v1 - margin_px)
+
+
+class _ProbeMemo:
+    """``model.probe`` of the last q asked for: SLSQP evaluates the objective, each constraint
+    and each Jacobian at the same iterate, each of which would compute the kinematics anew (the
+    same numbers: the memo changes no result, only the cost)."""
+
+    def __init__(self, model: RobotModel) -> None:
+        self.model = model
+        self._q: FloatArray | None = None
+        self._probe: ProbeKinematics | None = None
+
+    def __call__(self, q: FloatArray) -> ProbeKinematics:
+        q = np.asarray(q, dtype=float)
+        if self._probe is None or self._q is None or not np.array_equal(q, self._q):
+            self._q, self._probe = q.copy(), self.model.probe(q)
+        return self._probe
 
 
 def _inside_margins(s_px: FloatArray, rect_px: Sequence[float]) -> FloatArray:
@@ -77,29 +122,34 @@ def solve_point_ik(
     q_max: FloatArray,
     starts: Sequence[FloatArray],
     margin_px: float = 2.0,
+    budget: SearchBudget | None = None,
 ) -> FloatArray | None:
     """The least-camera-travel q with the lens on ``point_mm``, n . m = 0, the lens inside.
 
     ``margin_px``: how far inside the rectangle the lens is put (so that Algorithm 1, resuming
-    there, has room under eq. 20). None when no start converges to a feasible q.
+    there, has room under eq. 20). None when no start converges to a feasible q. ``budget``:
+    the SLSQP iterations left to the search (the starts after it is spent are not tried).
     """
+    budget = SearchBudget() if budget is None else budget
     point = np.asarray(point_mm, dtype=float)
     m = np.asarray(m, dtype=float)
     inner = (rect_px[0] + margin_px, rect_px[1] + margin_px,
              rect_px[2] - margin_px, rect_px[3] - margin_px)  # fmt: skip
     sides = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    at = _ProbeMemo(model)
     cons = [
-        {"type": "eq", "fun": lambda q: model.probe(q).t_c0_oct - point,
-         "jac": lambda q: model.probe(q).J_r},
-        {"type": "eq", "fun": lambda q: np.array([model.probe(q).n @ m]),
-         "jac": lambda q: np.concatenate([m @ model.probe(q).J_d, np.zeros(3)])[None, :]},
-        {"type": "ineq", "fun": lambda q: _inside_margins(model.probe(q).s_ck_px, inner),
-         "jac": lambda q: np.hstack([sides @ model.probe(q).J_m_ins, np.zeros((4, 2))])},
+        {"type": "eq", "fun": lambda q: at(q).t_c0_oct - point, "jac": lambda q: at(q).J_r},
+        {"type": "eq", "fun": lambda q: np.array([at(q).n @ m]),
+         "jac": lambda q: np.concatenate([m @ at(q).J_d, np.zeros(3)])[None, :]},
+        {"type": "ineq", "fun": lambda q: _inside_margins(at(q).s_ck_px, inner),
+         "jac": lambda q: np.hstack([sides @ at(q).J_m_ins, np.zeros((4, 2))])},
     ]  # fmt: skip
     bounds = list(zip(q_min, q_max, strict=True))
     best: FloatArray | None = None
     best_cost = np.inf
     for start in starts:
+        if budget.exhausted:
+            break
         x0 = np.clip(np.asarray(start, dtype=float), q_min, q_max)
         r = minimize(
             lambda q: q[3] ** 2 + q[4] ** 2,
@@ -108,8 +158,9 @@ def solve_point_ik(
             bounds=bounds,
             constraints=cons,
             method="SLSQP",
-            options={"maxiter": IK_MAX_ITER},
+            options={"maxiter": budget.maxiter()},
         )
+        budget.take(r.nit)
         q = np.clip(r.x, q_min, q_max)
         probe = model.probe(q)
         feasible = (
@@ -194,13 +245,17 @@ def project_lifted(
     dq_max: FloatArray,
     margin_px: float = 2.0,
     hold_angles: bool = False,
+    budget: SearchBudget | None = None,
 ) -> FloatArray | None:
     """The q nearest ``q_ref`` (in steps of dq_max), the lens lifted and inside the rectangle.
 
     The lens ``min_height_mm`` above the tissue plane through ``anchor_mm``; None if SLSQP finds
     no such q. ``hold_angles``: alpha and beta weigh 100 times more (d and the camera make the
-    height).
+    height). ``budget``: the search's SLSQP iterations left (None when spent already).
     """
+    budget = SearchBudget() if budget is None else budget
+    if budget.exhausted:
+        return None
     q_ref = np.asarray(q_ref, dtype=float)
     w = 1.0 / np.asarray(dq_max, dtype=float) ** 2
     if hold_angles:
@@ -208,12 +263,13 @@ def project_lifted(
     inner = (rect_px[0] + margin_px, rect_px[1] + margin_px,
              rect_px[2] - margin_px, rect_px[3] - margin_px)  # fmt: skip
     sides = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    at = _ProbeMemo(model)
     cons = [
-        {"type": "ineq", "fun": lambda q: np.array([_height_mm(model, q, m, anchor_mm)
+        {"type": "ineq", "fun": lambda q: np.array([float(m @ (at(q).t_c0_oct - anchor_mm))
                                                      - min_height_mm]),
-         "jac": lambda q: (m @ model.probe(q).J_r)[None, :]},
-        {"type": "ineq", "fun": lambda q: _inside_margins(model.probe(q).s_ck_px, inner),
-         "jac": lambda q: np.hstack([sides @ model.probe(q).J_m_ins, np.zeros((4, 2))])},
+         "jac": lambda q: (m @ at(q).J_r)[None, :]},
+        {"type": "ineq", "fun": lambda q: _inside_margins(at(q).s_ck_px, inner),
+         "jac": lambda q: np.hstack([sides @ at(q).J_m_ins, np.zeros((4, 2))])},
     ]  # fmt: skip
     r = minimize(
         lambda q: float(w @ (q - q_ref) ** 2),
@@ -222,8 +278,9 @@ def project_lifted(
         bounds=list(zip(q_min, q_max, strict=True)),
         constraints=cons,
         method="SLSQP",
-        options={"maxiter": IK_MAX_ITER},
+        options={"maxiter": budget.maxiter()},
     )
+    budget.take(r.nit)
     q = np.clip(r.x, q_min, q_max)
     ok = (
         _height_mm(model, q, m, anchor_mm) >= min_height_mm - IK_TOL
@@ -245,6 +302,7 @@ def plan_motion(
     dq_max: FloatArray,
     straighten_rad: Sequence[float] = (0.8, 0.4, 0.0),
     outer_rect_px: Sequence[float] | None = None,
+    budget: SearchBudget | None = None,
 ) -> list[FloatArray] | None:
     """The commanded q of each step from ``q_now`` to ``q_target``: lift, move, descend.
 
@@ -258,13 +316,15 @@ def plan_motion(
     rectangle or comes within ``lift_mm / 4`` of the tissue on the move (on the lift and the
     descent: goes more than ``lift_mm / 4`` into it). ``outer_rect_px``: the rectangle the lift
     and the descent are checked against (default ``rect_px``; a larger one where ``rect_px`` is
-    shrunk by a margin the start, held at the edge, is not inside of).
+    shrunk by a margin the start, held at the edge, is not inside of). ``budget``: the search's
+    SLSQP iterations left; None (no motion) once it is spent.
     """
+    budget = SearchBudget() if budget is None else budget
     q_now = np.asarray(q_now, dtype=float)
     q_target = np.asarray(q_target, dtype=float)
     args = (m, anchor_mm, lift_mm, rect_px, q_min, q_max, dq_max)
-    up_now = project_lifted(model, q_now, *args)
-    up_target = project_lifted(model, q_target, *args)
+    up_now = project_lifted(model, q_now, *args, budget=budget)
+    up_target = project_lifted(model, q_target, *args, budget=budget)
     if up_now is None or up_target is None:
         return None
     floor = 0.25 * lift_mm
@@ -278,20 +338,20 @@ def plan_motion(
         for alpha, corner in ((up_now[0], up_now), (up_target[0], up_target)):
             ref = corner.copy()
             ref[0], ref[1] = alpha, float(np.sign(corner[1]) * min(abs(corner[1]), beta))
-            q = project_lifted(model, ref, *args, hold_angles=True)
+            q = project_lifted(model, ref, *args, hold_angles=True, budget=budget)
             if q is None:
                 break
             route.append(q)
         else:
             route.append(up_target)
-            moved = _projected_route(model, route, args)
+            moved = _projected_route(model, route, args, budget)
             if moved is not None and steps_allowed(model, moved, rect_px, m, anchor_mm, floor):
                 return lift + moved + descend
     return None
 
 
 def _projected_route(
-    model: RobotModel, route: Sequence[FloatArray], args: tuple
+    model: RobotModel, route: Sequence[FloatArray], args: tuple, budget: SearchBudget
 ) -> list[FloatArray] | None:
     """The steps along the lines of ``route``, each projected onto the lifted, inside set."""
     dq_max = args[-1]
@@ -299,7 +359,7 @@ def _projected_route(
     q = route[0]
     for a, b in zip(route[:-1], route[1:], strict=True):
         for ref in line_steps(a, b, dq_max)[:-1]:
-            projected = project_lifted(model, ref, *args)
+            projected = project_lifted(model, ref, *args, budget=budget)
             if projected is None:
                 return None
             moved += line_steps(q, projected, dq_max)
@@ -333,6 +393,7 @@ def plan_reconfiguration(
     min_change: float = 0.05,
     margin_px: float = 0.0,
     target_margin_px: float = 2.0,
+    max_iterations: int | None = None,
 ) -> tuple[int, Reconfiguration] | None:
     """The first of ``candidates_mm`` (path points, F_c0) reachable by a lift-and-reconfigure.
 
@@ -343,22 +404,29 @@ def plan_reconfiguration(
     ``margin_px``: the motion is planned in ``rect_px`` shrunk by it on each side (its lift and
     descent checked against ``rect_px`` itself), room for the robot's error against the model
     when the plan is played open loop; ``target_margin_px``: how far inside that the target puts
-    the lens (room for Algorithm 1, resuming there).
+    the lens (room for Algorithm 1, resuming there). ``max_iterations``: the SLSQP iterations
+    the whole search may spend (:class:`SearchBudget`; None: unbounded), the deterministic bound
+    on its cost: once they are spent no further candidate is tried (None, as if none were
+    reachable), so that the answer is the same on any machine, however loaded.
     """
     t0 = time.perf_counter()
+    budget = SearchBudget(max_iterations)
     q_now = np.asarray(q_now, dtype=float)
     starts = ik_starts(q_now, q_initial, q_max)
     inner = shrink_rect(rect_px, margin_px)
     for i, point in enumerate(candidates_mm):
+        if budget.exhausted:
+            return None
         q_target = solve_point_ik(model, point, m, inner, q_min, q_max, starts,
-                                  margin_px=target_margin_px)  # fmt: skip
+                                  margin_px=target_margin_px, budget=budget)  # fmt: skip
         if q_target is None:
             continue
         q_target = _nearest_turn(q_target, q_now[0], q_min[0], q_max[0])
         if np.max(np.abs(q_target - q_now)) < min_change:
             continue
         steps = plan_motion(model, q_now, q_target, m, np.asarray(point, dtype=float), lift_mm,
-                            inner, q_min, q_max, dq_max, outer_rect_px=rect_px)  # fmt: skip
+                            inner, q_min, q_max, dq_max, outer_rect_px=rect_px,
+                            budget=budget)  # fmt: skip
         if steps is None:
             continue
         starts = [q_target, *starts]
@@ -367,6 +435,7 @@ def plan_reconfiguration(
             q_target=q_target,
             target_mm=np.asarray(point, dtype=float),
             plan_time_s=time.perf_counter() - t0,
+            search_iterations=budget.spent,
         )
     return None
 

@@ -105,12 +105,26 @@ class EdgeReconfigurer:
         self.hold = EdgeHold(cfg.visibility_hold_steps)
         self.lookahead = cfg.visibility_lookahead_points
         self.lift_mm = cfg.home_lift_mm
+        self.max_iterations = cfg.visibility_search_max_iterations
         self.records: list[ReconfigureRecord] = []
         self._steps: list[FloatArray] = []
         self._tried_until = -1
         self._placed_at: tuple[int, int] | None = None
         """The desired point (k, sub-point) the last reconfiguration put the lens on."""
         """The last point of a lookahead that a plan found nothing in (not tried again)."""
+
+    def carry_from(self, earlier: EdgeReconfigurer, offset: int) -> None:
+        """Keep what ``earlier`` learnt, its path starting ``offset`` points before this one's.
+
+        The path check resumes past an unreachable point with a fresh stepper on the rest of the
+        path (scan/path_check.py), where the scan goes on with the same one: the points up to
+        which a search found nothing are not tried again from :meth:`reach_outside`, as the
+        scan would not; a point a reconfiguration put the lens on is not planned to again.
+        """
+        self._tried_until = max(self._tried_until, earlier._tried_until - offset)
+        placed = earlier._placed_at
+        if placed is not None and placed[0] >= offset:
+            self._placed_at = (placed[0] - offset, placed[1])
 
     @property
     def planning(self) -> bool:
@@ -187,6 +201,7 @@ class EdgeReconfigurer:
             "candidates_mm": candidates, "m": m, "lift_mm": self.lift_mm,
             "rect_px": ctrl.visibility_rect_px, "q_min": limits.q_min, "q_max": limits.q_max,
             "dq_max": limits.dq_max, "margin_px": margins[0], "target_margin_px": margins[1],
+            "max_iterations": self.max_iterations,
         })  # fmt: skip
         self._pending = _Pending(step, k, passed, last, q_cmd.copy(), q_cmd - q_from)
         return self.poll(progress, reason_of)

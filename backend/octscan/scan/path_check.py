@@ -56,6 +56,7 @@ from octscan.control.holding_back import (
     limiting_rows,
 )
 from octscan.errors import ConfigError
+from octscan.scan.edge_reconfigure import MODE_RECONFIGURE, EdgeReconfigurer
 from octscan.scan.kinematic_sim import KinematicSim
 from octscan.scan.perturbed_model import plant_scenario, true_path_mm
 from octscan.scan.scenario import Scenario
@@ -183,11 +184,16 @@ def check_path(
     steps = 0
     stopped = ""
     seen = _PointSteps()
+    earlier: tuple[int, EdgeReconfigurer] | None = None
     while len(verdicts) < n_points and not stopped:
         first = len(verdicts)
         segment = _segment(scenario, path_mm, first, q_now, budget, first == 0, errors)
         plant = KinematicSim(plant_scenario(segment, errors))
         stepper = ScanStepper(segment, PlantPoseSensing(segment, plant))
+        if stepper.reconfigurer is not None:
+            if earlier is not None:  # the scan's own would remember its searches
+                stepper.reconfigurer.carry_from(earlier[1], first - earlier[0])
+            earlier = (first, stepper.reconfigurer)
         free_steps = initial_steps if first == 0 else 0
         seen = _PointSteps()
         while not stopped:
@@ -201,8 +207,17 @@ def check_path(
                 stopped = f"not checked (the dry run stopped: {why})"
                 break
             steps += 1
-            _record(seen, stepper.last.solution.y, stepper.q_cmd, row)
             k = first + local_k
+            if row["mode"] == MODE_RECONFIGURE:
+                # A lift-and-reconfigure's step (held at a visibility edge): no step aimed at
+                # the point, none of its budget; the point is decided once Algorithm 1 resumes.
+                if stepper.progress.k != local_k or stepper.progress.done:
+                    _add_skipped(verdicts, first, stepper.progress.skipped)  # passed over
+                    seen, free_steps = _PointSteps(), 0
+                if steps >= budget:
+                    stopped = f"not checked (the step budget of {budget} steps ran out)"
+                continue
+            _record(seen, stepper.last.solution.y, stepper.q_cmd, row)
             progress = stepper.progress
             if progress.k != local_k or progress.done:
                 if local_k in progress.skipped:  # moved out of the rectangle while aimed at
@@ -339,13 +354,9 @@ def dry_run_config(
         }
     )
     control = config.control.model_copy(
-        # No stall watch: the check gives each point a step budget of its own. No
-        # lift-and-reconfigure: the live loop makes none (controller/lifecycle.py).
-        update={
-            "max_steps": max(1, max_steps),
-            "stall_timeout_s": math.inf,
-            "visibility_reconfigure": False,
-        }  # fmt: skip
+        # No stall watch: the check gives each point a step budget of its own. The
+        # lift-and-reconfigure as the scan's config says (the live loop makes it too).
+        update={"max_steps": max(1, max_steps), "stall_timeout_s": math.inf}
         | ({} if positioning else {"initial_positioning_steps": 0})
     )
     perception = config.perception.model_copy(update={"mode": "model"})
