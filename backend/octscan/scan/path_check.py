@@ -32,6 +32,14 @@ the points whose desired position in the current image is outside the visibility
 stays at any other unreachable point, so the verdicts after one are those of a scan resumed
 past it. Consecutive points with the same verdict and reason merge into
 stretches (:class:`Stretch`) for the console to shade.
+
+Held at a visibility edge, the dry run plans and plays the lift-and-reconfigure the scan makes
+(``control.visibility_reconfigure``, scan/edge_reconfigure.py): the same SLSQP search, bounded
+by the same count of iterations (``control.visibility_search_max_iterations``, not a time, so
+that the verdicts are the same on any machine). Its steps count against no point's budget (a
+point is decided once Algorithm 1 resumes); the points it passes over are skipped with their
+reason. The resumed segments keep what the earlier ones' searches found nothing in, as the
+scan's one stepper would (:meth:`EdgeReconfigurer.carry_from`).
 """
 
 from __future__ import annotations
@@ -121,6 +129,9 @@ class PathCheck:
     """How long the same steps take on the robot, one per ``twin.control_period_s`` [s]."""
     per_point: list[PointCheck] = field(default_factory=list)
     """One entry per path point, in order."""
+    reconfigurations: int = 0
+    """Lift-and-reconfigures the dry run planned and played at a visibility edge, as the scan
+    makes them (``control.visibility_reconfigure``)."""
 
     def to_json(self) -> dict[str, Any]:
         """The check as JSON-ready data (for the console)."""
@@ -185,6 +196,7 @@ def check_path(
     stopped = ""
     seen = _PointSteps()
     earlier: tuple[int, EdgeReconfigurer] | None = None
+    segments: list[ScanStepper] = []
     while len(verdicts) < n_points and not stopped:
         first = len(verdicts)
         segment = _segment(scenario, path_mm, first, q_now, budget, first == 0, errors)
@@ -194,6 +206,7 @@ def check_path(
             if earlier is not None:  # the scan's own would remember its searches
                 stepper.reconfigurer.carry_from(earlier[1], first - earlier[0])
             earlier = (first, stepper.reconfigurer)
+        segments.append(stepper)
         free_steps = initial_steps if first == 0 else 0
         seen = _PointSteps()
         while not stopped:
@@ -214,8 +227,7 @@ def check_path(
                 if stepper.progress.k != local_k or stepper.progress.done:
                     _add_skipped(verdicts, first, stepper.progress.skipped)  # passed over
                     seen, free_steps = _PointSteps(), 0
-                if steps >= budget:
-                    stopped = f"not checked (the step budget of {budget} steps ran out)"
+                stopped = _out_of_budget(steps, budget, start_time, time_budget_s)
                 continue
             _record(seen, stepper.last.solution.y, stepper.q_cmd, row)
             progress = stepper.progress
@@ -233,11 +245,7 @@ def check_path(
                 verdicts.append(_verdict(scenario, k, seen, False))
                 q_now = stepper.q_cmd.copy()
                 break  # resume past it, from where the robot is stuck
-            if steps >= budget:
-                stopped = f"not checked (the step budget of {budget} steps ran out)"
-            elif (time_budget_s is not None
-                  and time.perf_counter() - start_time >= time_budget_s):  # fmt: skip
-                stopped = f"not checked (the check's time budget of {time_budget_s:g} s ran out)"
+            stopped = _out_of_budget(steps, budget, start_time, time_budget_s)
     open_k = len(verdicts)  # the point the dry run was at when it stopped, if it did
     for k in range(open_k, n_points):
         verdicts.append(_unchecked(k, stopped, seen.steps if k == open_k else 0))
@@ -250,7 +258,19 @@ def check_path(
         wall_time_s=wall,
         real_time_s=steps * scenario.config.twin.control_period_s,
         per_point=verdicts,
+        reconfigurations=sum(len(s.result.reconfigurations) for s in segments),
     )
+
+
+def _out_of_budget(
+    steps: int, budget: int, start_time: float, time_budget_s: float | None
+) -> str:
+    """Why the dry run stops here ('' while its step and time budgets last)."""
+    if steps >= budget:
+        return f"not checked (the step budget of {budget} steps ran out)"
+    if time_budget_s is not None and time.perf_counter() - start_time >= time_budget_s:
+        return f"not checked (the check's time budget of {time_budget_s:g} s ran out)"
+    return ""
 
 
 def not_checked(n_points: int, reason: str, wall_time_s: float) -> PathCheck:
@@ -355,7 +375,8 @@ def dry_run_config(
     )
     control = config.control.model_copy(
         # No stall watch: the check gives each point a step budget of its own. The
-        # lift-and-reconfigure as the scan's config says (the live loop makes it too).
+        # lift-and-reconfigure as the scan's config says (the live loop makes it too, its search
+        # in a worker): the same search, bounded by control.visibility_search_max_iterations.
         update={"max_steps": max(1, max_steps), "stall_timeout_s": math.inf}
         | ({} if positioning else {"initial_positioning_steps": 0})
     )
