@@ -123,7 +123,10 @@ def test_a_tight_visibility_rectangle_cuts_off_part_of_the_path(
     assert polyline.reachable_fraction == 1.0
 
 
-@pytest.mark.parametrize("name", ["circle", "rectangle", "boxed"])
+# Not the boxed path: held at the box's edges the check makes the scan's lift-and-reconfigure
+# searches (four that find nothing, each up to control.visibility_search_max_iterations SLSQP
+# iterations, seconds on a loaded machine), which the scan makes too, the robot held meanwhile.
+@pytest.mark.parametrize("name", ["circle", "rectangle"])
 def test_the_check_runs_faster_than_the_scan_would(
     name: str, request: pytest.FixtureRequest
 ) -> None:

@@ -56,8 +56,9 @@ def test_in_images_mode_the_check_sees_the_probe_where_the_images_do() -> None:
     writes it); with the push bound (control/limits/push.py) the run pushes 0.5 mm at most and
     scans the whole path (docs/results.md, the push bound).
     """
-    # Without the lift-and-reconfigure (which the check does not plan: it would carry the run
-    # past the edge, docs/service.md): the claim here is the tissue the dry run sees.
+    # Without the lift-and-reconfigure (which would carry the run past the edge; the check
+    # plans it as the scan does, tests/sim/test_path_check_reconfigure.py): the claim here is
+    # the tissue the dry run sees.
     overrides = ["perception.mode=images", "sim.seed=1", "path.bscan_spacing_mm=1.0",
                  "control.stall_timeout_s=1.0", "control.visibility_reconfigure=false",
                  "control.max_push_mm=null"]  # fmt: skip

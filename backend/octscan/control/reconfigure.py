@@ -32,6 +32,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -91,9 +92,12 @@ def shrink_rect(rect_px: Sequence[float], margin_px: float) -> tuple[float, floa
 
 
 class _ProbeMemo:
-    """``model.probe`` of the last q asked for: SLSQP evaluates the objective, each constraint
-    and each Jacobian at the same iterate, each of which would compute the kinematics anew (the
-    same numbers: the memo changes no result, only the cost)."""
+    """``model.probe`` of the last q asked for.
+
+    SLSQP evaluates the objective, each constraint and each Jacobian at the same iterate, each
+    of which would compute the kinematics anew (the same numbers: the memo changes no result,
+    only the cost).
+    """
 
     def __init__(self, model: RobotModel) -> None:
         self.model = model
@@ -322,7 +326,7 @@ def plan_motion(
     budget = SearchBudget() if budget is None else budget
     q_now = np.asarray(q_now, dtype=float)
     q_target = np.asarray(q_target, dtype=float)
-    args = (m, anchor_mm, lift_mm, rect_px, q_min, q_max, dq_max)
+    args: _LiftArgs = (m, anchor_mm, lift_mm, rect_px, q_min, q_max, dq_max)
     up_now = project_lifted(model, q_now, *args, budget=budget)
     up_target = project_lifted(model, q_target, *args, budget=budget)
     if up_now is None or up_target is None:
@@ -350,8 +354,13 @@ def plan_motion(
     return None
 
 
+_LiftArgs = tuple[Any, Any, Any, Any, Any, Any, Any]
+"""project_lifted's arguments after q_ref: m, anchor_mm, min_height_mm, rect_px, q_min, q_max,
+dq_max."""
+
+
 def _projected_route(
-    model: RobotModel, route: Sequence[FloatArray], args: tuple, budget: SearchBudget
+    model: RobotModel, route: Sequence[FloatArray], args: _LiftArgs, budget: SearchBudget
 ) -> list[FloatArray] | None:
     """The steps along the lines of ``route``, each projected onto the lifted, inside set."""
     dq_max = args[-1]

@@ -262,9 +262,7 @@ def check_path(
     )
 
 
-def _out_of_budget(
-    steps: int, budget: int, start_time: float, time_budget_s: float | None
-) -> str:
+def _out_of_budget(steps: int, budget: int, start_time: float, time_budget_s: float | None) -> str:
     """Why the dry run stops here ('' while its step and time budgets last)."""
     if steps >= budget:
         return f"not checked (the step budget of {budget} steps ran out)"
