@@ -101,13 +101,14 @@ class _ProbeMemo:
 
     def __init__(self, model: RobotModel) -> None:
         self.model = model
-        self._q: FloatArray | None = None
+        self._key = b""
         self._probe: ProbeKinematics | None = None
 
     def __call__(self, q: FloatArray) -> ProbeKinematics:
         q = np.asarray(q, dtype=float)
-        if self._probe is None or self._q is None or not np.array_equal(q, self._q):
-            self._q, self._probe = q.copy(), self.model.probe(q)
+        key = q.tobytes()
+        if self._probe is None or key != self._key:
+            self._key, self._probe = key, self.model.probe(q.copy())
         return self._probe
 
 

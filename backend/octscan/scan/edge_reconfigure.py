@@ -67,6 +67,8 @@ class _Pending:
 
     step: int
     k_held: int
+    j_held: int
+    """The sub-point held at (control/sub_points.py)."""
     passed: int
     last: int
     q_cmd: FloatArray
@@ -109,6 +111,8 @@ class EdgeReconfigurer:
         self.records: list[ReconfigureRecord] = []
         self._steps: list[FloatArray] = []
         self._tried_until = -1
+        self._failed_at: tuple[int, int] | None = None
+        """The desired point (k, sub-point) a search from found nothing (not searched again)."""
         self._placed_at: tuple[int, int] | None = None
         """The desired point (k, sub-point) the last reconfiguration put the lens on."""
         """The last point of a lookahead that a plan found nothing in (not tried again)."""
@@ -119,12 +123,14 @@ class EdgeReconfigurer:
         The path check resumes past an unreachable point with a fresh stepper on the rest of the
         path (scan/path_check.py), where the scan goes on with the same one: the points up to
         which a search found nothing are not tried again from :meth:`reach_outside`, as the
-        scan would not; a point a reconfiguration put the lens on is not planned to again.
+        scan would not; a point a reconfiguration put the lens on is not planned to again, nor
+        a search made again from a point held at where one found nothing.
         """
         self._tried_until = max(self._tried_until, earlier._tried_until - offset)
-        placed = earlier._placed_at
-        if placed is not None and placed[0] >= offset:
-            self._placed_at = (placed[0] - offset, placed[1])
+        for name in ("_placed_at", "_failed_at"):
+            at = getattr(earlier, name)
+            if at is not None and at[0] >= offset:
+                setattr(self, name, (at[0] - offset, at[1]))
 
     @property
     def planning(self) -> bool:
@@ -158,6 +164,10 @@ class EdgeReconfigurer:
         if progress.done or not self.hold.update(at, rows):
             return None
         self.hold.reset()
+        if at == self._failed_at:
+            # Held again where a search found nothing: the robot has been held there since,
+            # the same search would find nothing again (the stall watch ends the scan).
+            return None
         # Held again at the desired point a reconfiguration put the lens on (the true robot is
         # not the model the plan was made on): no second plan to it, the next points only.
         return self.reach(step, progress, q_cmd, m, reason_of, passed=int(at == self._placed_at))
@@ -203,7 +213,7 @@ class EdgeReconfigurer:
             "dq_max": limits.dq_max, "margin_px": margins[0], "target_margin_px": margins[1],
             "max_iterations": self.max_iterations,
         })  # fmt: skip
-        self._pending = _Pending(step, k, passed, last, q_cmd.copy(), q_cmd - q_from)
+        self._pending = _Pending(step, k, progress.j, passed, last, q_cmd.copy(), q_cmd - q_from)
         return self.poll(progress, reason_of)
 
     def poll(
@@ -224,6 +234,7 @@ class EdgeReconfigurer:
         self._pending = None
         if found is None:
             self._tried_until = pending.last
+            self._failed_at = (pending.k_held, pending.j_held)
             return None
         index, plan = found
         for _ in range(index + pending.passed):
