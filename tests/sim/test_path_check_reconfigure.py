@@ -10,13 +10,16 @@ same verdict each time it runs (no wall clock in it).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from octscan.config import load_config
 from octscan.control.reconfigure import (
     SearchBudget,
     ik_starts,
     plan_reconfiguration,
     solve_point_ik,
 )
+from octscan.errors import ConfigError
 from octscan.scan.metrics import scan_metrics
 from octscan.scan.path_check import check_path
 from octscan.sim.runner import run_scan
@@ -90,3 +93,10 @@ def test_a_search_spends_no_more_slsqp_iterations_than_its_budget(make_scenario)
             "candidates_mm": [far] * 5, "m": sc.plane.m, "lift_mm": 3.0, "rect_px": rect,
             "q_min": limits.q_min, "q_max": limits.q_max, "dq_max": limits.dq_max}  # fmt: skip
     assert plan_reconfiguration(**args, max_iterations=150) is None
+
+
+def test_the_search_budget_is_a_positive_count() -> None:
+    assert load_config(None, []).control.visibility_search_max_iterations == 2000
+    for bad in ("0", "-5", "1.5"):
+        with pytest.raises(ConfigError, match="visibility_search_max_iterations"):
+            load_config(None, [f"control.visibility_search_max_iterations={bad}"])
