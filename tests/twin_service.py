@@ -142,12 +142,16 @@ def wait_final(
     """The scan's summary once it is done, aborted, in fault or stalled (and, with ``files``,
     once its files are written: they come just after the final state, the report last)."""
     deadline = time.monotonic() + timeout_s
+    s: dict[str, Any] = {}
     while time.monotonic() < deadline:
         s = client.get(f"/api/scans/{scan_id}").json()
         if s["state"] in FINAL and not (files and s["report"] == "pending"):
             return dict(s)
         time.sleep(0.1)
-    raise AssertionError(f"scan {scan_id} did not end")
+    status = client.get("/api/status").json()
+    telemetry = {k: (status.get("telemetry") or {}).get(k) for k in ("mode", "why_still", "k")}
+    raise AssertionError(f"scan {scan_id} did not end within {timeout_s:g} s: {s}; loop "
+                         f"{status.get('loop_hz')} Hz, {telemetry}")  # fmt: skip
 
 
 @pytest.fixture(scope="session")

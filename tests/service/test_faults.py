@@ -63,7 +63,9 @@ def _failing_qp(stepper: Any, fail: Any) -> list[np.ndarray]:
 def test_a_qp_without_solution_stops_the_scan_with_zero_motion(service):
     scan_id, stepper = _running_stepper(service)
     held = _failing_qp(stepper, lambda: True)
-    final = service["wait"](service["client"], scan_id, 10.0)
+    # Its final state (the recording's end below waits for the files): a busy host's report
+    # worker once took over 10 s to write them.
+    final = service["wait"](service["client"], scan_id, 60.0, files=False)
     n = service["config"].control.qp_hold_fault_steps
     assert final["state"] == "fault"
     assert final["reason"] == f"QP not solved (osqp: max_iter_reached): zero motion for {n} steps"
