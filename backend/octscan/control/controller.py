@@ -95,6 +95,11 @@ class Observation:
     model's q (model mode, where the two are the same). In images mode the model's q is the
     registered estimate, which stays below a limit the robot's servo clamped while the
     command, bounded around it, would wind up past the limit."""
+    s_command_px: FloatArray | None = None
+    """Where the commanded configuration puts the probe in the current image (2,) [px], held to
+    the visibility rectangle beside ``s_m_px`` (limits/visibility.py): a robot whose joints lag
+    its commands (the live loop senses joint states behind them) still carries out what it was
+    told. None: ``s_m_px`` alone (images mode, where the model's point is no measurement)."""
     penetration_mm: float | None = None
     """How far the sheath is pressed into the tissue, as the OCT B-scan shows it [mm] (None:
     not measured); the contact hysteresis regulates it (contact_hysteresis.py)."""
@@ -177,7 +182,7 @@ class Controller:
             else None,
         )
         visibility = visibility_rows(
-            model.J_m_ins, obs.s_m_px, p.visibility_rect_px, p.horizon_steps
+            model.J_m_ins, obs.s_m_px, p.visibility_rect_px, p.horizon_steps, obs.s_command_px
         )
         q_ref = model.q if obs.q_command is None else obs.q_command
         lower, upper = increment_bounds(

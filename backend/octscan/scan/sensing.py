@@ -154,6 +154,13 @@ class ModelSensing:
         """The push bound's point of the tissue surface (controller.Observation): the plane's."""
         return self.scenario.plane.point_mm
 
+    def command_px(self, q_cmd: FloatArray) -> FloatArray | None:
+        """Where the commanded configuration puts the probe in the image, on the model [px].
+
+        controller.Observation.s_command_px: a live robot's joint states lag the command.
+        """
+        return self.scenario.model.probe(q_cmd).s_ck_px
+
     def desired_px(self, k: int) -> FloatArray:
         return self.plant.desired_in_image(self.scenario.path_axis_mm[k])
 
@@ -193,6 +200,10 @@ class PlantPoseSensing(ModelSensing):
     def __init__(self, scenario: Scenario, plant: KinematicPlant) -> None:
         super().__init__(scenario, plant)
         self.kinematic_plant = plant
+
+    def command_px(self, q_cmd: FloatArray) -> FloatArray | None:
+        """None: the images mode's controller, which this stands in for, has no such point."""
+        return None
 
     def surface_point_mm(self, q_cmd: FloatArray) -> FloatArray:
         plane = self.scenario.plane

@@ -105,6 +105,14 @@ class ScanStepper:
             self.result.reconfigurations = self.reconfigurer.records
         self._skip_outside()
 
+    def _command_px(self) -> np.ndarray | None:
+        """Where the commanded q puts the probe in the image (controller.Observation).
+
+        If the sensing can say: model mode the model at the command, images mode None.
+        """
+        of_sensing = getattr(self.sensing, "command_px", None)
+        return None if of_sensing is None else of_sensing(self.q_cmd)
+
     def _surface_point_mm(self) -> np.ndarray:
         """The push bound's point of the tissue surface (controller.Observation)."""
         of_sensing = getattr(self.sensing, "surface_point_mm", None)
@@ -155,6 +163,7 @@ class ScanStepper:
             m=m_est,
             contact=sensed.contact,
             q_command=self.q_cmd,
+            s_command_px=self._command_px(),
             penetration_mm=sensed.penetration_mm,
             lens_step_bound_mm=self.lens_step_bound_mm,
             # The push bound's surface: the scene's plane, the one the path lies on (model mode)

@@ -23,6 +23,7 @@ def visibility_rows(
     s_m_px: FloatArray,
     rect_px: tuple[float, float, float, float],
     horizon_steps: float,
+    s_command_px: FloatArray | None = None,
 ) -> VisibilityRows:
     """Eq. (20): A_c = [J_m,ins 0_2x2], S_l = s_min - s_m,k, S_u = s_max - s_m,k, divided by N.
 
@@ -33,20 +34,34 @@ def visibility_rows(
     inwards, which the velocity bounds may make infeasible. The bounds are then widened to
     include 0: the probe may stay or move back in, never further out.
 
+    A robot whose joints lag its commands (a live robot's servos; the measured joint states
+    behind the commanded q) will still move the probe by what it was commanded and has not yet
+    done: ``s_command_px``, where the commanded configuration puts the probe, is then held to
+    the same rectangle as the measured position (each bound the tighter of the two), so that
+    the probe stays inside once the robot catches up, not only where the lagging measurement
+    sees it.
+
     Args:
         J_m_ins: L_s J_ins in the current image (2, 3), eq. (18).
         s_m_px: the probe's current image position s_m,k (2,) [px].
         rect_px: (u_min, v_min, u_max, v_max) [px].
         horizon_steps: N > 1 of eq. (20).
+        s_command_px: the probe's image position at the commanded configuration (2,) [px];
+            None: the measured position alone.
     """
     A_c = np.zeros((2, 5))
     A_c[:, :3] = J_m_ins
     s_min = np.array([rect_px[0], rect_px[1]])
     s_max = np.array([rect_px[2], rect_px[3]])
+    lower = (s_min - s_m_px) / horizon_steps
+    upper = (s_max - s_m_px) / horizon_steps
+    if s_command_px is not None:
+        lower = np.maximum(lower, (s_min - s_command_px) / horizon_steps)
+        upper = np.minimum(upper, (s_max - s_command_px) / horizon_steps)
     return VisibilityRows(
         A_c=A_c,
-        lower_px=np.minimum((s_min - s_m_px) / horizon_steps, 0.0),
-        upper_px=np.maximum((s_max - s_m_px) / horizon_steps, 0.0),
+        lower_px=np.minimum(lower, 0.0),
+        upper_px=np.maximum(upper, 0.0),
     )
 
 
