@@ -207,6 +207,23 @@ def test_qp_objective_is_the_weighted_sum_of_the_task_objectives(scenario):
         assert np.linalg.eigvalsh(problem.M).min() >= 0.5 * w.regularization
 
 
+def test_visibility_holds_where_the_command_puts_the_probe_as_well():
+    """A robot behind its commands: the probe measured at u = 590 px, the commanded q puts it
+    at 598 px (2 px from the right edge at 600): the step may take the command's point to the
+    edge within N steps, not the measured one's."""
+    J = np.array([[30.0, 0.0, 0.0], [0.0, 30.0, 0.0]])
+    rect, N = (40.0, 40.0, 600.0, 440.0), 5.0
+    measured, commanded = np.array([590.0, 240.0]), np.array([598.0, 240.0])
+    alone = visibility_rows(J, measured, rect, N)
+    both = visibility_rows(J, measured, rect, N, commanded)
+    assert alone.upper_px[0] == pytest.approx(10.0 / N)
+    assert both.upper_px[0] == pytest.approx(2.0 / N)  # the command's, the tighter
+    assert both.lower_px[0] == pytest.approx((40.0 - 590.0) / N)  # the measured, the tighter
+    # A command already past the edge: the bound widened to 0, never further out.
+    past = visibility_rows(J, measured, rect, N, np.array([603.0, 240.0]))
+    assert past.upper_px[0] == 0.0
+
+
 def test_visibility_rows(scenario):
     rng = np.random.default_rng(5)
     rect = scenario.controller.visibility_rect_px
