@@ -197,11 +197,15 @@ def check_path(
     seen = _PointSteps()
     earlier: tuple[int, EdgeReconfigurer] | None = None
     segments: list[ScanStepper] = []
+    model_mode = scenario.config.perception.mode == "model"
     while len(verdicts) < n_points and not stopped:
         first = len(verdicts)
         segment = _segment(scenario, path_mm, first, q_now, budget, first == 0, errors)
         plant = KinematicSim(plant_scenario(segment, errors))
-        stepper = ScanStepper(segment, PlantPoseSensing(segment, plant))
+        # Eq. (20) on the commanded q's point as well, as the scan's controller holds it in
+        # model mode (controller.Observation.s_command_px); the images mode's has none.
+        sensing = PlantPoseSensing(segment, plant, command_point=model_mode)
+        stepper = ScanStepper(segment, sensing)
         if stepper.reconfigurer is not None:
             if earlier is not None:  # the scan's own would remember its searches
                 stepper.reconfigurer.carry_from(earlier[1], first - earlier[0])

@@ -197,13 +197,18 @@ class PlantPoseSensing(ModelSensing):
     the plant's lens, as the images-mode controller holds its estimate.
     """
 
-    def __init__(self, scenario: Scenario, plant: KinematicPlant) -> None:
+    def __init__(
+        self, scenario: Scenario, plant: KinematicPlant, command_point: bool = False
+    ) -> None:
         super().__init__(scenario, plant)
         self.kinematic_plant = plant
+        self.command_point = command_point
 
     def command_px(self, q_cmd: FloatArray) -> FloatArray | None:
-        """None: the images mode's controller, which this stands in for, has no such point."""
-        return None
+        """The model's point at the command when ``command_point`` (a dry run of a model-mode
+        scan, whose controller holds that point too); None otherwise: the images mode's
+        controller, which this stands in for, has no such point."""
+        return super().command_px(q_cmd) if self.command_point else None
 
     def surface_point_mm(self, q_cmd: FloatArray) -> FloatArray:
         plane = self.scenario.plane
