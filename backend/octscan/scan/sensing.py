@@ -205,9 +205,11 @@ class PlantPoseSensing(ModelSensing):
         self.command_point = command_point
 
     def command_px(self, q_cmd: FloatArray) -> FloatArray | None:
-        """The model's point at the command when ``command_point`` (a dry run of a model-mode
-        scan, whose controller holds that point too); None otherwise: the images mode's
-        controller, which this stands in for, has no such point."""
+        """The model's point at the command when ``command_point``, else None.
+
+        ``command_point``: a dry run of a model-mode scan, whose controller holds that point
+        too. None: the images mode's controller, which this stands in for, has no such point.
+        """
         return super().command_px(q_cmd) if self.command_point else None
 
     def surface_point_mm(self, q_cmd: FloatArray) -> FloatArray:
