@@ -27,7 +27,12 @@ from octscan.control.contact_hysteresis import ContactMemory, contact_eta
 from octscan.control.contact_state import ContactState
 from octscan.control.controller import Controller, Observation
 from octscan.control.limits.actuators import increment_bounds
-from octscan.control.limits.visibility import visibility_rows
+from octscan.control.limits.visibility import (
+    PASSING_TOL_PX,
+    passing_steps,
+    visibility_rows,
+    visibility_step_scale,
+)
 from octscan.control.qp import QpTerms, Weights, build_qp
 from octscan.control.tasks.base import QuadraticTerm
 from octscan.control.tasks.camera_displacement import camera_displacement_term
@@ -222,6 +227,31 @@ def test_visibility_holds_where_the_command_puts_the_probe_as_well():
     # A command already past the edge: the bound widened to 0, never further out.
     past = visibility_rows(J, measured, rect, N, np.array([603.0, 240.0]))
     assert past.upper_px[0] == 0.0
+
+
+def test_a_step_is_scaled_back_until_no_configuration_on_its_way_leaves_the_rectangle():
+    """The joints arrive one after another: the corners of the step's box are checked, not only
+    its end. Here the end is inside, the corner with only the first joint moved is 3 px past the
+    right edge: the step is halved until that corner is within PASSING_TOL_PX."""
+    rect = (40.0, 40.0, 600.0, 440.0)
+    start = np.array([597.0, 240.0])
+    J = np.array([[1.0, -1.0, 0.0], [0.0, 0.0, 0.0]])  # px per unit of alpha, beta, d
+    dq = np.array([6.0, 6.0, 0.0, 0.0, 0.0])
+
+    def points_at(corners):
+        return lambda s: [start + J @ (s * c[:3]) for c in corners]
+
+    corners = passing_steps(dq)
+    assert len(corners) == 3 and np.allclose(corners[-1], [6.0, 6.0, 0.0, 0.0, 0.0])
+    assert visibility_step_scale(points_at([dq]), start, rect) == 1.0  # the end alone: stays
+    scale = visibility_step_scale(points_at(corners), start, rect)
+    # The first joint alone: 597 + 6 s <= 600 + 0.5.
+    assert scale == pytest.approx((3.0 + PASSING_TOL_PX) / 6.0, abs=1e-3)
+    assert scale * 6.0 <= 3.0 + PASSING_TOL_PX
+    # Already past the edge: no further out, never "back in by force".
+    outside = np.array([602.0, 240.0])
+    push_out = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    assert visibility_step_scale(lambda s: [outside + J @ (s * push_out[:3])], outside, rect) == 0.0
 
 
 def test_visibility_rows(scenario):

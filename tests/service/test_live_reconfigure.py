@@ -40,10 +40,11 @@ def test_a_live_circle_cut_by_the_rectangle_completes_with_the_probe_inside(tmp_
         # Loosely: the live loop's tracking depends on the machine's load (0.961 measured beside
         # the test suite, docs/results.md); the claim is the reconfiguration, not the 0.99.
         assert metrics["path_coverage_inside"] >= 0.9
-        # The live loop senses the twin's joint states, which lag its commands: the true lens
-        # went 2.24 px past the edge on a quiet machine (0.079 px once beside the suite), where
-        # `sim run` keeps it within 0.11 px (docs/results.md). Bounded loosely here.
-        assert metrics["visibility_excursion_px_max"] <= 5.0
+        # The live loop senses the twin's joint states, which lag its commands, and the joints
+        # arrive one after another: eq. (20) holds the command's point and the configurations
+        # passed through on the way (limits/visibility.py; 0.11-0.18 px measured, 1.5-2.2 px
+        # before). The bound, 1 px.
+        assert metrics["visibility_excursion_px_max"] <= 1.0
         assert metrics["joint_limit_violations"] == 0
         # The robot was held (the same q commanded) while the worker searched.
         directory = runtime.scan(scan_id).directory

@@ -18,7 +18,12 @@ from octscan.control.contact_state import ContactState, EtaLevels
 from octscan.control.limits.actuators import increment_bounds
 from octscan.control.limits.lens_step import limit_lens_step
 from octscan.control.limits.push import PUSH_TOL_MM, push_mm, push_row, push_step_scale
-from octscan.control.limits.visibility import visibility_rows
+from octscan.control.limits.visibility import (
+    clear_of_edges,
+    passing_steps,
+    visibility_rows,
+    visibility_step_scale,
+)
 from octscan.control.normal_filter import filter_normal
 from octscan.control.qp import PUSH_ROW, QpProblem, QpTerms, Weights, build_qp
 from octscan.control.tasks.camera_displacement import camera_displacement_term
@@ -100,6 +105,11 @@ class Observation:
     the visibility rectangle beside ``s_m_px`` (limits/visibility.py): a robot whose joints lag
     its commands (the live loop senses joint states behind them) still carries out what it was
     told. None: ``s_m_px`` alone (images mode, where the model's point is no measurement)."""
+    passing_check: bool = False
+    """With ``s_command_px``: hold eq. (20) also for the configurations the robot passes through
+    on its way to the command (limits/visibility.py, ``passing_steps``): a robot moving in real
+    time, its joints arriving one after another while the probe is seen. False: the step's end
+    only (a plant stepped from command to command)."""
     penetration_mm: float | None = None
     """How far the sheath is pressed into the tissue, as the OCT B-scan shows it [mm] (None:
     not measured); the contact hysteresis regulates it (contact_hysteresis.py)."""
@@ -221,6 +231,7 @@ class Controller:
             at, limit = push_at
             scale = push_step_scale(lambda s: at(s * dq), limit)
             dq = dq if scale == 1.0 else dq * scale
+        dq = self._keep_visible(obs, dq)
         t2 = time.perf_counter()
         _, retracted = self._eta(obs)
         push_mm = -float(m @ obs.model.J_r @ dq)
@@ -237,6 +248,30 @@ class Controller:
             build_time_s=t1 - t0,
             step_time_s=t2 - t0,
         )
+
+    def _keep_visible(self, obs: Observation, dq: FloatArray) -> FloatArray:
+        """Eq. (20) on the kinematics and on the way there, not only its linearisation.
+
+        Where the commanded q's image point is known (``obs.s_command_px``, model mode) the
+        step is scaled back until the model's probe at q + s Delta q, and with
+        ``obs.passing_check`` at q plus each corner of s Delta q (limits/visibility.py,
+        :func:`passing_steps`), is no further outside the rectangle than at q. Far from every
+        edge (:func:`clear_of_edges`) nothing is computed.
+        """
+        model_at, start = obs.model_at, obs.s_command_px
+        if start is None or model_at is None:
+            return dq
+        rect = self.params.visibility_rect_px
+        if clear_of_edges(start, obs.model.J_m_ins, dq, rect):
+            return dq
+        q = obs.model.q if obs.q_command is None else obs.q_command
+        corners = passing_steps(dq) if obs.passing_check else [dq]
+
+        def points_at(s: float) -> list[FloatArray]:
+            return [model_at(q + s * c).s_ck_px for c in corners]
+
+        scale = visibility_step_scale(points_at, start, rect)
+        return dq if scale == 1.0 else dq * scale
 
     def _push_at(
         self, obs: Observation, m: FloatArray

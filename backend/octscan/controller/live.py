@@ -168,6 +168,10 @@ class LiveBridge:
 class LiveModelPlant(LiveBridge):
     """``perception.mode: model`` on a live robot (the :class:`~octscan.scan.sensing.Plant` API)."""
 
+    moves_in_real_time = True
+    """The robot passes through the configurations between two commands while the probe is
+    seen (controller.Observation.passing_check)."""
+
     def __init__(self, client: BridgeClient, joints: JointHistory, scenario: Scenario,
                  stale_after_s: float) -> None:  # fmt: skip
         super().__init__(client, joints, scenario, stale_after_s)

@@ -154,6 +154,14 @@ class ModelSensing:
         """The push bound's point of the tissue surface (controller.Observation): the plane's."""
         return self.scenario.plane.point_mm
 
+    @property
+    def moves_in_real_time(self) -> bool:
+        """Whether the plant is a robot moving in real time (controller.Observation.passing_check).
+
+        A plant stepped from command to command (``sim run``'s) is seen at each command only.
+        """
+        return bool(getattr(self.plant, "moves_in_real_time", False))
+
     def command_px(self, q_cmd: FloatArray) -> FloatArray | None:
         """Where the commanded configuration puts the probe in the image, on the model [px].
 

@@ -164,6 +164,7 @@ class ScanStepper:
             contact=sensed.contact,
             q_command=self.q_cmd,
             s_command_px=self._command_px(),
+            passing_check=bool(getattr(sensing, "moves_in_real_time", False)),
             penetration_mm=sensed.penetration_mm,
             lens_step_bound_mm=self.lens_step_bound_mm,
             # The push bound's surface: the scene's plane, the one the path lies on (model mode)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +64,105 @@ def visibility_rows(
         lower_px=np.minimum(lower, 0.0),
         upper_px=np.maximum(upper, 0.0),
     )
+
+
+EXCURSION_TOL_PX = 1e-6
+"""An excursion within this of the allowed one holds it (round-off)."""
+SCALE_HALVINGS = 12
+"""Bisection steps of :func:`visibility_step_scale` (the scale to 2.4e-4 of the step)."""
+PASSING_TOL_PX = 0.5
+"""How far a configuration passed through between two commands may put the probe past the
+allowed excursion [px] (the step's end may not): within the issue's 1 px, and a step along the
+edge is not scaled down to nothing for a few milliseconds' 0.1 px."""
+INSTRUMENT_JOINTS = (0, 1, 2)
+"""alpha, beta, d: the joints that move the probe in the image (the camera carries the channel
+with it, so q_x and q_y move the probe and the image together: J_m,ins is 2 x 3, eq. 18)."""
+
+
+def excursion_px(p_px: FloatArray, rect_px: tuple[float, float, float, float]) -> float:
+    """How far ``p_px`` (2,) lies outside the rectangle [px]: 0 inside or on it."""
+    u, v = float(p_px[0]), float(p_px[1])
+    u_min, v_min, u_max, v_max = rect_px
+    return max(u_min - u, u - u_max, v_min - v, v - v_max, 0.0)
+
+
+def passing_steps(dq: FloatArray) -> list[FloatArray]:
+    """The steps a robot may pass through on its way from q to q + Delta q: the box's corners.
+
+    Each joint's servo moves it towards its target at its own speed (twin/joint_control.py; a
+    real robot's drives alike), so between two commands the instrument passes through any
+    configuration of the joint-wise box between them, not along the straight line. For a
+    linear image map the extremes over a box are at its corners: every non-empty subset of the
+    instrument joints moved, the others not; the last is the step's end (all of them moved).
+    """
+    moving = [j for j in INSTRUMENT_JOINTS if dq[j] != 0.0]
+    if not moving:
+        return [np.array(dq, dtype=float)]
+    corners = []
+    for mask in range(1, 1 << len(moving)):
+        corner = np.zeros_like(dq)
+        for bit, j in enumerate(moving):
+            if mask >> bit & 1:
+                corner[j] = dq[j]
+        corners.append(corner)
+    return corners
+
+
+def visibility_step_scale(
+    points_at: Callable[[float], list[FloatArray]],
+    start_px: FloatArray,
+    rect_px: tuple[float, float, float, float],
+) -> float:
+    """The largest s in [0, 1] (to 2^-12) whose probe points ``points_at(s)`` eq. (20) allows.
+
+    Eq. (20) bounds the image motion the Jacobian predicts at the step's end, J_m,ins Delta q.
+    Within one step the kinematics curve, and the joints arrive one after another
+    (:func:`passing_steps`): on the live circle held at its right edge, a step of 2 mm of
+    insertion and 0.06 rad of bending took the true lens 0.8-2.2 px past the rectangle while the
+    insertion had arrived and the bending had not. ``points_at(s)`` are the probe's image points
+    [px] on the model at q plus each of those corners of s Delta q, the step's end last; the step
+    is scaled back until the end is no further out than ``start_px`` (the probe at q; 0 when
+    inside) and no corner more than ``PASSING_TOL_PX`` further: scaling towards 0
+    keeps every constraint that Delta q = 0 satisfies, as the push bound's scaling does
+    (limits/push.py).
+    """
+    allowed = excursion_px(start_px, rect_px) + EXCURSION_TOL_PX
+
+    def holds(s: float) -> bool:
+        points = points_at(s)
+        end, passing = points[-1], points[:-1]
+        return excursion_px(end, rect_px) <= allowed and all(
+            excursion_px(p, rect_px) <= allowed + PASSING_TOL_PX for p in passing
+        )
+
+    if holds(1.0):
+        return 1.0
+    ok, bad = 0.0, 1.0
+    for _ in range(SCALE_HALVINGS):
+        mid = 0.5 * (ok + bad)
+        if holds(mid):
+            ok = mid
+        else:
+            bad = mid
+    return ok
+
+
+def clear_of_edges(
+    start_px: FloatArray,
+    J_m_ins: FloatArray,
+    dq: FloatArray,
+    rect_px: tuple[float, float, float, float],
+) -> bool:
+    """Whether no corner of the step can come near an edge: the nonlinear check is not needed.
+
+    The linear reach of the step's corners (the sum of each instrument joint's |J Delta q_j|),
+    doubled for the kinematics' curvature, plus 2 px, against the start's distance to each edge.
+    """
+    reach = np.abs(np.asarray(J_m_ins, dtype=float) @ np.diag(dq[: len(INSTRUMENT_JOINTS)]))
+    margin = 2.0 * reach.sum(axis=1) + 2.0
+    u, v = float(start_px[0]), float(start_px[1])
+    u_min, v_min, u_max, v_max = rect_px
+    return bool(min(u - u_min, u_max - u) > margin[0] and min(v - v_min, v_max - v) > margin[1])
 
 
 EDGE_NAMES = ("left edge", "right edge", "top edge", "bottom edge")
