@@ -154,6 +154,21 @@ class ModelSensing:
         """The push bound's point of the tissue surface (controller.Observation): the plane's."""
         return self.scenario.plane.point_mm
 
+    @property
+    def moves_in_real_time(self) -> bool:
+        """Whether the plant is a robot moving in real time (controller.Observation.passing_check).
+
+        A plant stepped from command to command (``sim run``'s) is seen at each command only.
+        """
+        return bool(getattr(self.plant, "moves_in_real_time", False))
+
+    def command_px(self, q_cmd: FloatArray) -> FloatArray | None:
+        """Where the commanded configuration puts the probe in the image, on the model [px].
+
+        controller.Observation.s_command_px: a live robot's joint states lag the command.
+        """
+        return self.scenario.model.probe(q_cmd).s_ck_px
+
     def desired_px(self, k: int) -> FloatArray:
         return self.plant.desired_in_image(self.scenario.path_axis_mm[k])
 
@@ -190,9 +205,20 @@ class PlantPoseSensing(ModelSensing):
     the plant's lens, as the images-mode controller holds its estimate.
     """
 
-    def __init__(self, scenario: Scenario, plant: KinematicPlant) -> None:
+    def __init__(
+        self, scenario: Scenario, plant: KinematicPlant, command_point: bool = False
+    ) -> None:
         super().__init__(scenario, plant)
         self.kinematic_plant = plant
+        self.command_point = command_point
+
+    def command_px(self, q_cmd: FloatArray) -> FloatArray | None:
+        """The model's point at the command when ``command_point``, else None.
+
+        ``command_point``: a dry run of a model-mode scan, whose controller holds that point
+        too. None: the images mode's controller, which this stands in for, has no such point.
+        """
+        return super().command_px(q_cmd) if self.command_point else None
 
     def surface_point_mm(self, q_cmd: FloatArray) -> FloatArray:
         plane = self.scenario.plane
