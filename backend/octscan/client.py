@@ -21,9 +21,11 @@ from typing import Any
 import httpx
 
 from octscan.errors import OctscanError
+from octscan.states import FINAL_STATE_ORDER
 
-FINAL_STATES = ("done", "aborted", "fault", "stalled")
-"""A scan's final states (``stalled``: the path not done, the robot fine; home is the way back)."""
+FINAL_STATES: tuple[str, ...] = tuple(state.value for state in FINAL_STATE_ORDER)
+"""A scan's final states (``stalled``: the path not done, the robot fine; home is the way back):
+:data:`octscan.states.FINAL_STATES`, as the strings the service answers."""
 HOME_FINAL_STATES = ("done", "stopped")
 DEFAULT_URL = "http://127.0.0.1:8000"
 

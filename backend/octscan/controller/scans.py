@@ -6,7 +6,6 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -19,28 +18,8 @@ from octscan.scan.scan_path import ScanPath
 from octscan.scan.scenario import Scenario
 from octscan.scan.sensing import Sensing
 from octscan.scan.stepper import ScanStepper
-
-
-class ScanState(StrEnum):
-    """What a scan is doing; positioning and tracking are Algorithm 1's modes.
-
-    The final states: done (the path), aborted (the operator), fault (a sensor, the bridge, the
-    E-stop, a QP not solved), stalled (the path not done, the robot fine: no progress on k for
-    ``control.stall_timeout_s``, or the step budget ``control.max_steps`` spent; the reason
-    names what held it back; ``POST /api/home`` is the way back).
-    """
-
-    STARTING = "starting"
-    POSITIONING = "positioning"
-    TRACKING = "tracking"
-    PAUSED = "paused"
-    DONE = "done"
-    ABORTED = "aborted"
-    FAULT = "fault"
-    STALLED = "stalled"
-
-
-FINAL_STATES = frozenset({ScanState.DONE, ScanState.ABORTED, ScanState.FAULT, ScanState.STALLED})
+from octscan.states import FINAL_STATES as FINAL_STATES
+from octscan.states import ScanState as ScanState
 
 
 class RequestRefused(OctscanError):

@@ -42,7 +42,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from octscan.controller.scans import RequestRefused
 from octscan.errors import ConfigError, OctscanError
-from octscan.service import viewer_proxy
+from octscan.service import openapi, viewer_proxy
 from octscan.service.access import LeaseRefused, TokenStore
 from octscan.service.deps import TOKEN_COOKIE as TOKEN_COOKIE
 from octscan.service.deps import _bearer as _bearer
@@ -67,9 +67,7 @@ def create_app(
     ``tokens``: who may use it; default ``service.auth.tokens_file``. With ``service.auth``
     disabled every request is an admin's.
     """
-    # /docs and /redoc with their scripts served here, not from a public CDN (fastapi-offline).
-    app = FastAPIOffline(title="octscan", version=API_VERSION, static_url=DOCS_ASSETS)
-    app.router.route_class = _Route
+    app = api_app()
     config = runtime.config
     auth_config = config.service.auth
     store = tokens
@@ -114,9 +112,21 @@ def create_app(
     async def _octscan(_request: Request, exc: OctscanError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=400)
 
+    _mount_console(app, console_dir(config.service.console_dir))
+    return app
+
+
+def api_app() -> FastAPI:
+    """The routes alone, with their OpenAPI document (:mod:`octscan.service.openapi`).
+
+    :func:`create_app` builds on it; ``python -m octscan.service.openapi`` dumps its document.
+    """
+    # /docs and /redoc with their scripts served here, not from a public CDN (fastapi-offline).
+    app = FastAPIOffline(title="octscan", version=API_VERSION, static_url=DOCS_ASSETS)
+    app.router.route_class = _Route
     for router in (auth.router, control.router, scans.router, streams.router, viewer_proxy.router):
         app.include_router(router)
-    _mount_console(app, console_dir(config.service.console_dir))
+    openapi.install(app)
     return app
 
 

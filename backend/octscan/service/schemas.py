@@ -9,12 +9,14 @@ each ``/ws/frames`` header, ``GET /api/events``); their fields' docstrings are t
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, field_validator
 
 from octscan.config import ETA_MAX_MM, WEIGHT_MAX
+from octscan.scan.result import TIMELINE_COLUMNS
 from octscan.scan.scan_path import PRESETS
+from octscan.states import ScanState
 
 API_VERSION = "1"
 
@@ -139,7 +141,7 @@ class PathResponse(BaseModel):
 
 class ScanSummary(BaseModel):
     id: str
-    state: str
+    state: ScanState
     reason: str
     started_at_s: float
     ended_at_s: float | None
@@ -209,6 +211,15 @@ class Event(BaseModel):
     """Plain words for the operator."""
 
 
+def _nullable(component: str) -> dict[str, Any]:
+    """The JSON schema "this component or null" (the component: :mod:`octscan.service.openapi`).
+
+    For the fields passed on as they come (a dict, not validated on the way out), so that the
+    OpenAPI document still says what they hold.
+    """
+    return {"anyOf": [{"$ref": f"#/components/schemas/{component}"}, {"type": "null"}]}
+
+
 class ServiceStatus(BaseModel):
     api_version: str
     perception_mode: str
@@ -216,10 +227,11 @@ class ServiceStatus(BaseModel):
     scan: ScanSummary | None
     path_set: bool
     loop_hz: float
-    telemetry: dict[str, Any] | None
+    telemetry: Annotated[dict[str, Any] | None, WithJsonSchema(_nullable("Telemetry"))]
+    """The newest ``/ws/telemetry`` message (passed on as the controller published it)."""
     events: list[Event]
     estop_engaged: bool
-    fault_latched: dict[str, Any] | None = None
+    fault_latched: Annotated[dict[str, Any] | None, WithJsonSchema(_nullable("FaultLatched"))] = None
     """What an operator must acknowledge (POST /api/fault/ack) before the next scan:
     ``service`` (the service's own latch, e.g. the bridge lost mid-scan) and ``bridge`` (the
     bridge's latched faults, e.g. command_timeout); None when nothing is latched."""
@@ -235,6 +247,32 @@ class ServiceStatus(BaseModel):
     """The last motion home (``POST /api/home``); null before the first."""
 
 
+class ServiceLatch(BaseModel):
+    """The service's own latched fault (e.g. the bridge lost mid-scan)."""
+
+    model_config = ConfigDict(extra="allow", use_attribute_docstrings=True)
+
+    code: str
+    """What latched it, e.g. ``bridge_lost``."""
+    reason: str
+    """Plain words."""
+    scan_id: str | None = None
+    """The scan it ended."""
+    time_s: float | None = None
+    """When it latched [s since the Unix epoch]."""
+
+
+class FaultLatched(BaseModel):
+    """What an operator must acknowledge before the next scan (``POST /api/fault/ack``)."""
+
+    model_config = ConfigDict(use_attribute_docstrings=True)
+
+    service: ServiceLatch | None
+    """The service's own latch; null when none."""
+    bridge: list[str]
+    """The bridge's latched fault codes (e.g. ``command_timeout``)."""
+
+
 class Thresholds(BaseModel):
     """Algorithm 1's thresholds of the running scan."""
 
@@ -247,6 +285,25 @@ class Thresholds(BaseModel):
     """e_i,t: the image error below which a point may count as reached [px]."""
 
 
+TIMELINE_VALUE: dict[str, Any] = {
+    "anyOf": [{"type": "number"}, {"type": "string"}, {"type": "boolean"}, {"type": "null"}]
+}
+"""The schema of a timeline column the telemetry does not name itself (a number mostly)."""
+
+
+def _timeline_keys(schema: dict[str, Any], _model: type) -> None:
+    """Telemetry's schema names every key it carries: its own and the timeline's, no other."""
+    properties = schema.setdefault("properties", {})
+    for name in TIMELINE_COLUMNS:
+        if name not in properties:
+            properties[name] = {
+                **TIMELINE_VALUE,
+                "description": f"*scan* (timeline): the step's {name} "
+                "(octscan.scan.result.TIMELINE_COLUMNS).",
+            }
+    schema["additionalProperties"] = False
+
+
 class Telemetry(BaseModel):
     """One message of ``/ws/telemetry`` (and ``ServiceStatus.telemetry``).
 
@@ -256,13 +313,15 @@ class Telemetry(BaseModel):
     are named here and the rest pass as extra keys. Non-finite numbers are null.
     """
 
-    model_config = ConfigDict(extra="allow", use_attribute_docstrings=True)
+    model_config = ConfigDict(
+        extra="allow", use_attribute_docstrings=True, json_schema_extra=_timeline_keys
+    )
 
     time_s: float
     """When the controller published it: wall-clock time [s since the Unix epoch]."""
     scan_id: str | None
     """The running scan's id; null when idle."""
-    mode: str
+    mode: Literal["idle", "homing"] | ScanState
     """``idle``, ``homing`` (``POST /api/home`` moving), or the scan's state: ``starting``,
     ``positioning``, ``tracking``, ``paused``, ``done``, ``aborted``, ``fault``, ``stalled``."""
     bridge_alive: bool
@@ -274,12 +333,12 @@ class Telemetry(BaseModel):
     """Control steps in the last second [Hz]."""
     why_still: str | None = None
     """Plain words: why the probe does not move now; null while it moves."""
-    fault_latched: dict[str, Any] | None = None
+    fault_latched: FaultLatched | None = None
     """Latched faults to acknowledge before the next scan (``service``: the service's latch or
     null, ``bridge``: the bridge's fault codes); null when none."""
     estop_engaged: bool | None = None
     """*idle*: the E-stop is engaged."""
-    scan_state: str | None = None
+    scan_state: ScanState | None = None
     """*idle*: the last scan's state (how it ended); null before the first scan."""
     scan_reason: str | None = None
     """*idle*: why the last scan ended as it did."""
@@ -306,7 +365,7 @@ class Telemetry(BaseModel):
     """*scan*: the QP's constraints active at its solution."""
     step: int | None = None
     """*scan* (timeline): the step's number."""
-    contact_state: int | None = None
+    contact_state: Literal[1, 2, 3] | None = None
     """*scan* (timeline): the contact state of Section IV-D: 1 no object, 2 near, 3 contact."""
     eta_mm: float | None = None
     """*scan* (timeline): the step's insertion increment eta [mm per step]."""
@@ -343,3 +402,4 @@ class Overlay(BaseModel):
     probe_tip_px: list[float] | None = None
     """Where the probe's direction points, 2 mm from the lens, in the image [u, v] [px];
     absent when idle."""
+

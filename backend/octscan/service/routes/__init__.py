@@ -58,5 +58,16 @@ class _Route(APIRoute):
         return route_handler
 
 
+def answers(model: Any) -> dict[str, Any]:
+    """A route's keywords documenting its 200 answer as ``model`` without re-validating it.
+
+    For the handlers that pass on a dict as the controller made it: the OpenAPI document (and
+    the console's types generated from it) say what it holds, the JSON stays as it was
+    (tests/service/test_api_types.py checks live answers against ``model``).
+    """
+    return {"response_model": None,
+            "responses": {200: {"model": model, "description": "Successful Response"}}}  # fmt: skip
+
+
 def _summary(scan: ScanInfo) -> ScanSummary:
     return ScanSummary(**scan.summary())

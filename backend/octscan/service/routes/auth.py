@@ -7,13 +7,14 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request, Response
 
 from octscan.service.deps import TOKEN_COOKIE, LeaseDep, Operator, RuntimeDep, Viewer, principal_of
-from octscan.service.routes import _Route
+from octscan.service.answers import LeaseState, LoginAnswer, LogoutAnswer, WhoAmI
+from octscan.service.routes import _Route, answers
 from octscan.service.schemas import LeaseRequest, LoginRequest
 
 router = APIRouter(route_class=_Route)
 
 
-@router.post("/api/login")
+@router.post("/api/login", **answers(LoginAnswer))
 def login(request: Request, body: LoginRequest, response: Response) -> dict[str, Any]:
     """Check a token and keep it in an HttpOnly cookie (the console's login)."""
     who = principal_of(request.app.state, body.token)
@@ -23,25 +24,25 @@ def login(request: Request, body: LoginRequest, response: Response) -> dict[str,
     return {"name": who.name, "role": who.role.name.lower()}
 
 
-@router.post("/api/logout")
+@router.post("/api/logout", **answers(LogoutAnswer))
 def logout(response: Response) -> dict[str, Any]:
     response.delete_cookie(TOKEN_COOKIE)
     return {"logged_out": True}
 
 
-@router.get("/api/whoami")
+@router.get("/api/whoami", **answers(WhoAmI))
 def whoami(lease: LeaseDep, who: Viewer) -> dict[str, Any]:
     return {"name": who.name, "role": who.role.name.lower(), "id": who.id or f"name:{who.name}",
             "lease": lease.state()}  # fmt: skip
 
 
-@router.get("/api/lease")
+@router.get("/api/lease", **answers(LeaseState))
 def get_lease(lease: LeaseDep, _: Viewer) -> dict[str, Any]:
     """Who holds the control lease, and how old its enable signal is."""
     return lease.state()
 
 
-@router.post("/api/lease")
+@router.post("/api/lease", **answers(LeaseState))
 def take_lease(
     runtime: RuntimeDep, lease: LeaseDep, who: Operator, body: LeaseRequest | None = None
 ) -> dict[str, Any]:
@@ -61,7 +62,7 @@ def take_lease(
     return state
 
 
-@router.delete("/api/lease")
+@router.delete("/api/lease", **answers(LeaseState))
 def drop_lease(runtime: RuntimeDep, lease: LeaseDep, who: Operator) -> dict[str, Any]:
     held = lease.holds(who)
     state = lease.release(who)

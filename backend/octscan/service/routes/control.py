@@ -13,7 +13,8 @@ from fastapi import APIRouter, HTTPException, Query
 
 from octscan.scan.scan_path import ScanPath
 from octscan.service.deps import Admin, Controlling, RuntimeDep, Viewer
-from octscan.service.routes import _Route, _summary
+from octscan.service.answers import EStopAnswer, EStopState, FaultAck, PathCheckAnswer, StreamInfo
+from octscan.service.routes import _Route, _summary, answers
 from octscan.service.schemas import (
     API_VERSION,
     BridgeInfo,
@@ -74,7 +75,7 @@ def status(runtime: RuntimeDep, _: Viewer) -> ServiceStatus:
     )
 
 
-@router.post("/api/estop")
+@router.post("/api/estop", **answers(EStopAnswer))
 async def estop(
     runtime: RuntimeDep, who: Viewer, body: EStopRequest | None = None
 ) -> dict[str, Any]:
@@ -88,14 +89,14 @@ async def estop(
     return {"estop_engaged": True, "controller": told is not None, "scan": scan}
 
 
-@router.post("/api/estop/reset")
+@router.post("/api/estop/reset", **answers(EStopState))
 def estop_reset(runtime: RuntimeDep, _: Controlling) -> dict[str, Any]:
     """Release the E-stop; nothing moves until a new scan starts."""
     runtime.estop_reset()
     return {"estop_engaged": runtime.estop_engaged()}
 
 
-@router.post("/api/fault/ack")
+@router.post("/api/fault/ack", **answers(FaultAck))
 def fault_ack(runtime: RuntimeDep, who: Controlling) -> dict[str, Any]:
     """Acknowledge latched faults (the service's and the bridge's).
 
@@ -104,7 +105,7 @@ def fault_ack(runtime: RuntimeDep, who: Controlling) -> dict[str, Any]:
     return runtime.acknowledge(who.name)
 
 
-@router.get("/api/streams")
+@router.get("/api/streams", **answers(dict[str, StreamInfo]))
 def streams(runtime: RuntimeDep, _: Viewer) -> dict[str, Any]:
     """Each bridge stream as the service sees it: received, rate [Hz], age [s], rejected."""
     return runtime.stream_stats()
@@ -128,7 +129,7 @@ def set_path(runtime: RuntimeDep, body: PathRequest, _: Controlling) -> PathResp
     )
 
 
-@router.post("/api/path/check")
+@router.post("/api/path/check", **answers(PathCheckAnswer))
 def check(runtime: RuntimeDep, who: Controlling, body: PathRequest | None = None) -> dict[str, Any]:
     """Which stretches of a path the model reaches within the joint and visibility limits.
 

@@ -13,7 +13,8 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.responses import FileResponse
 
 from octscan.service.deps import RuntimeDep, Viewer
-from octscan.service.routes import _Route, _summary
+from octscan.service.answers import ViewerUrl
+from octscan.service.routes import _Route, _summary, answers
 from octscan.service.schemas import ScanSummary
 from octscan.service.web import WebRuntime
 
@@ -84,7 +85,7 @@ def report_file(runtime: RuntimeDep, scan_id: str, name: str, _: Viewer) -> File
     return FileResponse(_file(runtime, scan_id, "report", name))
 
 
-@router.get("/api/viewer")
+@router.get("/api/viewer", **answers(ViewerUrl))
 def viewer_url_of(request: Request, _: Viewer) -> dict[str, str | None]:
     """Where the 3D view (viser) is served, or null without one.
 
