@@ -6,12 +6,13 @@
 #   bash scripts/api_types.sh           # rewrite frontend/src/generated/api.ts
 #   bash scripts/api_types.sh --check   # exit 1 when the committed file is not what it generates
 #
+# API_TYPES_TARGET: another file to write or check (the tests check a drifted copy).
 # Python: $PYTHON, else .venv/bin/python, else python3; this checkout's backend goes first on
 # its path. Needs frontend/node_modules (scripts/console.sh installs it); no network.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 fe="$root/frontend"
-target="$fe/src/generated/api.ts"
+target="${API_TYPES_TARGET:-$fe/src/generated/api.ts}"
 check=0
 case "${1:-}" in
   --check) check=1 ;;

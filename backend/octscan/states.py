@@ -1,5 +1,7 @@
-"""The scan's state names: the one source for the controller, the service's schemas (and so the
-console's generated types: frontend/src/generated/api.ts) and the Python client.
+"""The scan's state names: one source for the controller, the schemas, the console, the client.
+
+The service's schemas carry them into its OpenAPI document, and so into the console's generated
+types (frontend/src/generated/api.ts); the Python client (:mod:`octscan.client`) reads them here.
 
 Plain Python only (no numpy): :mod:`octscan.client` imports it.
 """

@@ -1,203 +1,63 @@
 // The service's REST API and streams, typed (see docs/service.md). All I/O of the console goes
 // through this file.
 
-/** idle, homing (POST /api/home moving), or a scan's state; done, aborted, fault and stalled are final. */
-export type Mode =
-  | "idle"
-  | "homing"
-  | "starting"
-  | "positioning"
-  | "tracking"
-  | "paused"
-  | "done"
-  | "aborted"
-  | "fault"
-  | "stalled";
+import type { components, paths } from "./generated/api";
+import { finalScanStateValues, scanStateValues } from "./generated/api";
 
+// The wire types are generated from the service's OpenAPI document (frontend/src/generated/api.ts:
+// `bash scripts/api_types.sh`; docs/console.md, "Types across the wire"). Only names and
+// helpers are added here.
+type Schemas = components["schemas"];
+
+/** A scan's state (octscan.states.ScanState). */
+export type ScanState = Schemas["ScanState"];
+/** idle, homing (POST /api/home moving), or a scan's state; done, aborted, fault and stalled are final. */
+export type Mode = Schemas["Telemetry"]["mode"];
 /** A scan's final states (stalled: the path not done, the robot fine; Home is the way back). */
-export const FINAL_SCAN_STATES: readonly string[] = ["done", "aborted", "fault", "stalled"];
+export type FinalScanState = Schemas["FinalScanState"];
+
+export const SCAN_STATES: readonly ScanState[] = scanStateValues;
+/** octscan.states.FINAL_STATES, from the generated types. */
+export const FINAL_SCAN_STATES: readonly FinalScanState[] = finalScanStateValues;
 
 /** The last motion home (GET /api/home): lift off the tissue along m, then to q_initial. */
-export interface HomeStatus {
-  /** starting, lifting, returning, settling (moving); done or stopped at the end. */
-  state: string;
-  reason: string;
-  started_at_s: number;
-  ended_at_s: number | null;
-  steps: number;
-  steps_left: number | null;
-  q_start: number[] | null;
-  q_target: number[] | null;
-  q_error: number[] | null;
-}
+export type HomeStatus = Schemas["HomeStatus"];
 
 /** Contact state of Section IV-D: 1 no object, 2 near, 3 contact. */
-export type ContactState = 1 | 2 | 3;
+export type ContactState = NonNullable<Schemas["Telemetry"]["contact_state"]>;
 
 export const CONTACT_NAMES: Record<number, string> = { 1: "no object", 2: "near", 3: "contact" };
 
 /** One message of /ws/telemetry: one control step (or one idle/paused period). */
-export interface Telemetry {
-  time_s: number;
-  scan_id: string | null;
-  mode: Mode;
-  bridge_alive: boolean;
-  loop_hz: number;
-  q: number[] | null;
-  /** Present while a scan runs. */
-  k?: number;
-  path_points?: number;
-  step?: number;
-  contact_state?: ContactState;
-  eta_mm?: number;
-  orientation_err?: number | null;
-  image_err_px?: number | null;
-  depth_err_mm?: number | null;
-  err3d_mm?: number | null;
-  solve_ms?: number | null;
-  step_ms?: number | null;
-  qp_status?: string;
-  active_constraints?: string[];
-  /** e_o,t and e_i,t of Algorithm 1. */
-  thresholds?: { orientation: number; image_px: number };
-  /** Plain words: why the probe does not move now; null while it moves. */
-  why_still?: string | null;
-  /** The last scan's state and reason (idle: how the last scan ended). */
-  scan_state?: string | null;
-  scan_reason?: string | null;
-  /** Latched faults to acknowledge before the next scan (null: none). */
-  fault_latched?: FaultLatched | null;
-  /** The newest B-scan's penetration estimate from its contact arc [mm]. */
-  penetration_mm?: number | null;
-  /** Idle: the last motion home (null before the first). */
-  home?: HomeStatus | null;
-  [key: string]: unknown;
-}
-
+export type Telemetry = Schemas["Telemetry"];
 /** The overlay carried by each /ws/frames header. */
-export interface Overlay {
-  path_px: number[][];
-  k: number | null;
-  probe_px: number[] | null;
-  probe_n?: number[] | null;
-  /** Where the probe's direction points, 2 mm from the lens, in the image [px]. */
-  probe_tip_px?: number[] | null;
-  covered: boolean[] | null;
-}
+export type Overlay = Schemas["Overlay"];
+/** The JSON header of a /ws/frames message. */
+export type FrameHeader = Schemas["FrameHeader"];
+/** The JSON header of a /ws/bscans message. */
+export type BScanHeader = Schemas["BScanHeader"];
+/** The service's answer to each /ws/enable message: "1" the lease is this console's. */
+export type EnableReply = Schemas["EnableReply"];
 
-export interface FrameHeader {
-  seq: number;
-  stamp_ns: number;
-  width_px: number;
-  height_px: number;
-  overlay: Overlay | null;
-}
-
-export interface BScanHeader {
-  seq: number;
-  stamp_ns: number;
-  a_lines: number;
-  depth_samples: number;
-  start_radius_mm: number;
-  depth_pixel_mm: number;
-}
-
-export interface ScanSummary {
-  id: string;
-  state: string;
-  reason: string;
-  started_at_s: number;
-  ended_at_s: number | null;
-  path_points: number;
-  steps: number;
-  k: number;
-  /** pending (an ended scan's report being written), written, failed, none. */
-  report: "pending" | "written" | "failed" | "skipped" | "none";
-}
-
-export interface BridgeInfo {
-  robot: string;
-  alive: boolean;
-  since_s: number;
-  heartbeat_age_s: number | null;
-  state: number | null;
-  active_faults: string[];
-  time_mode: string | null;
-  /** The service's heartbeat watchdog: silence now, losses declared, longest silence alive. */
-  heartbeat_silence_s?: number | null;
-  losses?: number;
-  max_silence_s?: number;
-}
-
-export interface ServiceEvent {
-  /** Increasing number of the event in this run of the service. */
-  n: number;
-  time_s: number;
-  kind: string;
-  text: string;
-}
-
+export type ScanSummary = Schemas["ScanSummary"];
+export type BridgeInfo = Schemas["BridgeInfo"];
+export type ServiceEvent = Schemas["Event"];
 /** What an operator must acknowledge before the next scan (POST /api/fault/ack). */
-export interface FaultLatched {
-  service: { code: string; reason: string; scan_id?: string; time_s?: number } | null;
-  bridge: string[];
-}
+export type FaultLatched = Schemas["FaultLatched"];
 
 export function latchedCodes(f: FaultLatched | null | undefined): string[] {
   if (!f) return [];
   return [...(f.service ? [f.service.code] : []), ...f.bridge];
 }
 
-export interface ServiceStatus {
-  api_version: string;
-  perception_mode: string;
-  bridge: BridgeInfo;
-  scan: ScanSummary | null;
-  path_set: boolean;
-  loop_hz: number;
-  telemetry: Telemetry | null;
-  events: ServiceEvent[];
-  estop_engaged: boolean;
-  fault_latched: FaultLatched | null;
-  camera_rate_hz: number;
-  oct_rate_hz: number;
-  frame_size_px: [number, number];
-  default_visibility_rect_px: number[];
-}
-
-export interface StreamInfo {
-  key: string;
-  received: number;
-  rejected_malformed: number;
-  rejected_version: number;
-  rate_hz: number;
-  age_s: number | null;
-  last_seq: number;
-}
-
+export type ServiceStatus = Schemas["ServiceStatus"];
+export type StreamInfo = Schemas["StreamInfo"];
 /** Desired points first..last (inclusive) with one verdict (octscan.service.path_check). */
-export interface PathCheckStretch {
-  first: number;
-  last: number;
-  reachable: boolean;
-  /** '' when reachable. */
-  reason: string;
-}
-
-export interface PathCheck {
-  stretches: PathCheckStretch[];
-  reachable_fraction: number;
-  steps: number;
-  wall_time_s: number;
-  real_time_s: number;
-  /** The desired points in the current endoscope image [px]. */
-  points_px: number[][];
-}
-
-export interface PathBody {
-  image_points: number[][];
-  visibility_rect_px?: number[];
-}
+export type PathCheckStretch = Schemas["PathCheckStretch"];
+export type PathCheck = Schemas["PathCheckAnswer"];
+export type PathBody = Schemas["PathRequest"];
+export type LeaseState = Schemas["LeaseState"];
+export type WhoAmI = Schemas["WhoAmI"];
 
 export class ApiError extends Error {
   constructor(public status: number, message: string) {
@@ -205,15 +65,56 @@ export class ApiError extends Error {
   }
 }
 
-async function request<T>(method: string, url: string, body?: unknown): Promise<T> {
+type Method = "get" | "post" | "delete";
+/** The operation `method` of `path` in the OpenAPI document. */
+type Operation<P extends keyof paths, M extends Method> = NonNullable<paths[P][M]>;
+/** Its 200 answer's JSON. */
+type Answer<P extends keyof paths, M extends Method> =
+  Operation<P, M> extends { responses: { 200: { content: { "application/json": infer R } } } } ? R : never;
+/** Its JSON body (never: it takes none). */
+type Body<P extends keyof paths, M extends Method> =
+  Operation<P, M> extends { requestBody?: { content: { "application/json": infer B } } } ? B : never;
+type PathParams<P extends keyof paths, M extends Method> =
+  Operation<P, M> extends { parameters: { path: infer A } } ? A : never;
+type QueryParams<P extends keyof paths, M extends Method> =
+  Operation<P, M> extends { parameters: { query?: infer Q } } ? Q : never;
+
+interface RequestOptions<P extends keyof paths, M extends Method> {
+  body?: Body<P, M>;
+  path?: PathParams<P, M>;
+  query?: QueryParams<P, M>;
+}
+
+/** The URL of `path` (a key of the OpenAPI document), relative to the console's page. */
+function urlOf(path: string, params?: unknown, query?: unknown): string {
+  let url = path.replace(/^\//, "").replace(/\{(\w+)\}/g, (_, name: string) => {
+    const value = (params as Record<string, unknown> | undefined)?.[name];
+    if (value === undefined) throw new Error(`${path}: no value for {${name}}`);
+    return encodeURIComponent(String(value));
+  });
+  const search = new URLSearchParams();
+  for (const [key, value] of Object.entries((query ?? {}) as Record<string, unknown>)) if (value !== undefined && value !== null) search.set(key, String(value));
+  if ([...search.keys()].length) url += `?${search.toString()}`;
+  return url;
+}
+
+/**
+ * A request to one operation of the service's OpenAPI document: its body, path and query typed
+ * from it, its answer typed as the document's 200 answer (generated/api.ts).
+ */
+async function request<P extends keyof paths, M extends Method>(
+  method: M,
+  path: P,
+  options: RequestOptions<P, M> = {},
+): Promise<Answer<P, M>> {
   // The header makes every request non-simple: a page of another origin cannot send it
   // without a CORS preflight, which the service refuses (service/same_origin.py).
-  const init: RequestInit = { method, headers: { "x-octscan-request": "1" } };
-  if (body !== undefined) {
-    init.body = JSON.stringify(body);
+  const init: RequestInit = { method: method.toUpperCase(), headers: { "x-octscan-request": "1" } };
+  if (options.body !== undefined) {
+    init.body = JSON.stringify(options.body);
     (init.headers as Record<string, string>)["content-type"] = "application/json";
   }
-  const response = await fetch(url, init);
+  const response = await fetch(urlOf(path, options.path, options.query), init);
   const text = await response.text();
   let data: unknown = null;
   try {
@@ -226,51 +127,35 @@ async function request<T>(method: string, url: string, body?: unknown): Promise<
     const message = typeof detail === "string" ? detail : detail ? JSON.stringify(detail) : `${response.status} ${response.statusText}`;
     throw new ApiError(response.status, message);
   }
-  return data as T;
-}
-
-export interface LeaseState {
-  holder: string | null;
-  /** The holder's identity (its token's, not its name): what "mine" compares. */
-  holder_id: string | null;
-  deadman: boolean;
-  enable_age_s: number | null;
-  enable_timeout_s: number;
-}
-
-export interface WhoAmI {
-  name: string;
-  id: string;
-  role: "viewer" | "operator" | "admin";
-  lease: LeaseState;
+  return data as Answer<P, M>;
 }
 
 export const api = {
-  login: (token: string) => request<{ name: string; role: string }>("POST", "api/login", { token }),
-  logout: () => request<unknown>("POST", "api/logout"),
-  whoami: () => request<WhoAmI>("GET", "api/whoami"),
-  lease: () => request<LeaseState>("GET", "api/lease"),
-  takeLease: (takeover: boolean) => request<LeaseState>("POST", "api/lease", { takeover, deadman: true }),
-  releaseLease: () => request<LeaseState>("DELETE", "api/lease"),
-  status: () => request<ServiceStatus>("GET", "api/status"),
-  streams: () => request<Record<string, StreamInfo>>("GET", "api/streams"),
-  events: (since = 0) => request<ServiceEvent[]>("GET", `api/events?since=${since}`),
-  setPath: (body: PathBody) => request<unknown>("POST", "api/path", body),
-  checkPath: (body: PathBody) => request<PathCheck>("POST", "api/path/check", body),
-  start: () => request<ScanSummary>("POST", "api/scan/start"),
-  pause: () => request<ScanSummary>("POST", "api/scan/pause"),
-  resume: () => request<ScanSummary>("POST", "api/scan/resume"),
-  abort: () => request<ScanSummary>("POST", "api/scan/abort"),
-  home: () => request<HomeStatus>("POST", "api/home"),
-  estop: () => request<unknown>("POST", "api/estop"),
-  estopReset: () => request<unknown>("POST", "api/estop/reset"),
-  ackFaults: () => request<{ cleared: string[] }>("POST", "api/fault/ack"),
-  scans: () => request<ScanSummary[]>("GET", "api/scans"),
-  metrics: (id: string) => request<Record<string, unknown>>("GET", `api/scans/${id}/metrics`),
-  viewer: () => request<{ url: string | null }>("GET", "api/viewer"),
-  alongPathUrl: (id: string, version: number) => `api/scans/${id}/along_path.png?v=${version}`,
-  reportUrl: (id: string) => `api/scans/${id}/report/report.html`,
-  recordingUrl: (id: string) => `api/scans/${id}/recording`,
+  login: (token: string) => request("post", "/api/login", { body: { token } }),
+  logout: () => request("post", "/api/logout"),
+  whoami: () => request("get", "/api/whoami"),
+  lease: () => request("get", "/api/lease"),
+  takeLease: (takeover: boolean) => request("post", "/api/lease", { body: { takeover, deadman: true } }),
+  releaseLease: () => request("delete", "/api/lease"),
+  status: () => request("get", "/api/status"),
+  streams: () => request("get", "/api/streams"),
+  events: (since = 0) => request("get", "/api/events", { query: { since } }),
+  setPath: (body: PathBody) => request("post", "/api/path", { body }),
+  checkPath: (body: PathBody) => request("post", "/api/path/check", { body }),
+  start: () => request("post", "/api/scan/start"),
+  pause: () => request("post", "/api/scan/pause"),
+  resume: () => request("post", "/api/scan/resume"),
+  abort: () => request("post", "/api/scan/abort"),
+  home: () => request("post", "/api/home"),
+  estop: () => request("post", "/api/estop"),
+  estopReset: () => request("post", "/api/estop/reset"),
+  ackFaults: () => request("post", "/api/fault/ack"),
+  scans: () => request("get", "/api/scans"),
+  metrics: (id: string) => request("get", "/api/scans/{scan_id}/metrics", { path: { scan_id: id } }),
+  viewer: () => request("get", "/api/viewer"),
+  alongPathUrl: (id: string, version: number) => `${urlOf("/api/scans/{scan_id}/along_path.png", { scan_id: id })}?v=${version}`,
+  reportUrl: (id: string) => urlOf("/api/scans/{scan_id}/report/{name}", { scan_id: id, name: "report.html" }),
+  recordingUrl: (id: string) => urlOf("/api/scans/{scan_id}/recording", { scan_id: id }),
 };
 
 /** Split a binary /ws/frames or /ws/bscans message: [4-byte LE n][n bytes JSON header][JPEG]. */

@@ -7,6 +7,7 @@ import {
   CONTACT_NAMES,
   EnableSignal,
   FINAL_SCAN_STATES,
+  SCAN_STATES,
   latchedCodes,
   Stream,
   unpack,
@@ -30,8 +31,8 @@ const $ = <T extends HTMLElement = HTMLElement>(id: string): T => {
   return el as T;
 };
 
-const RUNNING = new Set(["starting", "positioning", "tracking", "paused"]);
-const ENDED = new Set(FINAL_SCAN_STATES);
+const ENDED = new Set<string>(FINAL_SCAN_STATES);
+const RUNNING = new Set<string>(SCAN_STATES.filter((s) => !ENDED.has(s)));
 const CHECK_DEBOUNCE_MS = 400;
 
 interface ConsoleState {

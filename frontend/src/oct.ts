@@ -2,7 +2,7 @@
 // the disk seen along the probe, and the along-path image the service builds from the tracking
 // B-scans of the running scan.
 
-import { api, RateMeter, type BScanHeader, type Telemetry } from "./api";
+import { api, FINAL_SCAN_STATES, RateMeter, type BScanHeader, type Mode, type Telemetry } from "./api";
 import "./panels.css";
 
 const BACKGROUND = "#14171c";
@@ -336,7 +336,7 @@ export class BScanView {
 }
 
 const POLL_MS = 1500;
-const FINAL_MODES = new Set(["done", "aborted", "fault", "stalled", "idle", "homing"]);
+const FINAL_MODES = new Set<Mode>([...FINAL_SCAN_STATES, "idle", "homing"]);
 
 /** The along-path OCT image of the running (or last) scan, refreshed while it tracks. */
 export class AlongPathView {

@@ -15,7 +15,6 @@ from pydantic import BaseModel, ConfigDict
 
 from octscan.service.schemas import Overlay, ScanSummary, Telemetry
 
-
 Role = Literal["viewer", "operator", "admin"]
 """Who a token belongs to: what it may do (:class:`octscan.service.access.Role`)."""
 

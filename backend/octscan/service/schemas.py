@@ -220,6 +220,10 @@ def _nullable(component: str) -> dict[str, Any]:
     return {"anyOf": [{"$ref": f"#/components/schemas/{component}"}, {"type": "null"}]}
 
 
+_Latched = Annotated[dict[str, Any] | None, WithJsonSchema(_nullable("FaultLatched"))]
+"""What the controller latched, passed on as it comes: a :class:`FaultLatched` or null."""
+
+
 class ServiceStatus(BaseModel):
     api_version: str
     perception_mode: str
@@ -231,7 +235,7 @@ class ServiceStatus(BaseModel):
     """The newest ``/ws/telemetry`` message (passed on as the controller published it)."""
     events: list[Event]
     estop_engaged: bool
-    fault_latched: Annotated[dict[str, Any] | None, WithJsonSchema(_nullable("FaultLatched"))] = None
+    fault_latched: _Latched = None
     """What an operator must acknowledge (POST /api/fault/ack) before the next scan:
     ``service`` (the service's own latch, e.g. the bridge lost mid-scan) and ``bridge`` (the
     bridge's latched faults, e.g. command_timeout); None when nothing is latched."""
@@ -402,4 +406,3 @@ class Overlay(BaseModel):
     probe_tip_px: list[float] | None = None
     """Where the probe's direction points, 2 mm from the lens, in the image [u, v] [px];
     absent when idle."""
-

@@ -6,8 +6,8 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response
 
-from octscan.service.deps import TOKEN_COOKIE, LeaseDep, Operator, RuntimeDep, Viewer, principal_of
 from octscan.service.answers import LeaseState, LoginAnswer, LogoutAnswer, WhoAmI
+from octscan.service.deps import TOKEN_COOKIE, LeaseDep, Operator, RuntimeDep, Viewer, principal_of
 from octscan.service.routes import _Route, answers
 from octscan.service.schemas import LeaseRequest, LoginRequest
 

@@ -12,8 +12,8 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
 from octscan.scan.scan_path import ScanPath
-from octscan.service.deps import Admin, Controlling, RuntimeDep, Viewer
 from octscan.service.answers import EStopAnswer, EStopState, FaultAck, PathCheckAnswer, StreamInfo
+from octscan.service.deps import Admin, Controlling, RuntimeDep, Viewer
 from octscan.service.routes import _Route, _summary, answers
 from octscan.service.schemas import (
     API_VERSION,

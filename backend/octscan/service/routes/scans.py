@@ -12,8 +12,8 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.responses import FileResponse
 
-from octscan.service.deps import RuntimeDep, Viewer
 from octscan.service.answers import ViewerUrl
+from octscan.service.deps import RuntimeDep, Viewer
 from octscan.service.routes import _Route, _summary, answers
 from octscan.service.schemas import ScanSummary
 from octscan.service.web import WebRuntime
