@@ -37,25 +37,22 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
-from fastapi_offline import FastAPIOffline
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from octscan.controller.scans import RequestRefused
 from octscan.errors import ConfigError, OctscanError
-from octscan.service import openapi, viewer_proxy
+from octscan.service import openapi
 from octscan.service.access import LeaseRefused, TokenStore
 from octscan.service.deps import TOKEN_COOKIE as TOKEN_COOKIE
 from octscan.service.deps import _bearer as _bearer
 from octscan.service.deps import allowed_origins, tokens_path, trusted_hosts
-from octscan.service.headers import DOCS_ASSETS, SecurityHeaders
+from octscan.service.headers import SecurityHeaders
 from octscan.service.routes import _Request as _Request
-from octscan.service.routes import _Route, auth, control, scans, streams
 from octscan.service.routes.control import _finite as _finite
 from octscan.service.routes.streams import BscanJpeg
 from octscan.service.routes.streams import _jpeg_of_frame as _jpeg_of_frame
 from octscan.service.routes.streams import _pack as _pack
 from octscan.service.same_origin import SameOrigin
-from octscan.service.schemas import API_VERSION
 from octscan.service.web import WebRuntime
 
 
@@ -67,7 +64,7 @@ def create_app(
     ``tokens``: who may use it; default ``service.auth.tokens_file``. With ``service.auth``
     disabled every request is an admin's.
     """
-    app = api_app()
+    app = openapi.api_app()
     config = runtime.config
     auth_config = config.service.auth
     store = tokens
@@ -113,20 +110,6 @@ def create_app(
         return JSONResponse({"detail": str(exc)}, status_code=400)
 
     _mount_console(app, console_dir(config.service.console_dir))
-    return app
-
-
-def api_app() -> FastAPI:
-    """The routes alone, with their OpenAPI document (:mod:`octscan.service.openapi`).
-
-    :func:`create_app` builds on it; ``python -m octscan.service.openapi`` dumps its document.
-    """
-    # /docs and /redoc with their scripts served here, not from a public CDN (fastapi-offline).
-    app = FastAPIOffline(title="octscan", version=API_VERSION, static_url=DOCS_ASSETS)
-    app.router.route_class = _Route
-    for router in (auth.router, control.router, scans.router, streams.router, viewer_proxy.router):
-        app.include_router(router)
-    openapi.install(app)
     return app
 
 

@@ -17,9 +17,14 @@ import sys
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 from pydantic import TypeAdapter
 
+from octscan.service import viewer_proxy
 from octscan.service.answers import STREAM_MESSAGES
+from octscan.service.headers import DOCS_ASSETS
+from octscan.service.routes import _Route, auth, control, scans, streams
+from octscan.service.schemas import API_VERSION
 from octscan.states import FINAL_STATE_ORDER
 
 REF_TEMPLATE = "#/components/schemas/{model}"
@@ -58,10 +63,23 @@ def install(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]
 
 
+def api_app() -> FastAPI:
+    """The routes alone, with their OpenAPI document (:func:`install`).
+
+    :func:`octscan.service.app.create_app` builds the service on it; :func:`document` is its
+    document.
+    """
+    # /docs and /redoc with their scripts served here, not from a public CDN (fastapi-offline).
+    app = FastAPIOffline(title="octscan", version=API_VERSION, static_url=DOCS_ASSETS)
+    app.router.route_class = _Route
+    for router in (auth.router, control.router, scans.router, streams.router, viewer_proxy.router):
+        app.include_router(router)
+    install(app)
+    return app
+
+
 def document() -> dict[str, Any]:
     """The service's OpenAPI document, from its routes alone (no runtime, no server)."""
-    from octscan.service.app import api_app
-
     return api_app().openapi()
 
 
