@@ -2,7 +2,8 @@
 // Pointer events on the canvas edit the path (path_editor.ts) while no scan runs.
 
 import { RateMeter, type FrameHeader, type Overlay, type PathCheck } from "./api";
-import { PathEditor, type Point, type Tool } from "./path_editor";
+import { placeLabels, segmentLabel, segmentVerdicts, unreachableRanges, rangeText, type PlacedLabel } from "./check_labels";
+import { outsideRect, PathEditor, type Point, type Tool } from "./path_editor";
 
 const COLOURS = {
   drawn: "#f5f7fa",
@@ -14,6 +15,8 @@ const COLOURS = {
   rect: "#35c4f0",
   unreachable: "rgba(235, 64, 52, 0.55)",
   reason: "#ff8f85",
+  ok: "#7fd69f",
+  outside: "#ff4d40",
 };
 
 export class EndoscopeView {
@@ -37,6 +40,14 @@ export class EndoscopeView {
   tool: Tool = "points";
   /** True while a scan runs: the drawn path is locked, the scan's overlay is shown. */
   scanning = false;
+  /** True while the path set on the tissue is shown (no drawing until "Draw again"). */
+  locked = false;
+  /** The drawn segment of each checked point (the check's labels), when known. */
+  segmentOf: number[] | null = null;
+  /** The check's labels as last placed, in frame pixels (for the tests). */
+  labels: PlacedLabel[] = [];
+  /** Indices of the drawn points outside the visibility rectangle. */
+  outside: number[] = [];
 
   constructor(
     private canvas: HTMLCanvasElement,
@@ -128,12 +139,12 @@ export class EndoscopeView {
     const c = this.canvas;
     c.addEventListener("contextmenu", (e) => {
       e.preventDefault();
-      if (this.scanning) return;
+      if (this.scanning || this.locked) return;
       const i = this.editor.pick(this.toFrame(e));
       if (i >= 0) this.editor.deletePoint(i);
     });
     c.addEventListener("pointerdown", (e) => {
-      if (this.scanning || e.button !== 0) return;
+      if (this.scanning || this.locked || e.button !== 0) return;
       const p = this.toFrame(e);
       c.setPointerCapture(e.pointerId);
       switch (this.tool) {
@@ -184,7 +195,7 @@ export class EndoscopeView {
       this.dirty = true;
     });
     c.addEventListener("dblclick", (e) => {
-      if (this.scanning || this.tool !== "edit") return;
+      if (this.scanning || this.locked || this.tool !== "edit") return;
       const i = this.editor.pick(this.toFrame(e));
       if (i >= 0) this.editor.deletePoint(i);
     });
@@ -213,9 +224,10 @@ export class EndoscopeView {
       this.drawScan(o, px);
     } else {
       if (o && o.path_px.length && editor.points.length === 0) {
-        // The set path where it lies in the image now (e.g. after a scan moved the camera).
-        ctx.globalAlpha = 0.5;
-        polyline(ctx, o.path_px, COLOURS.desired, 1.5 * px, [6 * px, 4 * px]);
+        // The set path where it lies in the image now (e.g. after a scan moved the camera):
+        // the next Start scans it while locked; dimmed while a new one is being drawn.
+        ctx.globalAlpha = this.locked ? 1 : 0.45;
+        polyline(ctx, o.path_px, COLOURS.desired, (this.locked ? 2.2 : 1.5) * px, [6 * px, 4 * px]);
         ctx.globalAlpha = 1;
       }
       this.drawCheck(px);
@@ -237,6 +249,22 @@ export class EndoscopeView {
     const ctx = this.ctx;
     const pts = this.editor.points;
     if (pts.length > 1) polyline(ctx, pts, COLOURS.drawn, 2 * px);
+    // Points outside the visibility rectangle, marked as they are drawn.
+    this.outside = outsideRect(pts, this.editor.rect);
+    this.canvas.dataset.outside = String(this.outside.length);
+    for (const i of this.outside) {
+      const [u, v] = pts[i];
+      const r = 7 * px;
+      ctx.strokeStyle = COLOURS.outside;
+      ctx.lineWidth = 2 * px;
+      ctx.beginPath();
+      ctx.arc(u, v, r, 0, 2 * Math.PI);
+      ctx.moveTo(u - r * 0.7, v - r * 0.7);
+      ctx.lineTo(u + r * 0.7, v + r * 0.7);
+      ctx.moveTo(u + r * 0.7, v - r * 0.7);
+      ctx.lineTo(u - r * 0.7, v + r * 0.7);
+      ctx.stroke();
+    }
     pts.forEach((p, i) => {
       ctx.beginPath();
       ctx.arc(p[0], p[1], (i === 0 ? 4.5 : 3.5) * px, 0, 2 * Math.PI);
@@ -255,23 +283,61 @@ export class EndoscopeView {
 
   private drawCheck(px: number): void {
     const check = this.check;
-    if (!check || !check.points_px?.length) return;
+    if (!check || !check.points_px?.length) {
+      this.publishLabels([]);
+      return;
+    }
     const ctx = this.ctx;
-    ctx.font = `${12 * px}px system-ui, sans-serif`;
+    // The checked points where they lie now: the set path's projection in this frame when it
+    // is the path checked (same points), else the check's own (this frame: nothing moved).
+    const o = this.overlay;
+    const now = o && this.editor.points.length === 0 && o.path_px.length === check.points_px.length;
+    const pts = now ? o.path_px : check.points_px;
     for (const s of check.stretches) {
       if (s.reachable) continue;
-      const seg = check.points_px.slice(s.first, s.last + 1);
-      if (seg.length === 1) {
-        ctx.beginPath();
-        ctx.arc(seg[0][0], seg[0][1], 6 * px, 0, 2 * Math.PI);
-        ctx.fillStyle = COLOURS.unreachable;
-        ctx.fill();
-      } else {
-        polyline(ctx, seg, COLOURS.unreachable, 10 * px);
-      }
-      const mid = seg[Math.floor(seg.length / 2)];
-      label(ctx, s.reason, mid[0] + 8 * px, mid[1] - 8 * px, COLOURS.reason, px);
+      const seg = pts.slice(s.first, s.last + 1);
+      if (seg.length === 1) dot(ctx, seg[0], 6 * px, COLOURS.unreachable);
+      else polyline(ctx, seg, COLOURS.unreachable, 10 * px);
     }
+    // One label per drawn segment (or per out-of-reach range when the segments are unknown).
+    ctx.font = `${12 * px}px system-ui, sans-serif`;
+    const items: { text: string; anchor: [number, number]; w: number; h: number; bad: boolean }[] = [];
+    const add = (text: string, at: number[], bad: boolean) =>
+      items.push({ text, anchor: [at[0], at[1]], w: ctx.measureText(text).width + 6 * px, h: 16 * px, bad });
+    if (this.segmentOf && this.segmentOf.length === pts.length) {
+      for (const v of segmentVerdicts(check, this.segmentOf)) {
+        add(segmentLabel(v), pts[v.indices[Math.floor(v.indices.length / 2)]], v.unreachable > 0);
+      }
+    } else {
+      for (const r of unreachableRanges(check)) add(`${rangeText(r)}: ${r.reason}`, pts[Math.floor((r.first + r.last) / 2)], true);
+    }
+    const placed = placeLabels(items, this.editor.width_px, this.editor.height_px, 3 * px);
+    placed.forEach((l, i) => {
+      const colour = items[i].bad ? COLOURS.reason : COLOURS.ok;
+      ctx.strokeStyle = colour;
+      ctx.lineWidth = 1 * px;
+      ctx.beginPath();
+      ctx.moveTo(l.anchor[0], l.anchor[1]);
+      const cx = Math.min(Math.max(l.anchor[0], l.x), l.x + l.w);
+      const cy = Math.min(Math.max(l.anchor[1], l.y), l.y + l.h);
+      ctx.lineTo(cx, cy);
+      ctx.stroke();
+      ctx.fillStyle = "rgba(10, 12, 16, 0.85)";
+      ctx.fillRect(l.x, l.y, l.w, l.h);
+      ctx.fillStyle = colour;
+      ctx.fillText(l.text, l.x + 3 * px, l.y + 12 * px);
+    });
+    this.publishLabels(placed);
+  }
+
+  private publishLabels(placed: PlacedLabel[]): void {
+    this.labels = placed;
+    const w = window as unknown as { __octscanLabels: unknown };
+    w.__octscanLabels = {
+      width_px: this.editor.width_px,
+      height_px: this.editor.height_px,
+      labels: placed.map((l) => ({ text: l.text, x: l.x, y: l.y, w: l.w, h: l.h, free: l.free })),
+    };
   }
 
   private drawScan(o: Overlay, px: number): void {
@@ -346,12 +412,4 @@ function dot(ctx: CanvasRenderingContext2D, p: number[], r: number, colour: stri
   ctx.arc(p[0], p[1], r, 0, 2 * Math.PI);
   ctx.fillStyle = colour;
   ctx.fill();
-}
-
-function label(ctx: CanvasRenderingContext2D, text: string, u: number, v: number, colour: string, px: number): void {
-  const w = ctx.measureText(text).width;
-  ctx.fillStyle = "rgba(10, 12, 16, 0.8)";
-  ctx.fillRect(u - 3 * px, v - 12 * px, w + 6 * px, 16 * px);
-  ctx.fillStyle = colour;
-  ctx.fillText(text, u, v);
 }

@@ -6,14 +6,12 @@ import {
   ApiError,
   CONTACT_NAMES,
   EnableSignal,
-  FINAL_SCAN_STATES,
   latchedCodes,
   Stream,
   unpack,
   type BScanHeader,
   type FrameHeader,
   type LeaseState,
-  type PathCheck,
   type ServiceStatus,
   type Telemetry,
   type WhoAmI,
@@ -21,8 +19,11 @@ import {
 import { EndoscopeView } from "./endoscope";
 import { EngineerTab } from "./engineer";
 import { AlongPathView, BSCAN_MAX_FPS, BScanView } from "./oct";
-import { PathEditor, type Point, type Rect, type Tool } from "./path_editor";
+import { PathEditor, type Rect, type Tool } from "./path_editor";
+import { askPartial, drawAgainButton } from "./path_controls";
+import { PathFlow } from "./path_flow";
 import { LivePlots } from "./plots";
+import { EStop, isRunning, shownMode, startBlocked } from "./safety";
 
 const $ = <T extends HTMLElement = HTMLElement>(id: string): T => {
   const el = document.getElementById(id);
@@ -30,18 +31,13 @@ const $ = <T extends HTMLElement = HTMLElement>(id: string): T => {
   return el as T;
 };
 
-const RUNNING = new Set(["starting", "positioning", "tracking", "paused"]);
-const ENDED = new Set(FINAL_SCAN_STATES);
-const CHECK_DEBOUNCE_MS = 400;
-
 interface ConsoleState {
   status: ServiceStatus | null;
   telemetry: Telemetry | null;
-  estop: boolean;
   busy: boolean;
 }
 
-const state: ConsoleState = { status: null, telemetry: null, estop: false, busy: false };
+const state: ConsoleState = { status: null, telemetry: null, busy: false };
 
 function banner(text: string, kind: "error" | "info" = "error"): void {
   const el = $("banner");
@@ -127,6 +123,7 @@ async function main(): Promise<void> {
   (window as unknown as { octscan: unknown }).octscan = {
     view,
     editor,
+    flow: () => flow,
     stats: () => ({
       frames: view.frames,
       skipped: view.skipped,
@@ -137,98 +134,28 @@ async function main(): Promise<void> {
     }),
   };
 
-  // -- the path check, after each edit ------------------------------------------------------
-  let checkVersion = 0;
-  let checkTimer = 0;
+  // -- the path: drawn, checked, set on the tissue (path_flow.ts) ----------------------------
   const summary = $("check-summary");
-  // One check in flight at a time (the service refuses a second one of the same token, 429):
-  // a path changed meanwhile is checked when the answer comes.
-  let checking = false;
-  let recheck = false;
-  const runCheck = async (version: number) => {
-    if (checking) {
-      recheck = true;
-      return;
-    }
-    checking = true;
-    try {
-      await checkOnce(version);
-    } finally {
-      checking = false;
-      if (recheck) {
-        recheck = false;
-        void runCheck(checkVersion);
-      }
-    }
-  };
-  const checkOnce = async (version: number) => {
-    if (me.role === "viewer") {
-      summary.dataset.state = "none";
-      summary.textContent = "logged in as a viewer: an operator draws and checks paths";
-      return;
-    }
-    if (editor.points.length < 2) {
-      view.setCheck(null);
-      summary.dataset.state = "none";
-      summary.textContent =
-        editor.points.length === 0 ? "Draw the scan path on the image." : "Add a second point.";
-      return;
-    }
+  const flow = new PathFlow({
+    editor,
+    view,
+    summary,
+    viewer: me.role === "viewer",
     // The check needs the control lease (bounded work per holder): take it when it is free,
     // as Start does; held by someone else, say so rather than check.
-    if (!mine()) {
-      if (holder !== null) {
-        view.setCheck(null);
-        summary.dataset.state = "none";
-        summary.textContent = `control is held by ${holder}: Take over to check and scan this path`;
-        updateButtons();
-        return;
-      }
+    control: async () => {
+      if (mine()) return null;
+      if (holder !== null) return `control is held by ${holder}: Take over to check and scan this path`;
       try {
         await takeControl(false);
+        return null;
       } catch (e) {
-        if (version !== checkVersion) return;
-        summary.dataset.state = "error";
-        summary.textContent = `path not checked: ${errorText(e)}`;
-        return;
+        return `path not checked: ${errorText(e)}`;
       }
-    }
-    summary.dataset.state = "checking";
-    summary.textContent = "checking the path…";
-    try {
-      const result: PathCheck = await api.checkPath({
-        image_points: editor.points,
-        visibility_rect_px: editor.rect,
-      });
-      if (version !== checkVersion) return; // the path changed meanwhile
-      view.setCheck(result);
-      const bad = result.stretches.filter((s) => !s.reachable);
-      const pct = Math.round(result.reachable_fraction * 100);
-      summary.dataset.state = bad.length ? "unreachable" : "ok";
-      summary.textContent = bad.length
-        ? `${pct}% reachable — ${bad.map((s) => `points ${s.first}–${s.last}: ${s.reason}`).join("; ")}`
-        : `whole path reachable (${result.points_px.length} points, checked in ${result.wall_time_s.toFixed(2)} s)`;
-    } catch (e) {
-      if (version !== checkVersion) return;
-      view.setCheck(null);
-      summary.dataset.state = "error";
-      summary.textContent = `path refused: ${errorText(e)}`;
-    }
-    updateButtons();
-  };
-  editor.onChange = () => {
-    checkVersion += 1;
-    const version = checkVersion;
-    view.setCheck(null);
-    view.invalidate();
-    // The verdict shown is the old path's until the new one's comes: never left on screen
-    // (a slow machine's check of the first two points answered before the third was drawn).
-    summary.dataset.state = "checking";
-    summary.textContent = "checking the path…";
-    window.clearTimeout(checkTimer);
-    checkTimer = window.setTimeout(() => void runCheck(version), CHECK_DEBOUNCE_MS);
-    updateButtons();
-  };
+    },
+    update: () => updateButtons(),
+  });
+  const drawAgain = drawAgainButton($("btn-clear"), () => flow.drawAgain());
 
   // -- tools and buttons ------------------------------------------------------------------------
   const tools = Array.from(document.querySelectorAll<HTMLButtonElement>(".tool"));
@@ -242,7 +169,7 @@ async function main(): Promise<void> {
   $("btn-undo").addEventListener("click", () => editor.undo());
   $("btn-clear").addEventListener("click", () => editor.clear());
   window.addEventListener("keydown", (e) => {
-    if ((e.ctrlKey || e.metaKey) && e.key === "z" && !view.scanning) {
+    if ((e.ctrlKey || e.metaKey) && e.key === "z" && !view.scanning && !flow.committed) {
       e.preventDefault();
       editor.undo();
     }
@@ -312,8 +239,17 @@ async function main(): Promise<void> {
         if (holder !== null) throw new Error(`control is held by ${holder}: Take over first`);
         await takeControl(false);
       }
-      await api.setPath({ image_points: editor.points as Point[], visibility_rect_px: editor.rect });
+      // The path set on the tissue (the check set it); a partly reachable one after the
+      // operator's yes, asked once per check.
+      const why = flow.blocked();
+      if (why) throw new Error(why);
+      const question = flow.question();
+      if (question) {
+        if (!(await askPartial(question))) return;
+        flow.agreed();
+      }
       await api.start();
+      flow.commit();
       plots.reset();
     }),
   );
@@ -331,13 +267,24 @@ async function main(): Promise<void> {
       await api.home();
     }),
   );
-  // The E-stop never waits on anything else and is never disabled.
-  $("btn-estop").addEventListener("click", () => {
-    state.estop = true;
-    updateButtons();
-    api.estop().catch((e) => banner(`E-STOP FAILED: ${errorText(e)} — use the robot's own stop`));
-  });
-  $("btn-estop-reset").addEventListener("click", () => act("reset E-stop", api.estopReset));
+  // The E-stop never waits on anything else and is never disabled (safety.ts).
+  const estop = new EStop(
+    $<HTMLButtonElement>("btn-estop"),
+    () => renderTelemetry(),
+    (text) => banner(`E-STOP FAILED: ${text} — use the robot's own stop`),
+  );
+  $("btn-estop-reset").addEventListener("click", () =>
+    act("reset E-stop", async () => {
+      estop.resetting();
+      try {
+        await api.estopReset();
+        estop.resetAnsweredOk();
+      } catch (e) {
+        estop.resetFailed();
+        throw e;
+      }
+    }),
+  );
   $("btn-ack").addEventListener("click", () => act("acknowledge the fault", api.ackFaults));
 
   // -- tabs -----------------------------------------------------------------------------------
@@ -431,7 +378,12 @@ async function main(): Promise<void> {
       if (typeof data !== "string") return;
       const t = JSON.parse(data) as Telemetry;
       telemetryCount += 1;
+      const was = state.telemetry?.mode;
       state.telemetry = t;
+      estop.fromTelemetry(t);
+      // Back to idle (a scan's end, an E-stop, Home): the path on the tissue is checked again
+      // from where the robot is now.
+      if (was !== undefined && was !== "idle" && t.mode === "idle") flow.recheck();
       if (t.scan_id && t.scan_id !== lastScanId) {
         lastScanId = t.scan_id;
         plots.reset();
@@ -460,25 +412,36 @@ async function main(): Promise<void> {
 
   const renderTelemetry = () => {
     const t = state.telemetry;
-    if (!t) return;
-    const running = RUNNING.has(t.mode);
+    const stopped = estop.engaged;
+    // Engaged, the scan is over whatever the telemetry still says: no tracking, no moving, the
+    // progress frozen where it was.
+    const running = !stopped && t !== null && isRunning(t.mode);
     if (view.scanning !== running) {
       view.scanning = running;
       view.invalidate(); // the overlay changes with the next frame otherwise
     }
-    let mode: string = t.mode;
-    if (mode === "idle" && t.scan_state && ENDED.has(t.scan_state)) mode = t.scan_state;
-    if (t.estop_engaged) mode = "fault";
+    const mode = shownMode(t, estop);
     const modeEl = $("mode");
     modeEl.dataset.mode = mode;
-    modeEl.textContent = mode;
-    modeEl.title = t.scan_reason ? String(t.scan_reason) : "";
+    modeEl.textContent = stopped ? "E-stop" : mode;
+    modeEl.title = stopped ? "E-stop engaged" : t?.scan_reason ? String(t.scan_reason) : "";
     const contactEl = $("contact");
-    const c = running && t.contact_state ? t.contact_state : 0;
+    const c = running && t?.contact_state ? t.contact_state : 0;
     contactEl.dataset.contact = String(c);
     contactEl.textContent = c ? CONTACT_NAMES[c] : "—";
     const bar = $("progress-bar");
     const text = $("progress-text");
+    const why = $("why");
+    if (stopped) {
+      // Frozen: the bar and the count stay where the click found them.
+      text.dataset.frozen = "true";
+      why.dataset.still = "E-stop engaged";
+      why.textContent = `not moving: E-stop engaged${estop.confirmed ? "" : " (sent)"}: reset it to scan again`;
+      updateButtons();
+      return;
+    }
+    text.dataset.frozen = "false";
+    if (!t) return;
     if (running && t.path_points) {
       const k = t.k ?? 0;
       bar.style.width = `${(100 * k) / Math.max(1, t.path_points - 1)}%`;
@@ -493,35 +456,41 @@ async function main(): Promise<void> {
       bar.style.width = "0%";
       text.textContent = "no scan";
     }
-    const why = $("why");
     why.dataset.still = t.why_still ?? "";
     why.textContent = t.why_still ? `not moving: ${t.why_still}` : running ? "moving" : t.mode === "homing" ? "moving home" : "—";
-    state.estop = Boolean(t.estop_engaged) || (state.estop && t.mode !== "idle");
     updateButtons();
   };
 
   const updateButtons = () => {
     const t = state.telemetry;
     const mode = t?.mode ?? "idle";
-    const running = RUNNING.has(mode);
+    const running = !estop.engaged && isRunning(mode);
     const alive = t?.bridge_alive ?? false;
-    const estop = state.estop || Boolean(t?.estop_engaged);
+    const stopped = estop.engaged || Boolean(t?.estop_engaged);
     const latched = latchedCodes(t?.fault_latched);
     const set = (id: string, enabled: boolean) => (($(id) as HTMLButtonElement).disabled = !enabled || state.busy);
     const operator = me.role !== "viewer";
-    set("btn-start", operator && !running && alive && !estop && !latched.length && editor.points.length >= 2);
+    // Start: only once the scan is final, the E-stop reset, nothing latched and the path checked.
+    const why = startBlocked(t, estop, operator, flow.blocked());
+    const start = $<HTMLButtonElement>("btn-start");
+    set("btn-start", why === null);
+    start.dataset.reason = why ?? "";
+    start.title = why ?? (flow.committed ? "scan the path on the tissue" : "scan the drawn path");
     set("btn-pause", running && mode !== "paused");
-    set("btn-resume", operator && mode === "paused");
+    set("btn-resume", operator && mode === "paused" && !stopped);
     set("btn-abort", operator && running);
-    set("btn-home", operator && !running && mode !== "homing" && alive && !estop && !latched.length);
-    $("btn-estop-reset").hidden = !estop;
+    set("btn-home", operator && !running && mode !== "homing" && alive && !stopped && !latched.length);
+    $("btn-estop-reset").hidden = !stopped;
     const ack = $("btn-ack") as HTMLButtonElement;
     ack.hidden = !latched.length || running;
     ack.disabled = !operator || state.busy;
     ack.textContent = latched.length ? `Acknowledge ${latched.join(", ")}` : "Acknowledge fault";
     document.body.dataset.latched = latched.join(",");
-    document.body.dataset.estop = String(estop);
-    for (const id of ["btn-undo", "btn-clear", ...tools.map((b) => b.id)]) ($(id) as HTMLButtonElement).disabled = running;
+    document.body.dataset.estop = String(stopped);
+    const locked = running || flow.committed;
+    for (const id of ["btn-undo", "btn-clear", ...tools.map((b) => b.id)]) ($(id) as HTMLButtonElement).disabled = locked;
+    drawAgain.hidden = !flow.committed || !operator;
+    drawAgain.disabled = running || state.busy;
   };
 
   // The browser's own frame rates, twice a second.
@@ -533,9 +502,10 @@ async function main(): Promise<void> {
     $("bscan-fps").textContent = `${bscans.fps().toFixed(1)} fps (OCT ${status.oct_rate_hz.toFixed(0)} Hz)`;
   }, 500);
 
-  // A path set elsewhere (the API, a script) shows dimmed where it lies in the image now
-  // (the idle overlay); drawing a new one replaces it at Start.
+  // A path set before (this page's earlier life, another console, the API) lives on the tissue:
+  // shown where it lies now, checked from here, scanned by Start; Draw again replaces it.
   updateButtons();
+  void flow.load();
 }
 
 /** The renderer's name when WebGL runs in software (no GPU), else null. */

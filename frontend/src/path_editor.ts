@@ -198,6 +198,17 @@ export class PathEditor {
     this.changed();
   }
 
+  /**
+   * Empty the drawing without a change event or undo: the drawn pixels became the path on the
+   * tissue (the service has it) and are stale once the camera moves.
+   */
+  reset(): void {
+    this.points = [];
+    this.undoStack = [];
+    this.stroke = null;
+    this.dragging = -1;
+  }
+
   /** Length of the drawn polyline [px]. */
   length_px(): number {
     let total = 0;
@@ -206,6 +217,16 @@ export class PathEditor {
     }
     return total;
   }
+}
+
+/** Indices of the points outside the visibility rectangle. */
+export function outsideRect(points: Point[], rect: Rect): number[] {
+  const [u0, v0, u1, v1] = rect;
+  const out: number[] = [];
+  points.forEach((p, i) => {
+    if (p[0] < u0 || p[0] > u1 || p[1] < v0 || p[1] > v1) out.push(i);
+  });
+  return out;
 }
 
 export function distanceToSegment(p: Point, a: Point, b: Point): number {

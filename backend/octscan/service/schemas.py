@@ -135,6 +135,9 @@ class PathResponse(BaseModel):
     length_mm: float
     drawn_px: list[list[float]]
     visibility_rect_px: list[float]
+    current_px: list[list[float]] | None = None
+    """The path's points (on the tissue, F_c0) where they lie in the current endoscope image
+    [px], projected at the measured configuration; null without a joint state yet."""
 
 
 class ScanSummary(BaseModel):

@@ -246,6 +246,15 @@ class WebRuntime:
             raise RequestRefused("no joint state from the bridge yet", 503)
         return self.base.mapping.to_configuration(x)
 
+    def path_now_px(self, path: ScanPath) -> list[list[float]] | None:
+        """Where a path's points (F_c0, on the tissue) lie in the current image [px]."""
+        x = self.joints.latest()
+        if x is None:
+            return None
+        q = self.base.mapping.to_configuration(x)
+        px = path_in_image(self.base.camera, path.axis_c0_mm, q)
+        return [[float(u), float(v)] for u, v in px]
+
     def preview_path(
         self,
         image_points_px: list[list[float]] | None = None,

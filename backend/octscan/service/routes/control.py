@@ -25,11 +25,12 @@ from octscan.service.schemas import (
     ScanSummary,
     ServiceStatus,
 )
+from octscan.service.web import WebRuntime
 
 router = APIRouter(route_class=_Route)
 
 
-def _path_response(path: ScanPath) -> PathResponse:
+def _path_response(path: ScanPath, runtime: WebRuntime) -> PathResponse:
     axis = path.axis_c0_mm
     length = float(np.sum(np.linalg.norm(np.diff(axis, axis=0), axis=1))) if len(axis) > 1 else 0.0
     return PathResponse(
@@ -37,6 +38,7 @@ def _path_response(path: ScanPath) -> PathResponse:
         length_mm=length,
         drawn_px=path.drawn_px.tolist(),
         visibility_rect_px=list(path.visibility_rect_px),
+        current_px=runtime.path_now_px(path),
     )
 
 
@@ -124,7 +126,7 @@ def events(
 def set_path(runtime: RuntimeDep, body: PathRequest, _: Controlling) -> PathResponse:
     options = [] if body.options is None else body.options.overrides()
     return _path_response(
-        runtime.set_path(body.image_points, body.preset, body.visibility_rect_px, options)
+        runtime.set_path(body.image_points, body.preset, body.visibility_rect_px, options), runtime
     )
 
 
@@ -152,7 +154,7 @@ def get_path(runtime: RuntimeDep, _: Viewer) -> PathResponse:
     path = runtime.current_path()
     if path is None:
         raise HTTPException(404, "no path set")
-    return _path_response(path)
+    return _path_response(path, runtime)
 
 
 @router.post("/api/scan/start", response_model=ScanSummary)
