@@ -40,8 +40,10 @@ export class EndoscopeView {
   tool: Tool = "points";
   /** True while a scan runs: the drawn path is locked, the scan's overlay is shown. */
   scanning = false;
-  /** True while the path set on the tissue is shown (no drawing until "Draw again"). */
+  /** True while the path set on the tissue is shown: the first press on the image (a new
+   * drawing, the operator's choice) calls onDrawAgain first. */
   locked = false;
+  onDrawAgain: () => void = () => {};
   /** The drawn segment of each checked point (the check's labels), when known. */
   segmentOf: number[] | null = null;
   /** The check's labels as last placed, in frame pixels (for the tests). */
@@ -139,12 +141,13 @@ export class EndoscopeView {
     const c = this.canvas;
     c.addEventListener("contextmenu", (e) => {
       e.preventDefault();
-      if (this.scanning || this.locked) return;
+      if (this.scanning) return;
       const i = this.editor.pick(this.toFrame(e));
       if (i >= 0) this.editor.deletePoint(i);
     });
     c.addEventListener("pointerdown", (e) => {
-      if (this.scanning || this.locked || e.button !== 0) return;
+      if (this.scanning || e.button !== 0) return;
+      if (this.locked) this.onDrawAgain();
       const p = this.toFrame(e);
       c.setPointerCapture(e.pointerId);
       switch (this.tool) {
@@ -195,7 +198,7 @@ export class EndoscopeView {
       this.dirty = true;
     });
     c.addEventListener("dblclick", (e) => {
-      if (this.scanning || this.locked || this.tool !== "edit") return;
+      if (this.scanning || this.tool !== "edit") return;
       const i = this.editor.pick(this.toFrame(e));
       if (i >= 0) this.editor.deletePoint(i);
     });

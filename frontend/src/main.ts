@@ -169,7 +169,7 @@ async function main(): Promise<void> {
   $("btn-undo").addEventListener("click", () => editor.undo());
   $("btn-clear").addEventListener("click", () => editor.clear());
   window.addEventListener("keydown", (e) => {
-    if ((e.ctrlKey || e.metaKey) && e.key === "z" && !view.scanning && !flow.committed) {
+    if ((e.ctrlKey || e.metaKey) && e.key === "z" && !view.scanning) {
       e.preventDefault();
       editor.undo();
     }
@@ -487,8 +487,7 @@ async function main(): Promise<void> {
     ack.textContent = latched.length ? `Acknowledge ${latched.join(", ")}` : "Acknowledge fault";
     document.body.dataset.latched = latched.join(",");
     document.body.dataset.estop = String(stopped);
-    const locked = running || flow.committed;
-    for (const id of ["btn-undo", "btn-clear", ...tools.map((b) => b.id)]) ($(id) as HTMLButtonElement).disabled = locked;
+    for (const id of ["btn-undo", "btn-clear", ...tools.map((b) => b.id)]) ($(id) as HTMLButtonElement).disabled = running;
     drawAgain.hidden = !flow.committed || !operator;
     drawAgain.disabled = running || state.busy;
   };
@@ -505,7 +504,7 @@ async function main(): Promise<void> {
   // A path set before (this page's earlier life, another console, the API) lives on the tissue:
   // shown where it lies now, checked from here, scanned by Start; Draw again replaces it.
   updateButtons();
-  void flow.load();
+  void flow.load(status.path_set);
 }
 
 /** The renderer's name when WebGL runs in software (no GPU), else null. */

@@ -57,10 +57,14 @@ export class PathFlow {
 
   constructor(private d: PathFlowDeps) {
     d.editor.onChange = () => this.edited();
+    // Drawing on the image while the path on the tissue is shown is the operator's own choice
+    // of a new one, as "Draw again" is: the new drawing replaces it at its first check.
+    d.view.onDrawAgain = () => this.drawAgain();
   }
 
-  /** The page opened: a path already set lives on the tissue. */
-  async load(): Promise<void> {
+  /** The page opened: a path already set (`path_set` in the status) lives on the tissue. */
+  async load(pathSet: boolean): Promise<void> {
+    if (!pathSet) return;
     const tissue = await getTissuePath().catch(() => null);
     if (tissue && this.d.editor.points.length === 0) {
       this.tissue = tissue;
