@@ -223,6 +223,9 @@ def test_a_stalled_scan_says_why_and_home_brings_the_robot_back(console: Console
         console.click_frame(u, v)
     assert console.wait_check() == "unreachable"
     page.click("#btn-start")
+    # Partly reachable: the console asks once (issue 17); yes scans it anyway, to its stall.
+    page.wait_for_selector("#partial-confirm[open]", timeout=PAGE_WAIT_MS)
+    page.click("#partial-yes")
     console.wait_mode("stalled", timeout_s=60)
     scan = console.demo.api("api/scans")[-1]
     assert scan["state"] == "stalled" and "joint limit" in scan["reason"], scan
