@@ -41,6 +41,8 @@ function errorText(e: unknown): string {
 export class PathFlow {
   /** Edits of the drawing. */
   private version = 0;
+  /** Checks of the path on the tissue asked for (one per return to idle). */
+  private rechecks = 0;
   private timer = 0;
   private checking = false;
   private again = false;
@@ -90,6 +92,7 @@ export class PathFlow {
   /** Check again from here: the set path after the robot moved (a scan, an E-stop, Home). */
   recheck(): void {
     if (!this.committed) return;
+    this.rechecks += 1; // an answer for an earlier pose is dropped
     this.check = null;
     this.checkedFor = null;
     this.d.view.setCheck(null);
@@ -125,6 +128,7 @@ export class PathFlow {
       return;
     }
     const version = this.version;
+    const rechecks = this.rechecks;
     const drawing = !this.committed;
     if (drawing && editor.points.length < 2) {
       view.setCheck(null);
@@ -153,7 +157,8 @@ export class PathFlow {
       } else {
         result = await checkSetPath();
       }
-      if (version !== this.version || drawing === this.committed) return; // changed meanwhile
+      // Changed meanwhile: another drawing, Start, or the robot moved since (a newer recheck).
+      if (version !== this.version || drawing === this.committed || rechecks !== this.rechecks) return;
       this.check = result;
       this.checkedFor = drawing ? version : "tissue";
       if (drawing) view.segmentOf = segmentOfPoints(result.points_px, editor.points as Point[]);
