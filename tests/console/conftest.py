@@ -110,7 +110,9 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     d = Demo(url, process, log, tmp / "config")
     token_file = tmp / "config" / "octscan" / "token"
     try:
-        deadline = time.monotonic() + 60
+        # Up to 2 min: on a 2-core host under a CI run beside it, the demo's twin was seen
+        # 45-61 s after the start (nice 19).
+        deadline = time.monotonic() + 120
         while True:
             if process.poll() is not None:
                 pytest.fail(f"octscan demo exited: {log.read_text()[-2000:]}")
