@@ -195,6 +195,21 @@ class ConsolePage:
         )
         return str(self.page.locator("#check-summary").get_attribute("data-state"))
 
+    def start(self, timeout_ms: float = 30000) -> None:
+        """Click Start; a partly reachable path's confirm (issue 17) answered yes.
+
+        On a loaded host the check may run out of its budget: the points it did not check count
+        as out of reach, and Start asks.
+        """
+        self.page.click("#btn-start")
+        self.page.wait_for_function(
+            "() => document.querySelector('#partial-confirm')?.open"
+            " || window.octscan.flow().committed",
+            timeout=timeout_ms,
+        )
+        if self.page.evaluate("() => Boolean(document.querySelector('#partial-confirm')?.open)"):
+            self.page.click("#partial-yes")
+
     def home(self, timeout_s: float = 60.0) -> dict[str, Any]:
         """Click Home and wait for that motion home to end; its final status."""
         clicked_s = time.time()

@@ -246,7 +246,7 @@ def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> 
     console.draw_polyline()
     console.wait_check()
     page = console.page
-    page.click("#btn-start")
+    console.start()
     console.wait_mode("positioning", "tracking", timeout_s=20)
     # The button's own handler at once: Playwright's click first waits for two alike animation
     # frames, and on a slow run the scan was done before the E-stop came.
@@ -319,7 +319,7 @@ def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage)
     if not [s for s in console.demo.api("api/scans") if s["steps"] > 0]:
         console.draw_polyline()  # this test alone: a scan of its own
         console.wait_check()
-        page.click("#btn-start")
+        console.start()
         console.wait_mode("positioning", "tracking", timeout_s=20)
         console.wait_mode("done", "aborted", "fault", timeout_s=60)
     page.click("#tab-engineer")

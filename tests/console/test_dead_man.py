@@ -43,7 +43,7 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     console.wait_check()
     page = console.page
     since = demo.api("api/events?since=0")[-1]["n"]
-    page.click("#btn-start")
+    console.start()
     console.wait_mode("positioning", "tracking", timeout_s=30)
     timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
     t0 = time.monotonic()
@@ -68,13 +68,14 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     # full run once saw no second pause within 5 s of the page hidden).
     demo.post("api/scan/abort")
     console.wait_mode("aborted", "done", timeout_s=20)
-    # Home first: Start sends the drawn pixels again, and from wherever the first scan left the
-    # camera they can land out of reach (a CI run saw the second scan stall at k = 0 on q_x min
-    # before the page was hidden).
+    # Home first: from wherever the first scan left the camera the path may be out of reach
+    # (a CI run saw the second scan stall at k = 0 on q_x min before the page was hidden).
     page.wait_for_selector("#btn-home:enabled", timeout=20000)
     assert console.home()["state"] == "done"
-    page.wait_for_selector("#btn-start:enabled", timeout=20000)
-    page.click("#btn-start")
+    # Start waits for the check of the path on the tissue from the pose Home left (issue 17):
+    # up to its budget (service.path_check_budget_s) on a loaded host.
+    page.wait_for_selector("#btn-start:enabled", timeout=60000)
+    console.start()
     console.wait_mode("tracking", "positioning", timeout_s=30)
     page.evaluate(HIDE_JS)
     deadline = time.monotonic() + 5
