@@ -110,7 +110,9 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     d = Demo(url, process, log, tmp / "config")
     token_file = tmp / "config" / "octscan" / "token"
     try:
-        deadline = time.monotonic() + 60
+        # Up to 2 min: on a 2-core host under a CI run beside it, the demo's twin was seen
+        # 45-61 s after the start (nice 19).
+        deadline = time.monotonic() + 120
         while True:
             if process.poll() is not None:
                 pytest.fail(f"octscan demo exited: {log.read_text()[-2000:]}")
@@ -192,6 +194,21 @@ class ConsolePage:
             timeout=timeout_ms,
         )
         return str(self.page.locator("#check-summary").get_attribute("data-state"))
+
+    def start(self, timeout_ms: float = 30000) -> None:
+        """Click Start; a partly reachable path's confirm (issue 17) answered yes.
+
+        On a loaded host the check may run out of its budget: the points it did not check count
+        as out of reach, and Start asks.
+        """
+        self.page.click("#btn-start")
+        self.page.wait_for_function(
+            "() => document.querySelector('#partial-confirm')?.open"
+            " || window.octscan.flow().committed",
+            timeout=timeout_ms,
+        )
+        if self.page.evaluate("() => Boolean(document.querySelector('#partial-confirm')?.open)"):
+            self.page.click("#partial-yes")
 
     def home(self, timeout_s: float = 60.0) -> dict[str, Any]:
         """Click Home and wait for that motion home to end; its final status."""
