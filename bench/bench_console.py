@@ -1,7 +1,8 @@
 """Benchmark of the console in a browser: the endoscope view's frame rate while the plots update.
 
     .venv/bin/python bench/bench_console.py [--seconds 20] [--width 1280 --height 800]
-                                            [--json out.json]
+                                            [--json out.json] [--console-dir DIR]
+                                            [--screenshots DIR]
 
 An ``octscan demo`` (real-time twin: camera 30 Hz JPEG 640 x 480, OCT 50 Hz; the service; the
 3D view) runs the paper's circle, scan after scan (bench_service's ScanDriver, through the API).
@@ -21,8 +22,19 @@ view drew per second (each full second of the phase), the intervals between draw
 telemetry messages per second that fed the plots (one per control step). The ratio of the view's
 median rate to the camera's is the figure: 1.0 is every frame drawn.
 
-Target: the console phase draws >= 0.9 x the camera's rate (median of the per-second counts) and
-its telemetry keeps >= 40 messages/s while scanning. Exit status 1 if missed.
+Each per-second sample also notes the mode the page showed; ``scanning`` figures are the medians
+over the seconds it showed positioning or tracking (the scans run back to back, with a moment
+idle between two).
+
+Targets (issue 17), with the 3D view hidden, while scanning: the endoscope view >= 25 fps, the
+B-scans >= 20 drawn per second, the telemetry >= 40 messages/s; with the 3D view shown the figure
+is reported, not a target (software WebGL takes the CPU the views would use: docs/console.md).
+Exit status 1 if missed.
+
+``--console-dir`` serves another build of the console (``service.console_dir``: a before/after
+from the same conditions). ``--screenshots DIR`` writes the operate view mid-scan and the engineer
+tab at the viewport's size as ``console_tracking_<W>x<H>.png`` and ``console_engineer_<W>x<H>.png``
+(scripts/screenshots.sh runs it at both sizes for docs/console.md).
 """
 
 from __future__ import annotations
@@ -46,8 +58,10 @@ from octscan.client import ApiError, OctscanClient  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
-TARGET_RATIO = 0.9
+TARGET_FPS = 25.0
+TARGET_BSCAN_FPS = 20.0
 TARGET_TELEMETRY_HZ = 40.0
+SCANNING = ("positioning", "tracking")
 
 
 def _pct(values: list[float], q: float) -> float | None:
@@ -82,17 +96,25 @@ def camera_phase(api: OctscanClient, seconds: float) -> dict[str, Any]:
     return {"camera_hz_median": round(statistics.median(rates), 2), "samples": len(rates)}
 
 
+def _toggle_3d(page: Any, show: bool) -> None:
+    """Show or hide the 3D view by the button's own handler: Playwright's click waits for two
+    alike animation frames first, over 30 s with software WebGL drawing the 3D view."""
+    if page.locator("#viewer").is_visible() != show:
+        page.locator("#btn-3d").dispatch_event("click")
+
+
 def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
-    if show_3d and page.locator("#viewer").is_hidden():
-        page.click("#btn-3d")
-    if not show_3d and page.locator("#viewer").is_visible():
-        page.click("#btn-3d")
+    _toggle_3d(page, show_3d)
     page.wait_for_timeout(2000)  # settle (viser's page loads)
-    get = "() => ({t: performance.now(), s: window.octscan.stats()})"
+    get = (
+        "() => ({t: performance.now(), s: window.octscan.stats(),"
+        " mode: document.querySelector('#mode').dataset.mode})"
+    )
     start = page.evaluate(get)
     per_second: list[float] = []
     telemetry_hz: list[float] = []
     bscan_fps: list[float] = []
+    modes: list[str] = []
     prev = start
     for _ in range(int(seconds)):
         page.wait_for_timeout(1000)
@@ -101,6 +123,7 @@ def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
         per_second.append((now["s"]["frames"] - prev["s"]["frames"]) / dt)
         telemetry_hz.append((now["s"]["telemetry"] - prev["s"]["telemetry"]) / dt)
         bscan_fps.append(now["s"]["bscan_fps"])
+        modes.append(now["mode"])
         prev = now
     times, seqs = page.evaluate(
         "() => [window.octscan.view.drawTimes, window.octscan.view.drawSeqs]"
@@ -109,6 +132,12 @@ def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
     pairs = [(t, s) for t, s in zip(times, seqs, strict=True) if t >= t0]
     intervals = list(np.diff([t for t, _ in pairs])) if len(pairs) > 1 else []
     gaps = int(sum(max(0, b - a - 1) for (_, a), (_, b) in zip(pairs, pairs[1:], strict=False)))
+    scanning = [i for i, m in enumerate(modes) if m in SCANNING]
+
+    def med(values: list[float]) -> float | None:
+        picked = [values[i] for i in scanning]
+        return round(statistics.median(picked), 2) if picked else None
+
     return {
         "fps_median": round(statistics.median(per_second), 2),
         "fps_min": round(min(per_second), 2),
@@ -118,15 +147,52 @@ def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
         "camera_frames_not_drawn": gaps,
         "bscan_fps_median": round(statistics.median(bscan_fps), 2),
         "telemetry_hz_median": round(statistics.median(telemetry_hz), 2),
+        "scanning_seconds": len(scanning),
+        "scanning_fps_median": med(per_second),
+        "scanning_bscan_fps_median": med(bscan_fps),
+        "scanning_telemetry_hz_median": med(telemetry_hz),
     }
 
 
-def bench(seconds: float, width: int, height: int) -> dict[str, Any]:
+def screenshots(page: Any, out_dir: Path, width: int, height: int) -> list[str]:
+    """The operate view while a scan tracks, then the engineer tab (docs/console.md)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _toggle_3d(page, False)
+    page.wait_for_function(
+        "() => document.querySelector('#mode').dataset.mode === 'tracking'"
+        " && document.querySelector('[data-testid=along-path-canvas]').dataset.columns > 20",
+        timeout=120000,
+    )
+    page.wait_for_timeout(1500)  # the plots and the B-scans catch up
+    names = [f"console_tracking_{width}x{height}.png", f"console_engineer_{width}x{height}.png"]
+    page.screenshot(path=str(out_dir / names[0]))
+    page.click("#tab-engineer")
+    page.wait_for_function(
+        "() => document.querySelector(\"[data-testid='scan-list'] tbody tr\")"
+        " && document.querySelector(\"[data-testid='event-log'] tbody tr\")",
+        timeout=60000,
+    )
+    page.wait_for_timeout(1500)
+    page.screenshot(path=str(out_dir / names[1]))
+    page.click("#tab-operate")
+    return names
+
+
+def bench(
+    seconds: float,
+    width: int,
+    height: int,
+    console_dir: Path | None = None,
+    shots: Path | None = None,
+) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     port, viser = _free_port(), _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="octscan-bench-console-"))
-    demo, api, log = start_demo(tmp, port, "--set", f"service.viser_port={viser}")
+    extra = ["--set", f"service.viser_port={viser}"]
+    if console_dir is not None:
+        extra += ["--set", f"service.console_dir={json.dumps(str(console_dir.resolve()))}"]
+    demo, api, log = start_demo(tmp, port, *extra)
     url = f"http://127.0.0.1:{port}"
     scans: Scans | None = None
     try:
@@ -151,6 +217,8 @@ def bench(seconds: float, width: int, height: int) -> dict[str, Any]:
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.goto(f"{url}/#token={os.environ['OCTSCAN_TOKEN']}")  # the demo's link
             page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3")
+            if shots is not None:
+                out["screenshots"] = screenshots(page, shots, width, height)
             out["console"] = console_phase(page, seconds, show_3d=False)
             out["console_3d"] = console_phase(page, seconds, show_3d=True)
             out["console_errors"] = errors
@@ -175,16 +243,22 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=800)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--console-dir", type=Path, help="another build of the console to serve")
+    ap.add_argument("--screenshots", type=Path, help="write screenshots here (docs/img)")
     args = ap.parse_args()
-    result = bench(args.seconds, args.width, args.height)
+    result = bench(args.seconds, args.width, args.height, args.console_dir, args.screenshots)
     print(json.dumps(result, indent=2))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     c = result["console"]
-    ok = c["ratio_to_camera"] >= TARGET_RATIO and c["telemetry_hz_median"] >= TARGET_TELEMETRY_HZ
+    fps, bscans, hz = (c["scanning_fps_median"], c["scanning_bscan_fps_median"],
+                       c["scanning_telemetry_hz_median"])  # fmt: skip
+    ok = fps is not None and bscans is not None and hz is not None
+    ok = ok and fps >= TARGET_FPS and bscans >= TARGET_BSCAN_FPS and hz >= TARGET_TELEMETRY_HZ
     ok = ok and not result["console_errors"]
-    print(f"target (view >= {TARGET_RATIO} x camera, telemetry >= {TARGET_TELEMETRY_HZ} Hz, no "
-          f"console error): {'met' if ok else 'MISSED'}", file=sys.stderr)  # fmt: skip
+    print(f"target (3D hidden, scanning: endoscope >= {TARGET_FPS} fps, B-scans >= "
+          f"{TARGET_BSCAN_FPS} fps, telemetry >= {TARGET_TELEMETRY_HZ} Hz, no console error): "
+          f"{'met' if ok else 'MISSED'}", file=sys.stderr)  # fmt: skip
     return 0 if ok else 1
 
 

@@ -8,6 +8,13 @@ const POLL_MS = 1000;
 const MAX_EVENTS = 500;
 /** Streams other than frames and B-scans are stale after this long [s]. */
 const OTHER_STALE_S = 0.5;
+/** Streams that carry events, not a periodic signal: their age says when the last one came, not
+ * that something went silent (bridge/keys.py: FAULT). */
+const EVENT_STREAMS = new Set(["fault"]);
+
+function periodic(key: string): boolean {
+  return !EVENT_STREAMS.has(key.split("/").pop() ?? key);
+}
 const BRIDGE_STATES: Record<number, string> = { 0: "OK", 1: "holding", 2: "E-stop", 3: "fault" };
 const METRIC_KEYS = ["image_err_px_mean", "image_err_px_max", "orientation_err_mean", "contact_ratio", "path_coverage", "steps"];
 
@@ -83,6 +90,10 @@ export class EngineerTab {
   private readonly streamRows = new Map<string, HTMLTableCellElement[]>();
   private readonly eventBody: HTMLTableSectionElement;
   private readonly eventNote: HTMLElement;
+  private readonly eventFilter: HTMLElement;
+  private readonly eventRows = new Map<string, { row: HTMLTableRowElement; time: HTMLElement; times: HTMLElement; count: number; first: string }>();
+  private readonly kindBoxes = new Map<string, HTMLInputElement>();
+  private readonly hiddenKinds = new Set<string>();
   private readonly scanBody: HTMLTableSectionElement;
   private readonly scanNote: HTMLElement;
   private readonly metricsBox: HTMLElement;
@@ -134,8 +145,12 @@ export class EngineerTab {
     streams.append(streamTable, this.streamNote);
 
     // Events.
-    const events = el("section", "eng-box");
+    const events = el("section", "eng-box wide");
     events.append(el("h3", "", "events"));
+    this.eventFilter = el("div", "event-filter");
+    this.eventFilter.dataset.testid = "event-filter";
+    this.eventFilter.append(el("span", "filter-title", "kinds shown:"));
+    events.append(this.eventFilter);
     const eventWrap = el("div", "scroll");
     const [eventTable, eventBody] = table("eng-table events", "event-log", ["time", "kind", "text"]);
     this.eventBody = eventBody;
@@ -204,6 +219,7 @@ export class EngineerTab {
       if (numbers.length > 0 && Math.max(...numbers) < this.lastEventN) {
         this.lastEventN = 0;
         this.eventBody.replaceChildren();
+        this.eventRows.clear();
       }
       this.status = s;
       this.renderHealth(s);
@@ -285,7 +301,13 @@ export class EngineerTab {
       cells[2].textContent = fixed(info?.rate_hz, 1);
       const age_s = info?.age_s;
       cells[3].textContent = age_s == null ? "—" : fixed(age_s * 1000, 0);
-      cells[3].className = age_s == null || age_s > staleAfter_s(key, this.status) ? "bad" : "";
+      if (periodic(key)) {
+        cells[3].className = age_s == null || age_s > staleAfter_s(key, this.status) ? "bad" : "";
+        cells[3].title = "";
+      } else {
+        cells[3].className = "event-age";
+        cells[3].title = "events only: the time since the last one, not a staleness";
+      }
       const rejected = (info?.rejected_malformed ?? 0) + (info?.rejected_version ?? 0);
       cells[4].textContent = String(rejected);
       cells[4].className = rejected > 0 ? "warn" : "";
@@ -301,18 +323,67 @@ export class EngineerTab {
     }
   }
 
+  /** New events into the log, newest at the top: a repeat of an event already listed (same kind,
+   * same text) folds into its row ("bridge lost ×12", the time of the last one; the first in the
+   * row's title) and moves it to the top. */
   private renderEvents(events: ServiceEvent[]): void {
     if (!Array.isArray(events) || events.length === 0) return;
     const fresh = events.filter((e) => typeof e.n === "number" && e.n > this.lastEventN).sort((a, b) => a.n - b.n);
     for (const e of fresh) {
+      this.lastEventN = e.n;
+      const kind = String(e.kind ?? "");
+      const text = String(e.text ?? "");
+      const key = `${kind}\u0000${text}`;
+      const folded = this.eventRows.get(key);
+      if (folded) {
+        folded.count += 1;
+        folded.time.textContent = clockTime(e.time_s);
+        folded.times.textContent = `×${folded.count}`;
+        folded.row.dataset.n = String(e.n);
+        folded.row.dataset.count = String(folded.count);
+        folded.row.title = `${folded.count} times, first at ${folded.first}, last at ${clockTime(e.time_s)}`;
+        this.eventBody.prepend(folded.row);
+        continue;
+      }
       const row = el("tr");
       row.dataset.n = String(e.n);
-      const kind = String(e.kind ?? "");
-      row.append(el("td", "time", clockTime(e.time_s)), el("td", `kind kind-${kind.replace(/[^a-z0-9_-]/gi, "")}`, kind), el("td", "text", String(e.text ?? "")));
-      this.eventBody.prepend(row); // newest at the top
-      this.lastEventN = e.n;
+      row.dataset.kind = kind;
+      row.dataset.count = "1";
+      const time = el("td", "time", clockTime(e.time_s));
+      const body = el("td", "text", text);
+      const times = el("span", "times");
+      body.append(" ", times);
+      row.append(time, el("td", `kind kind-${kind.replace(/[^a-z0-9_-]/gi, "")}`, kind), body);
+      row.hidden = this.hiddenKinds.has(kind);
+      this.eventBody.prepend(row);
+      this.eventRows.set(key, { row, time, times, count: 1, first: clockTime(e.time_s) });
+      this.addKind(kind);
     }
-    while (this.eventBody.rows.length > MAX_EVENTS) this.eventBody.lastElementChild?.remove();
+    while (this.eventBody.rows.length > MAX_EVENTS) {
+      const last = this.eventBody.lastElementChild;
+      if (!last) break;
+      for (const [key, f] of this.eventRows) if (f.row === last) this.eventRows.delete(key);
+      last.remove();
+    }
+  }
+
+  /** A checkbox in the log's kind filter, the first time a kind shows up. */
+  private addKind(kind: string): void {
+    if (this.kindBoxes.has(kind)) return;
+    const label = el("label", "kind-filter");
+    const box = el("input");
+    box.type = "checkbox";
+    box.checked = !this.hiddenKinds.has(kind);
+    box.dataset.kind = kind;
+    box.addEventListener("change", () => {
+      if (box.checked) this.hiddenKinds.delete(kind);
+      else this.hiddenKinds.add(kind);
+      for (const row of this.eventBody.rows) row.hidden = this.hiddenKinds.has(row.dataset.kind ?? "");
+    });
+    label.append(box, ` ${kind || "(none)"}`);
+    this.kindBoxes.set(kind, box);
+    const sorted = [...this.kindBoxes.keys()].sort();
+    this.eventFilter.insertBefore(label, this.eventFilter.children[sorted.indexOf(kind) + 1] ?? null);
   }
 
   private renderScans(scans: ScanSummary[]): void {
@@ -338,7 +409,7 @@ export class EngineerTab {
       report.dataset.testid = "scan-report-link";
       recording.dataset.testid = "scan-recording-link";
       for (const a of [report, recording]) a.addEventListener("click", (ev) => ev.stopPropagation());
-      const cells = [s.id, s.state, s.reason, String(s.steps), String(s.path_points), duration(s)].map((text) => el("td", "", text ?? ""));
+      const cells = [s.id, s.state, s.reason, String(s.steps), String(s.path_points), duration(s)].map((text, i) => el("td", i === 2 ? "text" : "", text ?? ""));
       const rc = el("td");
       // A scan's report is written just after it ended (with at least one step).
       if (s.report === "written") rc.append(report);

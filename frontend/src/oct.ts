@@ -12,6 +12,9 @@ const TWO_PI = 2 * Math.PI;
 const MAX_BUFFER_PX = 2048;
 /** B-scans drawn per second at most (the OCT gives 50; docs/console.md has the cost). */
 export const BSCAN_MAX_FPS = 25;
+/** The shortest time between two B-scans drawn [ms]: well under the service's period, so that
+ * jitter drops none, yet a burst draws only its newest. */
+const MIN_GAP_MS = 1000 / BSCAN_MAX_FPS / 2;
 
 /** Sets a canvas's drawing buffer to its CSS size × devicePixelRatio; true when it changed. */
 function fitBuffer(canvas: HTMLCanvasElement): boolean {
@@ -61,6 +64,8 @@ export class BScanView {
   private readonly cartCtx: CanvasRenderingContext2D | null;
   private readonly meter = new RateMeter();
   private decoding = false;
+  private pending: { header: BScanHeader; image: Blob } | null = null;
+  private pendingTimer: number | null = null;
   private bitmap: ImageBitmap | null = null;
   private layout: Layout | null = null;
 
@@ -100,15 +105,23 @@ export class BScanView {
     this.redraw();
   }
 
-  /** Draw one B-scan from /ws/bscans (header + JPEG blob). Drops a frame if the previous one is still decoding. */
+  /** Draw one B-scan from /ws/bscans (header + JPEG blob). While one decodes, the newest that
+   * came meanwhile waits (older ones are dropped) and is drawn next: the service sends at most
+   * BSCAN_MAX_FPS, and dropping a B-scan that came early by the clock (network jitter) cost a
+   * third of them on a busy machine. */
   show(header: BScanHeader, image: Blob): void {
-    if (this.decoding) return;
-    // At most BSCAN_MAX_FPS: the eye sees no more, and the endoscope view keeps its CPU.
-    const now_ms = performance.now();
-    if (now_ms - this.lastShown_ms < 1000 / BSCAN_MAX_FPS - 2) return;
-    this.lastShown_ms = now_ms;
     // Nothing to draw on (hidden page, or both canvases out of the layout): save the decode.
     if (document.hidden || (this.polar.clientWidth === 0 && this.cartesian.clientWidth === 0)) return;
+    // Bursts (a stalled socket delivering several at once) draw their newest only.
+    const now_ms = performance.now();
+    if (this.decoding || now_ms - this.lastShown_ms < MIN_GAP_MS) {
+      this.pending = { header, image };
+      if (!this.decoding && this.pendingTimer === null) {
+        this.pendingTimer = window.setTimeout(() => this.takePending(), MIN_GAP_MS - (now_ms - this.lastShown_ms));
+      }
+      return;
+    }
+    this.lastShown_ms = now_ms;
     this.decoding = true;
     createImageBitmap(image)
       .then((bitmap) => {
@@ -128,7 +141,16 @@ export class BScanView {
       })
       .finally(() => {
         this.decoding = false;
+        this.takePending();
       });
+  }
+
+  private takePending(): void {
+    if (this.pendingTimer !== null) window.clearTimeout(this.pendingTimer);
+    this.pendingTimer = null;
+    const next = this.pending;
+    this.pending = null;
+    if (next) this.show(next.header, next.image);
   }
 
   /** B-scans drawn per second in the browser (RateMeter). */
@@ -338,9 +360,39 @@ export class BScanView {
 const POLL_MS = 1500;
 const FINAL_MODES = new Set(["done", "aborted", "fault", "stalled", "idle", "homing"]);
 
-/** The along-path OCT image of the running (or last) scan, refreshed while it tracks. */
+/** The along-path image's scale, from the response's x-* headers (routes/scans.py). */
+interface AlongScale {
+  s_start_mm: number;
+  spacing_mm: number;
+  depth_pixel_mm: number;
+}
+
+function scaleOf(headers: Headers): AlongScale | null {
+  const get = (name: string) => Number.parseFloat(headers.get(name) ?? "");
+  const scale = { s_start_mm: get("x-s-start-mm"), spacing_mm: get("x-spacing-mm"), depth_pixel_mm: get("x-depth-pixel-mm") };
+  const ok = Number.isFinite(scale.s_start_mm) && scale.spacing_mm > 0 && scale.depth_pixel_mm > 0;
+  return ok ? scale : null;
+}
+
+/** Tick values from lo to hi at a 1-2-5 step, at least minGap_px apart over span_px. */
+function ticks(lo: number, hi: number, span_px: number, minGap_px: number): { values: number[]; step: number } {
+  const step = niceStep(Math.max(hi - lo, 1e-9), span_px, minGap_px);
+  const values: number[] = [];
+  for (let v = Math.ceil(lo / step - 1e-9) * step; v <= hi + 1e-9; v += step) values.push(v);
+  return { values, step };
+}
+
+function label(v: number, step: number): string {
+  const digits = step >= 1 ? 0 : Math.min(3, Math.ceil(-Math.log10(step) - 1e-9));
+  return v.toFixed(digits);
+}
+
+/** The along-path OCT image of the running (or last) scan on one canvas with its axes (arc
+ * length along the path [mm], depth below the tissue surface [mm]), refreshed while it tracks;
+ * the same drawing after the scan, from the report's flattened image. */
 export class AlongPathView {
-  private readonly img: HTMLImageElement;
+  private readonly canvas: HTMLCanvasElement;
+  private readonly ctx: CanvasRenderingContext2D | null;
   private readonly caption: HTMLElement;
   private version = 0;
   private lastFetch_ms = -Infinity;
@@ -350,22 +402,31 @@ export class AlongPathView {
   /** A scan that ended while a request was in flight: fetch its final image next. */
   private pendingFinal: string | null = null;
   private shownId: string | null = null;
-  private objectUrl: string | null = null;
+  private bitmap: ImageBitmap | null = null;
+  private scale: AlongScale | null = null;
 
   constructor(private readonly root: HTMLElement) {
     this.root.classList.add("along-path");
-    this.img = document.createElement("img");
-    this.img.dataset.testid = "along-path-img";
-    this.img.alt = "along-path OCT image";
-    this.img.hidden = true;
+    this.canvas = document.createElement("canvas");
+    this.canvas.dataset.testid = "along-path-canvas";
+    this.canvas.setAttribute("role", "img");
+    this.canvas.setAttribute("aria-label", "along-path OCT image");
+    this.ctx = this.canvas.getContext("2d", { alpha: false });
     this.caption = document.createElement("div");
     this.caption.className = "along-path-caption";
     this.caption.dataset.testid = "along-path-caption";
     this.caption.textContent = "no along-path image yet";
-    this.root.append(this.img, this.caption);
+    this.root.append(this.canvas, this.caption);
+    const refit = () => {
+      if (fitBuffer(this.canvas)) this.draw();
+    };
+    if (typeof ResizeObserver !== "undefined") new ResizeObserver(refit).observe(this.canvas);
+    window.addEventListener("resize", refit);
+    fitBuffer(this.canvas);
+    this.draw();
   }
 
-  /** Called with every telemetry message; fetches api.alongPathUrl(scanId, version) at most once per 1.5 s while mode is "tracking" or "paused", and once more when the scan ends. Keeps showing the last image between scans; caption says the scan id and the number of columns/width, or "no tracking B-scans yet" while the endpoint answers 404/409. */
+  /** Called with every telemetry message; fetches the image at most once per 1.5 s while mode is "tracking" or "paused", and once more when the scan ends. Keeps showing the last image between scans; the caption says the scan id and the columns, or "no tracking B-scans yet" while the endpoint has none. */
   update(t: Telemetry): void {
     const id = t.scan_id;
     const scanning = t.mode === "tracking" || t.mode === "paused";
@@ -379,18 +440,19 @@ export class AlongPathView {
     if (this.pendingFinal) {
       const final = this.pendingFinal;
       this.pendingFinal = null;
-      this.fetchImage(final);
+      this.fetchImage(final, true);
       return;
     }
     const now_ms = performance.now();
     if (scanning && this.watching && !document.hidden && now_ms - this.lastFetch_ms >= POLL_MS) this.fetchImage(this.watching);
   }
 
-  private fetchImage(id: string): void {
+  private fetchImage(id: string, final = false): void {
     this.inFlight = true;
     this.lastFetch_ms = performance.now();
     this.version += 1;
-    fetch(api.alongPathUrl(id, this.version), { cache: "no-store" })
+    // raw: the flattened image itself, after the scan too (not the report's figure).
+    fetch(`${api.alongPathUrl(id, this.version)}&raw=true`, { cache: "no-store" })
       .then(async (response) => {
         if (response.status === 404 || response.status === 409 || response.status === 204) {
           this.setCaption(`scan ${id}: no tracking B-scans yet`);
@@ -400,26 +462,30 @@ export class AlongPathView {
           this.setCaption(`scan ${id}: along-path image unavailable (${response.status})`);
           return;
         }
-        const blob = await response.blob();
-        const url = URL.createObjectURL(blob);
-        // Decode aside first, so that a bad image leaves the last good one on screen.
-        const next = new Image();
-        next.src = url;
+        const scale = scaleOf(response.headers);
+        if (!scale) {
+          this.setCaption(`scan ${id}: along-path image without its scale`);
+          return;
+        }
+        // Decoded aside first (off the main thread), so that a bad image leaves the last one.
+        let bitmap: ImageBitmap;
         try {
-          await next.decode();
+          bitmap = await createImageBitmap(await response.blob());
         } catch {
-          URL.revokeObjectURL(url);
           this.setCaption(`scan ${id}: undecodable along-path image`);
           return;
         }
-        this.img.src = url;
-        if (this.objectUrl) URL.revokeObjectURL(this.objectUrl);
-        this.objectUrl = url;
+        this.bitmap?.close();
+        this.bitmap = bitmap;
+        this.scale = scale;
         this.shownId = id;
-        this.img.hidden = false;
-        const w = next.naturalWidth;
-        const h = next.naturalHeight;
-        this.caption.textContent = `scan ${id}: ${w} columns along the path (${w} × ${h} px)`;
+        const length_mm = bitmap.width * scale.spacing_mm;
+        const depth_mm = bitmap.height * scale.depth_pixel_mm;
+        this.canvas.dataset.scan = id;
+        this.canvas.dataset.columns = String(bitmap.width);
+        this.caption.textContent = `scan ${id}: ${bitmap.width} columns, ${length_mm.toFixed(1)} mm along the path, ${depth_mm.toFixed(2)} mm deep`;
+        this.draw();
+        if (final) this.canvas.dataset.final = id; // the scan's last image (the tests wait on it)
       })
       .catch(() => {
         this.setCaption(`scan ${id}: service unreachable`);
@@ -427,6 +493,82 @@ export class AlongPathView {
       .finally(() => {
         this.inFlight = false;
       });
+  }
+
+  /** The image stretched into the plot area, with ticks and labels on both axes. */
+  private draw(): void {
+    const ctx = this.ctx;
+    if (!ctx) return;
+    const W = this.canvas.width;
+    const H = this.canvas.height;
+    if (W <= 0 || H <= 0) return;
+    const dpr = window.devicePixelRatio || 1;
+    ctx.fillStyle = BACKGROUND;
+    ctx.fillRect(0, 0, W, H);
+    const bitmap = this.bitmap;
+    const scale = this.scale;
+    if (!bitmap || !scale) {
+      ctx.fillStyle = "#8a8f98";
+      ctx.font = `${Math.round(12 * dpr)}px system-ui, sans-serif`;
+      ctx.textAlign = "center";
+      ctx.textBaseline = "middle";
+      ctx.fillText("no along-path image yet", W / 2, H / 2);
+      this.canvas.dataset.xTicks = "0";
+      this.canvas.dataset.yTicks = "0";
+      return;
+    }
+    const font_px = Math.round(11 * dpr);
+    const left = Math.round(44 * dpr);
+    const right = Math.round(10 * dpr);
+    const top = Math.round(6 * dpr);
+    const bottom = Math.round(32 * dpr);
+    const pw = W - left - right;
+    const ph = H - top - bottom;
+    if (pw <= 4 || ph <= 4) return;
+    ctx.imageSmoothingEnabled = true;
+    ctx.drawImage(bitmap, left, top, pw, ph);
+
+    const s0_mm = scale.s_start_mm;
+    const s1_mm = s0_mm + bitmap.width * scale.spacing_mm;
+    const depth_mm = bitmap.height * scale.depth_pixel_mm;
+    ctx.font = `${font_px}px system-ui, sans-serif`;
+    ctx.fillStyle = TEXT;
+    ctx.strokeStyle = TEXT;
+    ctx.lineWidth = Math.max(1, dpr);
+    ctx.beginPath();
+    ctx.rect(left - 0.5, top - 0.5, pw + 1, ph + 1);
+    // x: arc length along the path [mm].
+    const xt = ticks(s0_mm, s1_mm, pw, 56 * dpr);
+    ctx.textBaseline = "top";
+    for (const s_mm of xt.values) {
+      const x = left + ((s_mm - s0_mm) / (s1_mm - s0_mm || 1)) * pw;
+      ctx.moveTo(x, top + ph);
+      ctx.lineTo(x, top + ph + 4 * dpr);
+      ctx.textAlign = "center";
+      ctx.fillText(label(s_mm, xt.step), Math.min(Math.max(x, left + font_px), W - font_px), top + ph + 5 * dpr);
+    }
+    ctx.textAlign = "center";
+    ctx.fillText("along the path [mm]", left + pw / 2, top + ph + 6 * dpr + font_px);
+    // y: depth below the tissue surface [mm] (row 0: the surface).
+    const yt = ticks(0, depth_mm, ph, 20 * dpr);
+    ctx.textAlign = "right";
+    ctx.textBaseline = "middle";
+    for (const d_mm of yt.values) {
+      const y = top + (d_mm / depth_mm) * ph;
+      ctx.moveTo(left - 4 * dpr, y);
+      ctx.lineTo(left, y);
+      ctx.fillText(label(d_mm, yt.step), left - 5 * dpr, Math.min(Math.max(y, top + font_px / 2), top + ph - font_px / 2));
+    }
+    ctx.stroke();
+    ctx.save();
+    ctx.translate(font_px * 0.7, top + ph / 2);
+    ctx.rotate(-Math.PI / 2);
+    ctx.textAlign = "center";
+    ctx.textBaseline = "middle";
+    ctx.fillText("depth [mm]", 0, 0);
+    ctx.restore();
+    this.canvas.dataset.xTicks = String(xt.values.length);
+    this.canvas.dataset.yTicks = String(yt.values.length);
   }
 
   /** A message about `id`, saying which scan's image stays on screen if it is another one. */

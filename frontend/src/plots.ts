@@ -14,6 +14,14 @@ const MAX_KEPT = 1800;
 const REDRAW_MS = 100;
 const CHART_HEIGHT_PX = 130;
 const CONTACT_HEIGHT_PX = 120;
+/** On a short screen (1280x800) the charts are lower, so that all of them are in view beside
+ * the B-scans during a scan. */
+const SHORT_SCREEN_PX = 950;
+const SHORT_FACTOR = 0.66;
+
+function heightFor(height_px: number): number {
+  return window.innerHeight < SHORT_SCREEN_PX ? Math.round(height_px * SHORT_FACTOR) : height_px;
+}
 const FALLBACK_WIDTH_PX = 400;
 
 const TEXT = "#d8dde6";
@@ -31,6 +39,45 @@ function fmt(digits: number) {
   return (_u: uPlot, v: number | null) => (v == null ? "—" : v.toFixed(digits));
 }
 
+/** Nice y ticks (1-2-5 steps) over the scale, at least Y_TICK_GAP_PX apart and never fewer than
+ * two: uPlot's own choice left small charts (a few mm of depth error) without a single label. */
+const Y_TICK_GAP_PX = 18;
+
+function niceStep(range: number, span_px: number): number {
+  const raw = (range * Y_TICK_GAP_PX) / Math.max(1, span_px);
+  const mag = Math.pow(10, Math.floor(Math.log10(raw)));
+  for (const m of [1, 2, 2.5, 5, 10]) if (m * mag >= raw) return m * mag;
+  return 10 * mag;
+}
+
+function ySplits(u: uPlot, _axisIdx: number, min: number, max: number): number[] {
+  if (!(Number.isFinite(min) && Number.isFinite(max)) || max <= min) return [];
+  const span_px = Math.max(1, u.bbox.height / (window.devicePixelRatio || 1));
+  const step = niceStep(max - min, span_px);
+  const out: number[] = [];
+  for (let v = Math.ceil(min / step - 1e-9) * step; v <= max + 1e-9 * step; v += step) out.push(Math.abs(v) < step * 1e-9 ? 0 : v);
+  const ticks = out.length < 2 ? [min, max] : out;
+  u.root.dataset.yTicks = String(ticks.length); // what the tests read: ticks drawn on the y axis
+  return ticks;
+}
+
+function yValues(_u: uPlot, splits: number[]): string[] {
+  const step = splits.length > 1 ? Math.abs(splits[1] - splits[0]) : Math.abs(splits[0] ?? 1) || 1;
+  const digits = step >= 1 ? 0 : Math.min(4, Math.ceil(-Math.log10(step) - 1e-9));
+  return splits.map((v) => v.toFixed(digits));
+}
+
+/** A y range around the data with a margin, and a fixed one without data or with a flat line
+ * (uPlot gives such a scale no extent, hence no ticks). */
+function yRange(floor: [number, number]): uPlot.Range.Function {
+  return (_u: uPlot, min: number | null, max: number | null): uPlot.Range.MinMax => {
+    if (min == null || max == null || !Number.isFinite(min) || !Number.isFinite(max)) return floor;
+    const span = max - min;
+    const pad = span > 0 ? 0.08 * span : Math.max(Math.abs(max) * 0.1, (floor[1] - floor[0]) / 2);
+    return [min - pad, max + pad];
+  };
+}
+
 function axis(label: string, extra: Partial<uPlot.Axis> = {}): uPlot.Axis {
   return {
     label,
@@ -38,14 +85,17 @@ function axis(label: string, extra: Partial<uPlot.Axis> = {}): uPlot.Axis {
     font: "11px system-ui, sans-serif",
     labelFont: "11px system-ui, sans-serif",
     labelSize: 16,
-    size: 44,
+    size: 48,
+    gap: 3,
     grid: { stroke: GRID, width: 1 },
     ticks: { stroke: TICKS, width: 1, size: 4 },
+    splits: ySplits,
+    values: yValues,
     ...extra,
   };
 }
 
-const X_AXIS = axis("step", { size: 30 });
+const X_AXIS: uPlot.Axis = { ...axis("step", { size: 30 }), splits: undefined, values: undefined };
 
 /** The columns of the charts, one entry per control step. */
 class Columns {
@@ -132,10 +182,10 @@ export class LivePlots {
       points: { show: false },
     });
 
-    this.add(grid, "plot-orientation", "orientation error |nᵀm|", CHART_HEIGHT_PX, [line("|nᵀm|", "#4fa3e0", 3), thrSeries("e_o,t")], [X_AXIS, axis("|nᵀm| [-]")], () => [c.step, c.orientation, c.orientationThr]);
-    this.add(grid, "plot-image", "image error", CHART_HEIGHT_PX, [line("e_i [px]", "#e07b4f", 2), thrSeries("e_i,t [px]")], [X_AXIS, axis("e_i [px]")], () => [c.step, c.image_px, c.imageThr_px]);
-    this.add(grid, "plot-depth", "depth error", CHART_HEIGHT_PX, [line("depth [mm]", "#b07be0", 3)], [X_AXIS, axis("depth error [mm]")], () => [c.step, c.depth_mm]);
-    const plot3d = this.add(grid, "plot-3d", "3D error (ground truth)", CHART_HEIGHT_PX, [line("3D [mm]", "#5bc0be", 3)], [X_AXIS, axis("3D error [mm]")], () => [c.step, c.err3d_mm]);
+    this.add(grid, "plot-orientation", "orientation error |nᵀm|", CHART_HEIGHT_PX, [line("|nᵀm|", "#4fa3e0", 3), thrSeries("e_o,t")], [X_AXIS, axis("|nᵀm| [-]")], () => [c.step, c.orientation, c.orientationThr], { y: { range: yRange([0, 0.1]) } });
+    this.add(grid, "plot-image", "image error", CHART_HEIGHT_PX, [line("e_i [px]", "#e07b4f", 2), thrSeries("e_i,t [px]")], [X_AXIS, axis("e_i [px]")], () => [c.step, c.image_px, c.imageThr_px], { y: { range: yRange([0, 10]) } });
+    this.add(grid, "plot-depth", "depth error", CHART_HEIGHT_PX, [line("depth [mm]", "#b07be0", 3)], [X_AXIS, axis("depth [mm]")], () => [c.step, c.depth_mm], { y: { range: yRange([-0.5, 0.5]) } });
+    const plot3d = this.add(grid, "plot-3d", "3D error (ground truth)", CHART_HEIGHT_PX, [line("3D [mm]", "#5bc0be", 3)], [X_AXIS, axis("3D [mm]")], () => [c.step, c.err3d_mm], { y: { range: yRange([0, 1]) } });
     this.twinNote = document.createElement("div");
     this.twinNote.className = "plot-note";
     this.twinNote.dataset.testid = "plot-3d-note";
@@ -156,7 +206,10 @@ export class LivePlots {
           points: { show: false },
         },
       ],
-      [X_AXIS, axis("", { size: 64, splits: () => [1, 2, 3], values: (_u: uPlot, splits: number[]) => splits.map((v) => CONTACT_NAMES[v] ?? ""), grid: { show: false } })],
+      [X_AXIS, axis("", { size: 64, splits: (u: uPlot) => {
+        u.root.dataset.yTicks = "3";
+        return [1, 2, 3];
+      }, values: (_u: uPlot, splits: number[]) => splits.map((v) => CONTACT_NAMES[v] ?? ""), grid: { show: false } })],
       () => [c.step, c.contact],
       { y: { auto: false, range: [0.5, 3.5] } },
       [(u) => this.drawContactBands(u)],
@@ -169,7 +222,7 @@ export class LivePlots {
       [line("loop [Hz]", "#4fa3e0", 1, "hz"), line("solve [ms]", "#e06c9f", 2, "ms")],
       [X_AXIS, axis("loop [Hz]", { scale: "hz" }), axis("solve [ms]", { scale: "ms", side: 1, grid: { show: false } })],
       () => [c.step, c.loop_hz, c.solve_ms],
-      { hz: {}, ms: {} },
+      { hz: { range: yRange([0, 100]) }, ms: { range: yRange([0, 5]) } },
     );
 
     const panel = document.createElement("div");
@@ -192,6 +245,7 @@ export class LivePlots {
     this.renderConstraints();
 
     if (typeof ResizeObserver !== "undefined") new ResizeObserver(() => this.resize()).observe(root);
+    window.addEventListener("resize", () => this.resize()); // a height change alone
   }
 
   private add(
@@ -214,7 +268,7 @@ export class LivePlots {
     const opts: uPlot.Options = {
       title,
       width: width_px,
-      height: height_px,
+      height: heightFor(height_px),
       scales: { x: { time: false }, ...scales },
       series: [{ label: "step", value: (_u: uPlot, v: number | null) => (v == null ? "—" : String(v)) }, ...series],
       axes,
@@ -308,9 +362,10 @@ export class LivePlots {
   resize(): void {
     for (const chart of this.charts) {
       const w = Math.floor(chart.cell.clientWidth);
-      if (w > 0 && w !== chart.width_px) {
+      const h = heightFor(chart.height_px);
+      if (w > 0 && (w !== chart.width_px || h !== chart.plot.height)) {
         chart.width_px = w;
-        chart.plot.setSize({ width: w, height: chart.height_px });
+        chart.plot.setSize({ width: w, height: h });
       }
     }
   }

@@ -12,6 +12,7 @@ this process's own B-scans: nothing of it runs beside the control loop.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Callable
@@ -38,6 +39,8 @@ from octscan.types import FloatArray
 from octscan.viz.scene3d import SceneState
 from octscan.workers import Job, WorkerError, WorkerProcess
 
+ALONG_PATH_SCALE = ("s_start_mm", "spacing_mm", "depth_pixel_mm")
+"""The along-path image's scale, sent with it (the response's ``x-<key>`` headers)."""
 MAX_RESAMPLED_POINTS = 5000
 """Points a path may have after resampling along the tissue (every ``path.spacing_mm``, 1 mm:
 5 m of tissue); a longer one is refused before any check."""
@@ -422,10 +425,15 @@ class WebRuntime:
             for listener in self.scene_listeners:
                 listener(state)
 
-    def along_path_png(self, scan_id: str) -> bytes | None:
-        """The along-path OCT image of a scan so far (flattened), as PNG bytes.
+    def along_path_png(
+        self, scan_id: str, raw: bool = False
+    ) -> tuple[bytes, dict[str, float]] | None:
+        """The along-path OCT image of a scan so far (flattened), as PNG bytes, and its scale.
 
-        Built here from the running scan's tracking B-scans; an ended scan's from its report.
+        Built here from the running scan's tracking B-scans; an ended scan's from its report:
+        the report's figure, or with ``raw`` the flattened image itself (the console draws its
+        own axes). The scale (``s_start_mm``, ``spacing_mm``: one column; ``depth_pixel_mm``:
+        one row) is known for the running scan's image and the raw one, empty for the figure.
         None while there is none yet (no tracking step; the report being written).
         """
         from octscan.scan.report import along_path_image
@@ -433,9 +441,15 @@ class WebRuntime:
         scan = self.scan(scan_id)
         live = self._live
         if scan.state in FINAL_STATES or live is None or live.scan_id != scan_id:
-            image_file = scan.directory / "report" / "along_path.png"
+            report = scan.directory / "report"
+            image_file = report / ("along_path_flattened.png" if raw else "along_path.png")
             if image_file.is_file():
-                return image_file.read_bytes()
+                scale: dict[str, float] = {}
+                sidecar = report / "along_path_columns.json"
+                if raw and sidecar.is_file():
+                    tags = json.loads(sidecar.read_text())
+                    scale = {k: float(tags[k]) for k in ALONG_PATH_SCALE if k in tags}
+                return image_file.read_bytes(), scale
             if scan.report == REPORT_PENDING or scan.state not in FINAL_STATES:
                 return None
             raise RequestRefused(f"scan {scan_id} has no along-path image", 404)
@@ -454,7 +468,9 @@ class WebRuntime:
         ok, png = cv2.imencode(".png", image.flattened)
         if not ok:
             raise RequestRefused("the along-path image could not be encoded", 500)
-        return bytes(png.tobytes())
+        scale = {"s_start_mm": image.s_start_mm, "spacing_mm": image.spacing_mm,
+                 "depth_pixel_mm": image.depth_pixel_mm}  # fmt: skip
+        return bytes(png.tobytes()), scale
 
     # -- the lease, to the controller ----------------------------------------------------------
     def _send_lease(self) -> None:

@@ -61,15 +61,21 @@ def recording(runtime: RuntimeDep, scan_id: str, _: Viewer) -> FileResponse:
 
 
 @router.get("/api/scans/{scan_id}/along_path.png")
-def along_path(runtime: RuntimeDep, scan_id: str, _: Viewer) -> Response:
+def along_path(runtime: RuntimeDep, scan_id: str, _: Viewer, raw: bool = False) -> Response:
     """The along-path OCT image of the scan so far (flattened: depth below the surface).
 
-    204 while the scan has no tracking B-scan yet (the console polls it as the scan goes).
+    204 while the scan has no tracking B-scan yet (the console polls it as the scan goes). An
+    ended scan's is its report's figure; ``raw=true`` asks for the flattened image itself, as
+    the running scan's. Its scale comes in headers: ``x-s-start-mm`` (the first column's arc
+    length along the path), ``x-spacing-mm`` (one column), ``x-depth-pixel-mm`` (one row).
     """
-    png = runtime.along_path_png(scan_id)
-    if png is None:
+    found = runtime.along_path_png(scan_id, raw=raw)
+    if found is None:
         return Response(status_code=204, headers={"cache-control": "no-store"})
-    return Response(png, media_type="image/png", headers={"cache-control": "no-store"})
+    png, scale = found
+    headers = {"cache-control": "no-store"}
+    headers |= {"x-" + key.replace("_", "-"): repr(value) for key, value in scale.items()}
+    return Response(png, media_type="image/png", headers=headers)
 
 
 @router.get("/api/scans/{scan_id}/report")
