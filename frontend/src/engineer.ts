@@ -12,6 +12,12 @@ const OTHER_STALE_S = 0.5;
  * that something went silent (bridge/keys.py: FAULT). */
 const EVENT_STREAMS = new Set(["fault"]);
 
+/** Events alike but for a measured quantity ("no heartbeat for 267 ms", "... 259 ms") fold into
+ * one row, which shows the latest text; ids and counts without a unit keep rows apart. */
+function foldKey(text: string): string {
+  return text.replace(/\d+(\.\d+)?(?=\s*(ms|s|Hz|mm|px|%)\b)/g, "#");
+}
+
 function periodic(key: string): boolean {
   return !EVENT_STREAMS.has(key.split("/").pop() ?? key);
 }
@@ -91,7 +97,7 @@ export class EngineerTab {
   private readonly eventBody: HTMLTableSectionElement;
   private readonly eventNote: HTMLElement;
   private readonly eventFilter: HTMLElement;
-  private readonly eventRows = new Map<string, { row: HTMLTableRowElement; time: HTMLElement; times: HTMLElement; count: number; first: string }>();
+  private readonly eventRows = new Map<string, { row: HTMLTableRowElement; time: HTMLElement; text: Text; times: HTMLElement; count: number; first: string }>();
   private readonly kindBoxes = new Map<string, HTMLInputElement>();
   private readonly hiddenKinds = new Set<string>();
   private readonly scanBody: HTMLTableSectionElement;
@@ -333,11 +339,12 @@ export class EngineerTab {
       this.lastEventN = e.n;
       const kind = String(e.kind ?? "");
       const text = String(e.text ?? "");
-      const key = `${kind}\u0000${text}`;
+      const key = `${kind}\u0000${foldKey(text)}`;
       const folded = this.eventRows.get(key);
       if (folded) {
         folded.count += 1;
         folded.time.textContent = clockTime(e.time_s);
+        folded.text.nodeValue = text;
         folded.times.textContent = `×${folded.count}`;
         folded.row.dataset.n = String(e.n);
         folded.row.dataset.count = String(folded.count);
@@ -350,13 +357,14 @@ export class EngineerTab {
       row.dataset.kind = kind;
       row.dataset.count = "1";
       const time = el("td", "time", clockTime(e.time_s));
-      const body = el("td", "text", text);
+      const body = el("td", "text");
+      const textNode = document.createTextNode(text);
       const times = el("span", "times");
-      body.append(" ", times);
+      body.append(textNode, " ", times);
       row.append(time, el("td", `kind kind-${kind.replace(/[^a-z0-9_-]/gi, "")}`, kind), body);
       row.hidden = this.hiddenKinds.has(kind);
       this.eventBody.prepend(row);
-      this.eventRows.set(key, { row, time, times, count: 1, first: clockTime(e.time_s) });
+      this.eventRows.set(key, { row, time, text: textNode, times, count: 1, first: clockTime(e.time_s) });
       this.addKind(kind);
     }
     while (this.eventBody.rows.length > MAX_EVENTS) {
