@@ -33,7 +33,7 @@ Exit status 1 if missed.
 
 ``--console-dir`` serves another build of the console (``service.console_dir``: a before/after
 from the same conditions). ``--screenshots DIR`` writes the operate view mid-scan and the engineer
-tab at the viewport's size as ``console_tracking_<W>x<H>.png`` and ``console_engineer_<W>x<H>.png``
+tab at the viewport's size as ``console_tracking_<W>x<H>.jpg`` and ``console_engineer_<W>x<H>.jpg``
 (scripts/screenshots.sh runs it at both sizes for docs/console.md).
 """
 
@@ -164,8 +164,8 @@ def screenshots(page: Any, out_dir: Path, width: int, height: int) -> list[str]:
         timeout=120000,
     )
     page.wait_for_timeout(1500)  # the plots and the B-scans catch up
-    names = [f"console_tracking_{width}x{height}.png", f"console_engineer_{width}x{height}.png"]
-    page.screenshot(path=str(out_dir / names[0]))
+    names = [f"console_tracking_{width}x{height}.jpg", f"console_engineer_{width}x{height}.jpg"]
+    page.screenshot(path=str(out_dir / names[0]), type="jpeg", quality=85)
     page.click("#tab-engineer")
     page.wait_for_function(
         "() => document.querySelector(\"[data-testid='scan-list'] tbody tr\")"
@@ -173,7 +173,7 @@ def screenshots(page: Any, out_dir: Path, width: int, height: int) -> list[str]:
         timeout=60000,
     )
     page.wait_for_timeout(1500)
-    page.screenshot(path=str(out_dir / names[1]))
+    page.screenshot(path=str(out_dir / names[1]), type="jpeg", quality=85)
     page.click("#tab-operate")
     return names
 

@@ -110,7 +110,9 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     d = Demo(url, process, log, tmp / "config")
     token_file = tmp / "config" / "octscan" / "token"
     try:
-        deadline = time.monotonic() + 60
+        # 180 s, not 60: at a load of 30-40 on two cores (several demos and a CI run beside),
+        # the twin was first seen after more than a minute.
+        deadline = time.monotonic() + 180
         while True:
             if process.poll() is not None:
                 pytest.fail(f"octscan demo exited: {log.read_text()[-2000:]}")
