@@ -89,13 +89,16 @@ function axis(label: string, extra: Partial<uPlot.Axis> = {}): uPlot.Axis {
     gap: 3,
     grid: { stroke: GRID, width: 1 },
     ticks: { stroke: TICKS, width: 1, size: 4 },
-    splits: ySplits,
-    values: yValues,
     ...extra,
   };
 }
 
-const X_AXIS: uPlot.Axis = { ...axis("step", { size: 30 }), splits: undefined, values: undefined };
+/** A y axis: axis() with the nice ticks above (the x axis keeps uPlot's own). */
+function yAxis(label: string, extra: Partial<uPlot.Axis> = {}): uPlot.Axis {
+  return axis(label, { splits: ySplits, values: yValues, ...extra });
+}
+
+const X_AXIS = axis("step", { size: 30 });
 
 /** The columns of the charts, one entry per control step. */
 class Columns {
@@ -182,10 +185,10 @@ export class LivePlots {
       points: { show: false },
     });
 
-    this.add(grid, "plot-orientation", "orientation error |nᵀm|", CHART_HEIGHT_PX, [line("|nᵀm|", "#4fa3e0", 3), thrSeries("e_o,t")], [X_AXIS, axis("|nᵀm| [-]")], () => [c.step, c.orientation, c.orientationThr], { y: { range: yRange([0, 0.1]) } });
-    this.add(grid, "plot-image", "image error", CHART_HEIGHT_PX, [line("e_i [px]", "#e07b4f", 2), thrSeries("e_i,t [px]")], [X_AXIS, axis("e_i [px]")], () => [c.step, c.image_px, c.imageThr_px], { y: { range: yRange([0, 10]) } });
-    this.add(grid, "plot-depth", "depth error", CHART_HEIGHT_PX, [line("depth [mm]", "#b07be0", 3)], [X_AXIS, axis("depth [mm]")], () => [c.step, c.depth_mm], { y: { range: yRange([-0.5, 0.5]) } });
-    const plot3d = this.add(grid, "plot-3d", "3D error (ground truth)", CHART_HEIGHT_PX, [line("3D [mm]", "#5bc0be", 3)], [X_AXIS, axis("3D [mm]")], () => [c.step, c.err3d_mm], { y: { range: yRange([0, 1]) } });
+    this.add(grid, "plot-orientation", "orientation error |nᵀm|", CHART_HEIGHT_PX, [line("|nᵀm|", "#4fa3e0", 3), thrSeries("e_o,t")], [X_AXIS, yAxis("|nᵀm| [-]")], () => [c.step, c.orientation, c.orientationThr], { y: { range: yRange([0, 0.1]) } });
+    this.add(grid, "plot-image", "image error", CHART_HEIGHT_PX, [line("e_i [px]", "#e07b4f", 2), thrSeries("e_i,t [px]")], [X_AXIS, yAxis("e_i [px]")], () => [c.step, c.image_px, c.imageThr_px], { y: { range: yRange([0, 10]) } });
+    this.add(grid, "plot-depth", "depth error", CHART_HEIGHT_PX, [line("depth [mm]", "#b07be0", 3)], [X_AXIS, yAxis("depth [mm]")], () => [c.step, c.depth_mm], { y: { range: yRange([-0.5, 0.5]) } });
+    const plot3d = this.add(grid, "plot-3d", "3D error (ground truth)", CHART_HEIGHT_PX, [line("3D [mm]", "#5bc0be", 3)], [X_AXIS, yAxis("3D [mm]")], () => [c.step, c.err3d_mm], { y: { range: yRange([0, 1]) } });
     this.twinNote = document.createElement("div");
     this.twinNote.className = "plot-note";
     this.twinNote.dataset.testid = "plot-3d-note";
@@ -206,7 +209,7 @@ export class LivePlots {
           points: { show: false },
         },
       ],
-      [X_AXIS, axis("", { size: 64, splits: (u: uPlot) => {
+      [X_AXIS, yAxis("", { size: 64, splits: (u: uPlot) => {
         u.root.dataset.yTicks = "3";
         return [1, 2, 3];
       }, values: (_u: uPlot, splits: number[]) => splits.map((v) => CONTACT_NAMES[v] ?? ""), grid: { show: false } })],
@@ -220,7 +223,7 @@ export class LivePlots {
       "loop rate and QP solve time",
       CHART_HEIGHT_PX,
       [line("loop [Hz]", "#4fa3e0", 1, "hz"), line("solve [ms]", "#e06c9f", 2, "ms")],
-      [X_AXIS, axis("loop [Hz]", { scale: "hz" }), axis("solve [ms]", { scale: "ms", side: 1, grid: { show: false } })],
+      [X_AXIS, yAxis("loop [Hz]", { scale: "hz" }), yAxis("solve [ms]", { scale: "ms", side: 1, grid: { show: false } })],
       () => [c.step, c.loop_hz, c.solve_ms],
       { hz: { range: yRange([0, 100]) }, ms: { range: yRange([0, 5]) } },
     );
