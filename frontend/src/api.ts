@@ -305,20 +305,14 @@ export class RateMeter {
   }
 }
 
-/** The path set at the service (`GET`/`POST /api/path`): on the tissue, F_c0. */
-export interface TissuePath {
-  points: number;
-  length_mm: number;
-  drawn_px: number[][];
-  visibility_rect_px: number[];
-  /** Where the path lies in the current endoscope image [px]; null without a joint state. */
-  current_px: number[][] | null;
-}
+/** The path set at the service (`GET`/`POST /api/path`): on the tissue, F_c0; ``current_px``
+ * is where it lies in the current endoscope image [px] (null without a joint state). */
+export type TissuePath = Schemas["PathResponse"];
 
 /** The path set at the service, or null when none is (404). */
 export async function getTissuePath(): Promise<TissuePath | null> {
   try {
-    return await request<TissuePath>("GET", "api/path");
+    return await request("get", "/api/path");
   } catch (e) {
     if (e instanceof ApiError && e.status === 404) return null;
     throw e;
@@ -327,21 +321,17 @@ export async function getTissuePath(): Promise<TissuePath | null> {
 
 /** Set the next scan's path from pixels of the current frame: the service puts it on the tissue. */
 export function setTissuePath(body: PathBody): Promise<TissuePath> {
-  return request<TissuePath>("POST", "api/path", body);
+  return request("post", "/api/path", { body });
 }
 
 /** The check of the path set (no body): from the configuration the robot has now. */
 export function checkSetPath(): Promise<PathCheck> {
-  return request<PathCheck>("POST", "api/path/check");
+  return request("post", "/api/path/check");
 }
 
 /** `POST /api/estop`'s answer. */
-export interface EStopAnswer {
-  estop_engaged: boolean;
-  controller: boolean;
-  scan: ScanSummary | null;
-}
+export type EStopAnswer = Awaited<ReturnType<typeof api.estop>>;
 
 export function postEstop(): Promise<EStopAnswer> {
-  return request<EStopAnswer>("POST", "api/estop");
+  return api.estop();
 }

@@ -441,7 +441,10 @@ export interface paths {
          * Along Path
          * @description The along-path OCT image of the scan so far (flattened: depth below the surface).
          *
-         *     204 while the scan has no tracking B-scan yet (the console polls it as the scan goes).
+         *     204 while the scan has no tracking B-scan yet (the console polls it as the scan goes). An
+         *     ended scan's is its report's figure; ``raw=true`` asks for the flattened image itself, as
+         *     the running scan's. Its scale comes in headers: ``x-s-start-mm`` (the first column's arc
+         *     length along the path), ``x-spacing-mm`` (one column), ``x-depth-pixel-mm`` (one row).
          */
         get: operations["along_path_api_scans__scan_id__along_path_png_get"];
         put?: never;
@@ -837,6 +840,8 @@ export interface components {
             drawn_px: number[][];
             /** Visibility Rect Px */
             visibility_rect_px: number[];
+            /** Current Px */
+            current_px?: number[][] | null;
         };
         /**
          * ScanOptions
@@ -2168,7 +2173,9 @@ export interface operations {
     };
     along_path_api_scans__scan_id__along_path_png_get: {
         parameters: {
-            query?: never;
+            query?: {
+                raw?: boolean;
+            };
             header?: never;
             path: {
                 scan_id: string;
