@@ -497,8 +497,9 @@ async function main(): Promise<void> {
     const fps = view.fps();
     const el = $("fps");
     el.dataset.fps = fps.toFixed(1);
-    el.textContent = `${fps.toFixed(1)} fps (camera ${status.camera_rate_hz.toFixed(0)} Hz)`;
-    $("bscan-fps").textContent = `${bscans.fps().toFixed(1)} fps (OCT ${status.oct_rate_hz.toFixed(0)} Hz)`;
+    // Drawn / sent: short enough for the endoscope card's header to stay on one line at 1280.
+    el.textContent = `${fps.toFixed(1)} / ${status.camera_rate_hz.toFixed(0)} fps`;
+    $("bscan-fps").textContent = `${bscans.fps().toFixed(1)} / ${status.oct_rate_hz.toFixed(0)} fps`;
   }, 500);
 
   // A path set before (this page's earlier life, another console, the API) lives on the tissue:

@@ -178,7 +178,7 @@ export class BScanView {
       return;
     }
     const font_px = Math.round(10 * dpr);
-    const left = Math.round(30 * dpr);
+    const left = Math.round(36 * dpr); // tick labels and the rotated axis label apart
     const bottom = Math.round(24 * dpr);
     const top = Math.round(4 * dpr);
     const right = Math.round(6 * dpr);
@@ -426,7 +426,7 @@ export class AlongPathView {
     this.draw();
   }
 
-  /** Called with every telemetry message; fetches the image at most once per 1.5 s while mode is "tracking" or "paused", and once more when the scan ends. Keeps showing the last image between scans; the caption says the scan id and the columns, or "no tracking B-scans yet" while the endpoint has none. */
+  /** Called with every telemetry message; fetches the image at most once per 1.5 s while mode is "tracking" or "paused", and when the scan ends until its report gives the final image (every 1.5 s while the endpoint answers 204). Keeps showing the last image between scans; the caption says the scan id and the columns, or "no tracking B-scans yet" while the endpoint has none. */
   update(t: Telemetry): void {
     const id = t.scan_id;
     const scanning = t.mode === "tracking" || t.mode === "paused";
@@ -437,13 +437,15 @@ export class AlongPathView {
     }
     if (scanning && id) this.watching = id;
     if (this.inFlight) return;
+    const now_ms = performance.now();
     if (this.pendingFinal) {
+      // Retried at the poll's pace while the report is being written (the endpoint's 204).
+      if (now_ms - this.lastFetch_ms < POLL_MS) return;
       const final = this.pendingFinal;
       this.pendingFinal = null;
       this.fetchImage(final, true);
       return;
     }
-    const now_ms = performance.now();
     if (scanning && this.watching && !document.hidden && now_ms - this.lastFetch_ms >= POLL_MS) this.fetchImage(this.watching);
   }
 
@@ -454,6 +456,12 @@ export class AlongPathView {
     // raw: the flattened image itself, after the scan too (not the report's figure).
     fetch(`${api.alongPathUrl(id, this.version)}&raw=true`, { cache: "no-store" })
       .then(async (response) => {
+        if (response.status === 204 && final && this.watching === null) {
+          // The scan has ended and its report is not written yet: ask again on a later message.
+          this.pendingFinal = id;
+          if (this.shownId !== id) this.setCaption(`scan ${id}: the along-path image is being written`);
+          return;
+        }
         if (response.status === 404 || response.status === 409 || response.status === 204) {
           this.setCaption(`scan ${id}: no tracking B-scans yet`);
           return;

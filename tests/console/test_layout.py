@@ -10,6 +10,7 @@ by kind.
 from __future__ import annotations
 
 import time
+import urllib.error
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -38,7 +39,7 @@ OVERFLOWING = """(root) => {
 def idle(demo: Demo) -> None:
     status = demo.api("api/status")
     if status["scan"] and status["scan"]["state"] not in FINAL:
-        demo.post("api/scan/abort")
+        end_scan(demo)
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
         status = demo.api("api/status")
@@ -47,6 +48,16 @@ def idle(demo: Demo) -> None:
         time.sleep(0.1)
     if status["estop_engaged"]:
         demo.post("api/estop/reset")
+
+
+def end_scan(demo: Demo) -> None:
+    """Abort the scan unless it has ended already (a short scan may be done by now)."""
+    try:
+        demo.post("api/scan/abort")
+    except urllib.error.HTTPError as e:
+        scan = demo.api("api/status")["scan"]
+        if e.code != 409 or not scan or scan["state"] not in FINAL:
+            raise
 
 
 def top_bar_overflow(page: Any) -> list[str]:
@@ -80,9 +91,12 @@ def top_bar_overflow(page: Any) -> list[str]:
 
 def start_scan(console: ConsolePage) -> str:
     console.open()
+    # The module's demo is shared: a scan before this one left the camera where it ended, and the
+    # test's polyline (fixed pixels) may be out of reach from there.
+    console.home()
     console.draw_polyline()
     assert console.wait_check() == "ok"
-    console.page.click("#btn-start")
+    console.start()
     console.wait_mode("tracking", timeout_s=60)
     return str(console.demo.api("api/status")["scan"]["id"])
 
@@ -130,7 +144,7 @@ def test_nothing_is_truncated_and_the_plots_are_in_view_during_a_scan(
         assert page.evaluate("() => document.documentElement.scrollWidth") <= width
         console.screenshot(f"layout-tracking-{width}x{height}")
         # After the scan: the same canvas, with the final image (the report's, flattened).
-        console.demo.post("api/scan/abort")
+        end_scan(console.demo)
         console.wait_mode(*FINAL, timeout_s=30)
         page.wait_for_function(
             f"() => document.querySelector(\"[data-testid='along-path-canvas']\")"
