@@ -21,6 +21,8 @@ import type { EndoscopeView } from "./endoscope";
 import { outsideRect, type PathEditor, type Point } from "./path_editor";
 
 const CHECK_DEBOUNCE_MS = 400;
+/** After a 429 (a check of the same user running), the wait before asking again. */
+const CHECK_RETRY_MS = 500;
 
 export interface PathFlowDeps {
   editor: PathEditor;
@@ -166,6 +168,14 @@ export class PathFlow {
       this.showVerdict();
     } catch (e) {
       if (version !== this.version) return;
+      if (e instanceof ApiError && e.status === 429) {
+        // A check of the same user is running (another tab, or a page closed mid-check): this
+        // one is asked again once that has had time to end, not shown as a refusal.
+        renderSummary(summary, "checking", "another check of yours is running; checking again shortly…");
+        await new Promise((resolve) => window.setTimeout(resolve, CHECK_RETRY_MS));
+        if (version === this.version) this.again = true;
+        return;
+      }
       view.setCheck(null);
       renderSummary(summary, "error", `path refused: ${errorText(e)}`);
     }
@@ -178,6 +188,11 @@ export class PathFlow {
     const { state, line, details } = checkSummary(check, outside);
     const where = this.committed ? "path on the tissue: " : "";
     renderSummary(this.d.summary, state, where + line, details);
+  }
+
+  /** A check is in flight (the browser tests wait for it to end before closing a page). */
+  get checkInFlight(): boolean {
+    return this.checking;
   }
 
   /** Why Start cannot scan this path, or null. */

@@ -8,6 +8,7 @@ exception.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -276,6 +277,12 @@ def _console(browser: Any, demo: Demo, size: tuple[int, int]) -> Iterator[Consol
     page = ConsolePage(context.new_page(), demo)
     try:
         yield page
+        # A page closed mid-check leaves its check running at the service, and the next test's
+        # first check of the same token met a 429 (one check per user at a time).
+        with contextlib.suppress(Exception):
+            page.page.wait_for_function(
+                "() => !(window.octscan && window.octscan.flow().checkInFlight)", timeout=30000
+            )
         errors = [e for e in page.errors if not any(x in e for x in page.expected)]
         assert errors == [], f"console errors: {errors}"
     finally:
