@@ -489,6 +489,9 @@ async function main(): Promise<void> {
     document.body.dataset.estop = String(stopped);
     for (const id of ["btn-undo", "btn-clear", ...tools.map((b) => b.id)]) ($(id) as HTMLButtonElement).disabled = running;
     drawAgain.hidden = !flow.committed || !operator;
+    // One slot for the two (the same width, style.css): the toolbar never re-wraps, so the image
+    // stays where it is under the pointer when a drawing replaces the path on the tissue.
+    $("btn-clear").hidden = !drawAgain.hidden;
     drawAgain.disabled = running || state.busy;
   };
 
