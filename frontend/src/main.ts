@@ -420,11 +420,7 @@ async function main(): Promise<void> {
       view.scanning = running;
       view.invalidate(); // the overlay changes with the next frame otherwise
     }
-    const mode = shownMode(t, estop);
-    const modeEl = $("mode");
-    modeEl.dataset.mode = mode;
-    modeEl.textContent = stopped ? "E-stop" : mode;
-    modeEl.title = stopped ? "E-stop engaged" : t?.scan_reason ? String(t.scan_reason) : "";
+    renderMode();
     const contactEl = $("contact");
     const c = running && t?.contact_state ? t.contact_state : 0;
     contactEl.dataset.contact = String(c);
@@ -461,7 +457,20 @@ async function main(): Promise<void> {
     updateButtons();
   };
 
+  // The mode badge, from the newest telemetry: rendered with the buttons too, so that Start is
+  // never enabled beside a badge that still says fault (the telemetry's render waits for a frame).
+  const renderMode = () => {
+    const t = state.telemetry;
+    const stopped = estop.engaged;
+    const modeEl = $("mode");
+    const mode = shownMode(t, estop);
+    if (modeEl.dataset.mode !== mode) modeEl.dataset.mode = mode;
+    modeEl.textContent = stopped ? "E-stop" : mode;
+    modeEl.title = stopped ? "E-stop engaged" : t?.scan_reason ? String(t.scan_reason) : "";
+  };
+
   const updateButtons = () => {
+    renderMode();
     const t = state.telemetry;
     const mode = t?.mode ?? "idle";
     const running = !estop.engaged && isRunning(mode);
