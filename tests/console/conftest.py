@@ -8,6 +8,7 @@ exception.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -110,7 +111,9 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     d = Demo(url, process, log, tmp / "config")
     token_file = tmp / "config" / "octscan" / "token"
     try:
-        deadline = time.monotonic() + 60
+        # 180 s, not 60: at a load of 30-40 on two cores (several demos and a CI run beside),
+        # the twin was first seen after more than a minute.
+        deadline = time.monotonic() + 180
         while True:
             if process.poll() is not None:
                 pytest.fail(f"octscan demo exited: {log.read_text()[-2000:]}")
@@ -193,6 +196,21 @@ class ConsolePage:
         )
         return str(self.page.locator("#check-summary").get_attribute("data-state"))
 
+    def start(self, timeout_ms: float = 30000) -> None:
+        """Click Start; a partly reachable path's confirm (issue 17) answered yes.
+
+        On a loaded host the check may run out of its budget: the points it did not check count
+        as out of reach, and Start asks.
+        """
+        self.page.click("#btn-start")
+        self.page.wait_for_function(
+            "() => document.querySelector('#partial-confirm')?.open"
+            " || window.octscan.flow().committed",
+            timeout=timeout_ms,
+        )
+        if self.page.evaluate("() => Boolean(document.querySelector('#partial-confirm')?.open)"):
+            self.page.click("#partial-yes")
+
     def home(self, timeout_s: float = 60.0) -> dict[str, Any]:
         """Click Home and wait for that motion home to end; its final status."""
         clicked_s = time.time()
@@ -259,6 +277,12 @@ def _console(browser: Any, demo: Demo, size: tuple[int, int]) -> Iterator[Consol
     page = ConsolePage(context.new_page(), demo)
     try:
         yield page
+        # A page closed mid-check leaves its check running at the service, and the next test's
+        # first check of the same token met a 429 (one check per user at a time).
+        with contextlib.suppress(Exception):
+            page.page.wait_for_function(
+                "() => !(window.octscan && window.octscan.flow().checkInFlight)", timeout=30000
+            )
         errors = [e for e in page.errors if not any(x in e for x in page.expected)]
         assert errors == [], f"console errors: {errors}"
     finally:

@@ -223,6 +223,9 @@ def test_a_stalled_scan_says_why_and_home_brings_the_robot_back(console: Console
         console.click_frame(u, v)
     assert console.wait_check() == "unreachable"
     page.click("#btn-start")
+    # Partly reachable: the console asks once (issue 17); yes scans it anyway, to its stall.
+    page.wait_for_selector("#partial-confirm[open]", timeout=PAGE_WAIT_MS)
+    page.click("#partial-yes")
     console.wait_mode("stalled", timeout_s=60)
     scan = console.demo.api("api/scans")[-1]
     assert scan["state"] == "stalled" and "joint limit" in scan["reason"], scan
@@ -243,7 +246,7 @@ def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> 
     console.draw_polyline()
     console.wait_check()
     page = console.page
-    page.click("#btn-start")
+    console.start()
     console.wait_mode("positioning", "tracking", timeout_s=20)
     # The button's own handler at once: Playwright's click first waits for two alike animation
     # frames, and on a slow run the scan was done before the E-stop came.
@@ -316,7 +319,7 @@ def test_engineer_tab_shows_health_streams_log_and_reports(console: ConsolePage)
     if not [s for s in console.demo.api("api/scans") if s["steps"] > 0]:
         console.draw_polyline()  # this test alone: a scan of its own
         console.wait_check()
-        page.click("#btn-start")
+        console.start()
         console.wait_mode("positioning", "tracking", timeout_s=20)
         console.wait_mode("done", "aborted", "fault", timeout_s=60)
     page.click("#tab-engineer")

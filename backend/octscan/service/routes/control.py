@@ -12,8 +12,9 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
 from octscan.scan.scan_path import ScanPath
+from octscan.service.answers import EStopAnswer, EStopState, FaultAck, PathCheckAnswer, StreamInfo
 from octscan.service.deps import Admin, Controlling, RuntimeDep, Viewer
-from octscan.service.routes import _Route, _summary
+from octscan.service.routes import _Route, _summary, answers
 from octscan.service.schemas import (
     API_VERSION,
     BridgeInfo,
@@ -25,11 +26,12 @@ from octscan.service.schemas import (
     ScanSummary,
     ServiceStatus,
 )
+from octscan.service.web import WebRuntime
 
 router = APIRouter(route_class=_Route)
 
 
-def _path_response(path: ScanPath) -> PathResponse:
+def _path_response(path: ScanPath, runtime: WebRuntime) -> PathResponse:
     axis = path.axis_c0_mm
     length = float(np.sum(np.linalg.norm(np.diff(axis, axis=0), axis=1))) if len(axis) > 1 else 0.0
     return PathResponse(
@@ -37,6 +39,7 @@ def _path_response(path: ScanPath) -> PathResponse:
         length_mm=length,
         drawn_px=path.drawn_px.tolist(),
         visibility_rect_px=list(path.visibility_rect_px),
+        current_px=runtime.path_now_px(path),
     )
 
 
@@ -74,7 +77,7 @@ def status(runtime: RuntimeDep, _: Viewer) -> ServiceStatus:
     )
 
 
-@router.post("/api/estop")
+@router.post("/api/estop", **answers(EStopAnswer))
 async def estop(
     runtime: RuntimeDep, who: Viewer, body: EStopRequest | None = None
 ) -> dict[str, Any]:
@@ -88,14 +91,14 @@ async def estop(
     return {"estop_engaged": True, "controller": told is not None, "scan": scan}
 
 
-@router.post("/api/estop/reset")
+@router.post("/api/estop/reset", **answers(EStopState))
 def estop_reset(runtime: RuntimeDep, _: Controlling) -> dict[str, Any]:
     """Release the E-stop; nothing moves until a new scan starts."""
     runtime.estop_reset()
     return {"estop_engaged": runtime.estop_engaged()}
 
 
-@router.post("/api/fault/ack")
+@router.post("/api/fault/ack", **answers(FaultAck))
 def fault_ack(runtime: RuntimeDep, who: Controlling) -> dict[str, Any]:
     """Acknowledge latched faults (the service's and the bridge's).
 
@@ -104,7 +107,7 @@ def fault_ack(runtime: RuntimeDep, who: Controlling) -> dict[str, Any]:
     return runtime.acknowledge(who.name)
 
 
-@router.get("/api/streams")
+@router.get("/api/streams", **answers(dict[str, StreamInfo]))
 def streams(runtime: RuntimeDep, _: Viewer) -> dict[str, Any]:
     """Each bridge stream as the service sees it: received, rate [Hz], age [s], rejected."""
     return runtime.stream_stats()
@@ -124,11 +127,11 @@ def events(
 def set_path(runtime: RuntimeDep, body: PathRequest, _: Controlling) -> PathResponse:
     options = [] if body.options is None else body.options.overrides()
     return _path_response(
-        runtime.set_path(body.image_points, body.preset, body.visibility_rect_px, options)
+        runtime.set_path(body.image_points, body.preset, body.visibility_rect_px, options), runtime
     )
 
 
-@router.post("/api/path/check")
+@router.post("/api/path/check", **answers(PathCheckAnswer))
 def check(runtime: RuntimeDep, who: Controlling, body: PathRequest | None = None) -> dict[str, Any]:
     """Which stretches of a path the model reaches within the joint and visibility limits.
 
@@ -152,7 +155,7 @@ def get_path(runtime: RuntimeDep, _: Viewer) -> PathResponse:
     path = runtime.current_path()
     if path is None:
         raise HTTPException(404, "no path set")
-    return _path_response(path)
+    return _path_response(path, runtime)
 
 
 @router.post("/api/scan/start", response_model=ScanSummary)
