@@ -112,11 +112,14 @@ def test_estop_latches_the_bridge_faults_the_scan_and_refuses_a_start_until_rese
     until(lambda: client.get(f"/api/scans/{scan_id}").json()["state"] in ("positioning",
                                                                           "tracking"))  # fmt: skip
     r = client.post("/api/estop", json={"reason": "test"})
-    # The bridge has it from the web process, and the controller heard it too; its answer
-    # comes once it has ended the scan, and says so.
+    # The bridge has it from the web process, and the controller heard it too; its answer names
+    # the scan it ended: final, or still ending past the controller's wait (ESTOP_WAIT_S; the
+    # loop mid-step on a busy host). The bridge's own E-stop may have ended the scan before
+    # the request came: the answer still names it (ESTOP_RECENT_S).
     said = r.json()
     assert r.status_code == 200 and said["estop_engaged"] is True and said["controller"] is True
-    assert said["scan"]["id"] == scan_id and said["scan"]["state"] == "fault", said
+    assert said["scan"] is not None and said["scan"]["id"] == scan_id, said
+    assert said["scan"]["state"] in ("fault", "positioning", "tracking"), said
     # Final at once (its files come after it, the report from a low-priority worker: later
     # on a busy machine).
     final = service["wait"](client, scan_id, 5.0, files=False)

@@ -14,12 +14,16 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from octscan.controller.runtime import ControllerRuntime
-from octscan.controller.scans import FINAL_STATES, RequestRefused, Scan, jsonable
+from octscan.controller.runtime import ESTOP_REASON, ControllerRuntime
+from octscan.controller.scans import FINAL_STATES, RequestRefused, Scan, ScanState, jsonable
 from octscan.scan.scan_path import ScanPath
 
 ESTOP_WAIT_S = 0.5
 """How long an E-stop request waits for the running scan's final state before it answers."""
+ESTOP_RECENT_S = 2.0
+"""A scan ended by the E-stop this long before the request counts as the one it ended: the web
+process tells the bridge first, and the loop may see the bridge's E-stop (and end the scan)
+before this request arrives."""
 
 
 class LeaseMirror:
@@ -85,6 +89,16 @@ def scan_info(scan: Scan) -> dict[str, Any]:
         "directory": str(scan.directory),
         "metrics": scan.metrics,
     }
+
+
+def _ended_by_estop(scan: Scan) -> bool:
+    """Whether the scan ended in fault by an E-stop within ESTOP_RECENT_S.
+
+    The same press, seen first from the bridge's status.
+    """
+    ended = scan.ended_at_s
+    return (scan.state == ScanState.FAULT and scan.reason == ESTOP_REASON
+            and ended is not None and time.time() - ended <= ESTOP_RECENT_S)  # fmt: skip
 
 
 class ControllerApi:
@@ -171,7 +185,7 @@ class ControllerApi:
         """Engage, then wait (briefly) for the loop to end the running scan: the answer says it."""
         r = self.runtime
         scan = r.active()
-        if scan is not None and scan.state in FINAL_STATES:
+        if scan is not None and scan.state in FINAL_STATES and not _ended_by_estop(scan):
             scan = None  # it had ended before: no scan was running (the answer says null)
         r.estop(str(args.get("reason") or "E-stop pressed by the operator"))
         deadline = time.monotonic() + ESTOP_WAIT_S

@@ -50,6 +50,9 @@ from octscan.scan.reconfigure_planner import WorkerPlanner
 from octscan.scan.scan_path import ScanPath
 from octscan.scan.scenario import Scenario, build_scenario
 
+ESTOP_REASON = "E-stop engaged"
+"""A scan the E-stop ended says this (its reason; the E-stop request's answer looks for it)."""
+
 
 class NoLease:
     """Nobody holds the lease (a controller no web process told otherwise)."""
@@ -274,7 +277,7 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart, HomePart):
                          f"the bridge latched a fault: {', '.join(bridge_faults)}")  # fmt: skip
             return
         if self.estop_engaged():
-            self._finish(scan, ScanState.FAULT, "E-stop engaged")
+            self._finish(scan, ScanState.FAULT, ESTOP_REASON)
             return
         if scan.abort_requested:
             self._finish(scan, ScanState.ABORTED, "aborted by the operator")
@@ -336,7 +339,7 @@ class ControllerRuntime(SupervisorPart, TelemetryPart, LifecyclePart, HomePart):
             self._bridge_lost_mid_scan(scan)
             return
         except StopNow:
-            self._finish(scan, ScanState.FAULT, "E-stop engaged")
+            self._finish(scan, ScanState.FAULT, ESTOP_REASON)
             return
         except SensorStale as exc:
             self._finish(scan, ScanState.FAULT, f"sensor stale: {exc}")
