@@ -114,7 +114,15 @@ export class EndoscopeView {
   }
 
   invalidate(): void {
+    this.markOutside();
     this.dirty = true;
+  }
+
+  /** The drawn points outside the visibility rectangle, known at once (in the edit's own task,
+   * not at the next animation frame, which a busy page may not get for a while). */
+  private markOutside(): void {
+    this.outside = outsideRect(this.editor.points, this.editor.rect);
+    this.canvas.dataset.outside = String(this.outside.length);
   }
 
   private resize(): void {
@@ -253,8 +261,7 @@ export class EndoscopeView {
     const pts = this.editor.points;
     if (pts.length > 1) polyline(ctx, pts, COLOURS.drawn, 2 * px);
     // Points outside the visibility rectangle, marked as they are drawn.
-    this.outside = outsideRect(pts, this.editor.rect);
-    this.canvas.dataset.outside = String(this.outside.length);
+    this.markOutside();
     for (const i of this.outside) {
       const [u, v] = pts[i];
       const r = 7 * px;

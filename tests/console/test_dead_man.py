@@ -10,8 +10,6 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING
 
-import pytest
-
 if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
 
@@ -43,29 +41,22 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     console.wait_check()
     page = console.page
     since = demo.api("api/events?since=0")[-1]["n"]
+    # Each scan lasts about 9 s (the tests' spacing): the frozen page on the first, the busy
+    # one and the hidden one on the second (a fresh clone's run saw a single scan end before
+    # its busy task and its freeze were both over).
+    timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
     console.start()
     console.wait_mode("positioning", "tracking", timeout_s=30)
-    timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
-    t0 = time.monotonic()
-    busy_ms = 1000 * timeout_s + 300  # a long task, past the enable timeout
-    page.evaluate(FREEZE_JS, busy_ms)  # (and within the 2 s stall bound)
-    busy_s = time.monotonic() - t0
-    assert busy_s >= busy_ms / 1000
-    time.sleep(0.3)  # what the service would have done by now
-    assert _enable_pauses(demo, since) == [], "a busy page paused its scan"
-    assert demo.api("api/status")["scan"]["state"] in ("positioning", "tracking", "done")
-    if demo.api("api/status")["scan"]["state"] == "done":
-        pytest.skip("the scan ended before the page could freeze")  # not seen on this path
     page.evaluate(FREEZE_JS, 2000 + 1000 * timeout_s + 1500)  # frozen: past the 2 s
     # stall bound and the enable timeout after it
     deadline = time.monotonic() + 5
     while not _enable_pauses(demo, since):
-        assert time.monotonic() < deadline, "a frozen page did not pause its scan"
+        assert time.monotonic() < deadline, (
+            f"a frozen page did not pause its scan: {demo.api('api/status')['scan']}, events "
+            f"{[e['text'] for e in demo.api(f'api/events?since={since}')]}"
+        )
         time.sleep(0.05)
     assert demo.api("api/status")["scan"]["state"] == "paused"
-    # A hidden page stops the signal at once (its worker's timers would not slow down). On a
-    # scan of its own: what is left of the first one may end before the pause (a fresh clone's
-    # full run once saw no second pause within 5 s of the page hidden).
     demo.post("api/scan/abort")
     console.wait_mode("aborted", "done", timeout_s=20)
     # Home first: from wherever the first scan left the camera the path may be out of reach
@@ -77,6 +68,15 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     page.wait_for_selector("#btn-start:enabled", timeout=60000)
     console.start()
     console.wait_mode("tracking", "positioning", timeout_s=30)
+    t0 = time.monotonic()
+    busy_ms = 1000 * timeout_s + 300  # a long task, past the enable timeout
+    page.evaluate(FREEZE_JS, busy_ms)  # (and within the 2 s stall bound)
+    assert time.monotonic() - t0 >= busy_ms / 1000
+    time.sleep(0.3)  # what the service would have done by now
+    assert len(_enable_pauses(demo, since)) == 1, "a busy page paused its scan"
+    state = demo.api("api/status")["scan"]["state"]
+    assert state in ("positioning", "tracking"), f"the scan ended before the page hid: {state}"
+    # A hidden page stops the signal at once (its worker's timers would not slow down).
     page.evaluate(HIDE_JS)
     deadline = time.monotonic() + 5
     while len(_enable_pauses(demo, since)) < 2:
