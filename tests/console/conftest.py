@@ -90,6 +90,11 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
            # service's real-time threads, to pause, watch or E-stop them mid-way (at 0.5 mm, a
            # fresh clone's run once saw its scan done before the pause's click arrived).
            "--set", "path.spacing_mm=0.25",
+           # The camera at 15 Hz, not 30: in model mode its frames are only shown, and its
+           # renders run above the browser (the twin's niceness). On two cores the demo took all
+           # but a third of a core from the page, whose every wait then ran 2-3 times longer
+           # beside a CPU-heavy job. The console's frame rate at 30 Hz: bench/bench_console.py.
+           "--set", "twin.camera_rate_hz=15",
            # A B-scan per point, as these tests were timed for (not the default's 0.1 mm).
            "--set", "path.bscan_spacing_mm=0.25",
            # Four times the points take the check four times as long: beside a busy job its

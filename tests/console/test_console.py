@@ -15,6 +15,7 @@ import time
 from typing import TYPE_CHECKING, Any
 
 import pytest
+from console_scans import settle
 
 if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
@@ -23,25 +24,13 @@ PAGE_WAIT_MS = 30000
 """How long a test waits for the page to show what it must show. A bound on a condition, not
 a latency (those are bench/'s): with the host taking a fifth to a third of the CPU as steal,
 the engineer tab took over 5 s to draw and the 3D view's canvas over 20 s (software WebGL)."""
-FINAL = ("done", "aborted", "fault", "stalled")
-"""A scan's final states."""
 
 
 @pytest.fixture(autouse=True)
 def idle_between_tests(demo: Demo) -> Any:
     """Each test starts with no scan running and the E-stop released."""
     yield
-    status = demo.api("api/status")
-    if status["scan"] and status["scan"]["state"] not in FINAL:
-        demo.post("api/scan/abort")
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        status = demo.api("api/status")
-        if not status["scan"] or status["scan"]["state"] in FINAL:
-            break
-        time.sleep(0.1)
-    if status["estop_engaged"]:
-        demo.post("api/estop/reset")
+    settle(demo)
 
 
 def test_a_path_drawn_with_the_mouse_is_scanned_positioning_then_tracking_in_contact(
@@ -217,6 +206,10 @@ def test_unreachable_stretches_are_shaded_with_their_reason(console: ConsolePage
 def test_a_stalled_scan_says_why_and_home_brings_the_robot_back(console: ConsolePage) -> None:
     console.open()
     page = console.page
+    # From the start pose: the module's earlier scans left the camera where they ended, and from
+    # there a fresh clone's run saw this path stall on the orientation, not the camera's range.
+    page.wait_for_selector("#btn-home:enabled", timeout=PAGE_WAIT_MS)
+    console.home()
     page.click("#tool-points")
     # From the centre far to the left: the camera reaches its range (q_x = -30 mm) midway.
     for u, v in [(320.0, 240.0), (100.0, 240.0)]:
@@ -263,7 +256,9 @@ def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> 
     assert not page.locator("#btn-start").is_enabled()
     assert page.locator("#btn-estop-reset").is_visible()
     console.screenshot("estop")
-    page.click("#btn-estop-reset")
+    # The handler, as for the E-stop: beside a CPU-heavy job a click's wait for two alike
+    # animation frames once ran out of its 30 s (the page drew about one frame a second).
+    page.locator("#btn-estop-reset").dispatch_event("click")
     page.wait_for_function("() => document.body.dataset.estop === 'false'", timeout=PAGE_WAIT_MS)
     page.wait_for_function(
         "() => !document.querySelector('#btn-start').disabled", timeout=PAGE_WAIT_MS

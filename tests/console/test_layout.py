@@ -9,16 +9,15 @@ by kind.
 
 from __future__ import annotations
 
-import time
-import urllib.error
 from typing import TYPE_CHECKING, Any
 
+from console_scans import FINAL, end_scan, settle
+
 if TYPE_CHECKING:
-    from tests.console.conftest import ConsolePage, Demo
+    from tests.console.conftest import ConsolePage
 
 PAGE_WAIT_MS = 30000
 """A bound on a condition (as test_console.py's), not a latency."""
-FINAL = ("done", "aborted", "fault", "stalled")
 PLOTS = ("plot-orientation", "plot-image", "plot-depth", "plot-3d", "plot-contact", "plot-rates")
 
 OVERFLOWING = """(root) => {
@@ -34,30 +33,6 @@ OVERFLOWING = """(root) => {
   }
   return out;
 }"""
-
-
-def idle(demo: Demo) -> None:
-    status = demo.api("api/status")
-    if status["scan"] and status["scan"]["state"] not in FINAL:
-        end_scan(demo)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        status = demo.api("api/status")
-        if not status["scan"] or status["scan"]["state"] in FINAL:
-            break
-        time.sleep(0.1)
-    if status["estop_engaged"]:
-        demo.post("api/estop/reset")
-
-
-def end_scan(demo: Demo) -> None:
-    """Abort the scan unless it has ended already (a short scan may be done by now)."""
-    try:
-        demo.post("api/scan/abort")
-    except urllib.error.HTTPError as e:
-        scan = demo.api("api/status")["scan"]
-        if e.code != 409 or not scan or scan["state"] not in FINAL:
-            raise
 
 
 def top_bar_overflow(page: Any) -> list[str]:
@@ -155,7 +130,7 @@ def test_nothing_is_truncated_and_the_plots_are_in_view_during_a_scan(
         assert int(canvas.get_attribute("data-y-ticks")) >= 2
         assert top_bar_overflow(page) == []
     finally:
-        idle(console.demo)
+        settle(console.demo)
 
 
 def test_the_engineer_tables_fit_and_the_event_log_folds_and_filters(

@@ -15,13 +15,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
+from console_scans import FINAL, settle
 
 from octscan.controller.recording import read_recording
 
 if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
 
-FINAL = ("done", "aborted", "fault", "stalled")
 PAGE_WAIT_MS = 30000
 """A bound on a condition (a busy 2-core host), not a latency: those are bench/'s."""
 ESTOP_SHOWN_MS = 100.0
@@ -32,17 +32,7 @@ ESTOP_SHOWN_MS = 100.0
 def idle_between_tests(demo: Demo) -> Any:
     """Each test starts with no scan running and the E-stop released."""
     yield
-    status = demo.api("api/status")
-    if status["scan"] and status["scan"]["state"] not in FINAL:
-        demo.post("api/scan/abort")
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        status = demo.api("api/status")
-        if not status["scan"] or status["scan"]["state"] in FINAL:
-            break
-        time.sleep(0.1)
-    if status["estop_engaged"]:
-        demo.post("api/estop/reset")
+    settle(demo)
 
 
 def _scan_path_c0(demo: Demo, scan_id: str, tmp: Path) -> np.ndarray:
