@@ -76,8 +76,13 @@ ENABLE_TIMEOUT_S = 1.5
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
-    """`octscan demo` on free loopback ports with its recordings in a temporary folder."""
+def demo(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Demo]:
+    """`octscan demo` on free loopback ports with its recordings in a temporary folder.
+
+    A module's ``DEMO_SETTINGS`` (``key=value`` strings) are set after the defaults below.
+    """
     if not (console_dir(None) / "index.html").is_file():
         pytest.fail("the console is not built: scripts/test.sh builds it (scripts/console.sh)")
     tmp = tmp_path_factory.mktemp("demo")
@@ -107,6 +112,8 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
            # relative to it (tests/console/test_console.py).
            "--set", f"service.auth.enable_timeout_s={ENABLE_TIMEOUT_S}",
            "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}"]  # fmt: skip
+    for setting in getattr(request.module, "DEMO_SETTINGS", ()):
+        cmd += ["--set", setting]
     # The demo's local user lives in the test's folder: its token file, its tokens.
     env = os.environ | {"XDG_CONFIG_HOME": str(tmp / "config")}
     env.pop("OCTSCAN_TOKEN", None)

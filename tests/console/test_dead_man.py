@@ -14,6 +14,11 @@ if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
 
 
+DEMO_SETTINGS = ("path.spacing_mm=0.125", "path.bscan_spacing_mm=0.125")
+"""Twice the points of the other console tests' demo: scans of about 17 s, not 9. Beside a
+CPU-heavy job the page's own steps (the badge showing tracking, the busy task, the hide) took
+long enough that a 9 s scan was done before its hidden page could pause it."""
+
 FREEZE_JS = "ms => { const t = performance.now(); while (performance.now() - t < ms) {} }"
 """Keeps the page's main thread busy for ``ms``: no timer, drawing or message handler runs."""
 
@@ -41,9 +46,8 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     console.wait_check()
     page = console.page
     since = demo.api("api/events?since=0")[-1]["n"]
-    # Each scan lasts about 9 s (the tests' spacing): the frozen page on the first, the busy
-    # one and the hidden one on the second (a fresh clone's run saw a single scan end before
-    # its busy task and its freeze were both over).
+    # The frozen page on the first scan, the busy one and the hidden one on the second (a fresh
+    # clone's run saw a single scan end before its busy task and its freeze were both over).
     timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
     console.start()
     console.wait_mode("positioning", "tracking", timeout_s=30)
