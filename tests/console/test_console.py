@@ -221,7 +221,12 @@ def test_a_stalled_scan_says_why_and_home_brings_the_robot_back(console: Console
     page.click("#partial-yes")
     console.wait_mode("stalled", timeout_s=60)
     scan = console.demo.api("api/scans")[-1]
-    assert scan["state"] == "stalled" and "joint limit" in scan["reason"], scan
+    # Midway the camera is at its range; what the stall names there is the controller's
+    # (control/holding_back.py): the joint limit when its bound is active in the QP's last
+    # steps, else the threshold it could not meet; fresh clones' runs saw both, from Home too.
+    assert scan["state"] == "stalled", scan
+    causes = ("joint limit", "orientation not reached", "image position not reached")
+    assert any(c in scan["reason"] for c in causes), scan
     page.wait_for_function(
         "() => document.querySelector('#why').textContent.includes('Home goes back')",
         timeout=PAGE_WAIT_MS,
