@@ -105,7 +105,11 @@ def demo(
            # Four times the points take the check four times as long: beside a busy job its
            # 1.5 s budget ran out and the console said "not checked" where these tests expect a
            # verdict (the budget itself: tests/service, bench/bench_path_check_load.py).
-           "--set", "service.path_check_budget_s=10",
+           # 30 s, not 10: on a slow fresh clone's run (the suite's pytest 1301 s) the E-stop
+           # test's first scan was done before the page showed it tracking; the likely cause, a
+           # check past 10 s leaving the path's end "not checked" and the confirm taking the
+           # short reachable part.
+           "--set", "service.path_check_budget_s=30",
            # The dead-man at 1.5 s, not 0.5: beside a CPU-heavy job the browser's enable worker
            # (an ordinary thread, the service's at a real-time priority) sent its signal up to
            # 1.1 s late, and every scan paused (docs/console.md). The enable test's figures are
