@@ -169,3 +169,4 @@ service:                           # octscan serve
     tokens_file: null              # null: ~/.config/octscan/tokens.json (sha256 of each token)
     allowed_origins: []            # browsers' WebSocket origins; []: the service's own URL
     enable_timeout_s: 0.5          # the console's enable signal missing this long: pause
+    page_stall_s: 2.0              # a console page frozen this long stops its enable signal

@@ -562,6 +562,9 @@ class AuthConfig(_Model):
     localhost for 127.0.0.1)."""
     enable_timeout_s: float = Field(0.5, gt=0, le=10)
     """A console's dead-man enable signal missing this long pauses the running scan."""
+    page_stall_s: float = Field(2.0, gt=0, le=60)
+    """A console page whose main thread has not run for this long (frozen) stops sending its
+    enable signal (its worker keeps the timer): the scan pauses ``enable_timeout_s`` later."""
 
 
 class ServiceConfig(_Model):

@@ -236,7 +236,8 @@ export class Stream {
  * The messages leave from a worker (enable_worker.ts), not from the page's main thread: there a
  * long task of drawing on a loaded machine delayed the timer past the service's timeout and the
  * scan paused with the console open and working. The page posts "alive" to the worker every
- * ALIVE_PERIOD_MS; a page frozen for `stall_ms` stops the messages, and the scan pauses. A hidden
+ * ALIVE_PERIOD_MS; a page frozen for `stall_ms` (`service.auth.page_stall_s`) stops the messages,
+ * and the scan pauses. A hidden
  * page stops them at once (an operator who cannot see the view is not watching the scan; a
  * browser would only slow a hidden page's timers, not a worker's).
  */

@@ -188,7 +188,9 @@ async function main(): Promise<void> {
     }
   };
   // -- the control lease: this console's while it holds it, with the enable signal ----------
-  const enable = new EnableSignal(100);
+  // The page's stall bound from the service (service.auth.page_stall_s): a page frozen that long
+  // stops the signal; a loaded machine's tests give it more room than the 2 s default.
+  const enable = new EnableSignal(100, 1000 * me.lease.page_stall_s);
   let holder: string | null = me.lease.holder;
   let holderId: string | null = me.lease.holder_id;
   // Who holds it is the token's identity: a token of the same name is someone else.

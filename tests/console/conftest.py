@@ -71,8 +71,10 @@ class Demo:
             return json.loads(r.read())
 
 
-ENABLE_TIMEOUT_S = 1.5
+ENABLE_TIMEOUT_S = 3.0
 """The console tests' dead-man timeout (``service.auth.enable_timeout_s``)."""
+PAGE_STALL_S = 5.0
+"""The console tests' page stall bound (``service.auth.page_stall_s``)."""
 
 
 @pytest.fixture(scope="module")
@@ -110,11 +112,14 @@ def demo(
            # check past 10 s leaving the path's end "not checked" and the confirm taking the
            # short reachable part.
            "--set", "service.path_check_budget_s=30",
-           # The dead-man at 1.5 s, not 0.5: beside a CPU-heavy job the browser's enable worker
-           # (an ordinary thread, the service's at a real-time priority) sent its signal up to
-           # 1.1 s late, and every scan paused (docs/console.md). The enable test's figures are
-           # relative to it (tests/console/test_console.py).
+           # The dead-man at 3 s, not 0.5, and the page's stall bound at 5 s, not 2: on a slow
+           # host (a CI run's suite 1631 s where others took 1016 s) the page's main thread, an
+           # ordinary thread below the service's real-time ones, ran a 100 ms timer with gaps of
+           # up to 4.1 s and its worker's signal arrived up to 2.4 s apart: at 1.5 s and 2 s the
+           # scans paused under the tests (docs/console.md). The dead-man test's figures are
+           # relative to both (tests/console/test_dead_man.py).
            "--set", f"service.auth.enable_timeout_s={ENABLE_TIMEOUT_S}",
+           "--set", f"service.auth.page_stall_s={PAGE_STALL_S}",
            "--set", f"service.recordings_dir={json.dumps(str(tmp / 'scans'))}"]  # fmt: skip
     for setting in getattr(request.module, "DEMO_SETTINGS", ()):
         cmd += ["--set", setting]
@@ -203,8 +208,13 @@ class ConsolePage:
             self.click_frame(u, v)
         assert len(self.drawn()) == len(self.polyline)
 
-    def wait_check(self, timeout_ms: float = 60000) -> str:
-        """Wait for the path check's verdict: ok, unreachable or error."""
+    def wait_check(self, timeout_ms: float = 120000) -> str:
+        """Wait for the path check's verdict: ok, unreachable or error.
+
+        Up to two of the checks' budgets (``service.path_check_budget_s``, 30 s) and their
+        margin: the page checks one drawing at a time, and on a slow host the check of a drawing
+        still in progress can take its whole budget before the last one's starts.
+        """
         self.page.wait_for_function(
             "() => ['ok', 'unreachable', 'error'].includes("
             "document.querySelector('#check-summary').dataset.state)",

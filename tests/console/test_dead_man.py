@@ -38,7 +38,7 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     console: ConsolePage,
 ) -> None:
     """The enable signal leaves from a worker: a main-thread task longer than the service's
-    enable timeout (the tests' 1.5 s) pauses nothing; a page frozen past its stall bound (2 s)
+    enable timeout (the tests' 3 s) pauses nothing; a page frozen past its stall bound (5 s)
     pauses, and so does a hidden one."""
     demo = console.demo
     console.open()
@@ -48,10 +48,11 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     since = demo.api("api/events?since=0")[-1]["n"]
     # The frozen page on the first scan, the busy one and the hidden one on the second (a fresh
     # clone's run saw a single scan end before its busy task and its freeze were both over).
-    timeout_s = float(demo.api("api/lease")["enable_timeout_s"])
+    lease = demo.api("api/lease")
+    timeout_s, stall_s = float(lease["enable_timeout_s"]), float(lease["page_stall_s"])
     console.start()
     console.wait_mode("positioning", "tracking", timeout_s=30)
-    page.evaluate(FREEZE_JS, 2000 + 1000 * timeout_s + 1500)  # frozen: past the 2 s
+    page.evaluate(FREEZE_JS, 1000 * (stall_s + timeout_s) + 1500)  # frozen: past the
     # stall bound and the enable timeout after it
     deadline = time.monotonic() + 5
     while not _enable_pauses(demo, since):
@@ -74,7 +75,8 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     console.wait_mode("tracking", "positioning", timeout_s=30)
     t0 = time.monotonic()
     busy_ms = 1000 * timeout_s + 300  # a long task, past the enable timeout
-    page.evaluate(FREEZE_JS, busy_ms)  # (and within the 2 s stall bound)
+    assert busy_ms < 1000 * stall_s, "the busy task must end within the page's stall bound"
+    page.evaluate(FREEZE_JS, busy_ms)
     assert time.monotonic() - t0 >= busy_ms / 1000
     time.sleep(0.3)  # what the service would have done by now
     assert len(_enable_pauses(demo, since)) == 1, "a busy page paused its scan"

@@ -235,8 +235,9 @@ class ControlLease:
     headless script takes it without: it holds until released or taken over.
     """
 
-    def __init__(self, enable_timeout_s: float) -> None:
+    def __init__(self, enable_timeout_s: float, page_stall_s: float = 2.0) -> None:
         self.enable_timeout_s = enable_timeout_s
+        self.page_stall_s = page_stall_s
         self._lock = threading.Lock()
         self._holder: str | None = None
         """The holder's name (what people see)."""
@@ -316,7 +317,8 @@ class ControlLease:
     def _state(self) -> dict[str, Any]:
         age = None if self._holder is None else time.monotonic() - self._enabled_at
         return {"holder": self._holder, "holder_id": self._holder_key, "deadman": self._deadman,
-                "enable_age_s": age, "enable_timeout_s": self.enable_timeout_s}  # fmt: skip
+                "enable_age_s": age, "enable_timeout_s": self.enable_timeout_s,
+                "page_stall_s": self.page_stall_s}  # fmt: skip
 
 
 def _key(who: Principal) -> str:

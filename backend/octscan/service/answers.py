@@ -45,6 +45,8 @@ class LeaseState(BaseModel):
     """Since the holder's last enable message [s]; null when nobody holds the lease."""
     enable_timeout_s: float
     """``service.auth.enable_timeout_s``: the enable's silence that pauses the scan [s]."""
+    page_stall_s: float
+    """``service.auth.page_stall_s``: a console page frozen this long stops its enable [s]."""
 
 
 class WhoAmI(BaseModel):

@@ -39,7 +39,8 @@ def remote_web(config: Config) -> Iterator[WebRuntime]:
         c = config.controller
         link = RemoteController(session, config.bridge.robot_id, key, c.query_timeout_s,
                                 c.state_period_s)  # fmt: skip
-        lease = ControlLease(config.service.auth.enable_timeout_s)
+        auth = config.service.auth
+        lease = ControlLease(auth.enable_timeout_s, auth.page_stall_s)
         web = WebRuntime(config, link, client, lease, joints, feed_lease=True)
         try:
             yield web
@@ -54,7 +55,8 @@ def remote_web(config: Config) -> Iterator[WebRuntime]:
 @contextmanager
 def local_web(config: Config, recordings_dir: Path) -> Iterator[WebRuntime]:
     """A controller runtime in this process and its web runtime (``web.controller``)."""
-    lease = ControlLease(config.service.auth.enable_timeout_s)
+    auth = config.service.auth
+    lease = ControlLease(auth.enable_timeout_s, auth.page_stall_s)
     controller = ControllerRuntime(config, recordings_dir, lease=lease)
     try:
         link = LocalController(ControllerApi(controller))

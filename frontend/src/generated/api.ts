@@ -715,6 +715,11 @@ export interface components {
              * @description ``service.auth.enable_timeout_s``: the enable's silence that pauses the scan [s].
              */
             enable_timeout_s: number;
+            /**
+             * Page Stall S
+             * @description ``service.auth.page_stall_s``: a console page frozen this long stops its enable [s].
+             */
+            page_stall_s: number;
         };
         /**
          * LoginAnswer
