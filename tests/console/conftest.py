@@ -92,25 +92,32 @@ def demo(
     log = tmp / "demo.log"
     cmd = [sys.executable, "-m", "octscan", "demo", "--port", str(port),
            "--set", f"service.viser_port={viser}",
-           # Four times the points of the default spacing: scans that last long enough (about
-           # 11 s of tracking on the test's polyline) for a busy machine's browser, below the
-           # service's real-time threads, to pause, watch or E-stop them mid-way (at 0.5 mm, a
-           # fresh clone's run once saw its scan done before the pause's click arrived).
-           "--set", "path.spacing_mm=0.25",
+           # The default's points 1 mm apart, and B-scans 0.25 mm apart (sub-points, as the
+           # default's 0.1 mm makes them): scans that last long enough (about 20 s on the test's
+           # polyline at 25 Hz, below) for a busy machine's browser, below the service's
+           # real-time threads, to pause, watch or E-stop them mid-way, with checks of the
+           # default's cost. The path check takes one step per point, not per sub-point
+           # (scan/path_check.py): with the points themselves 0.25 mm apart, as before, each
+           # check cost four times as much and on a slow host a drawing's checks outlasted the
+           # page's waits.
+           "--set", "path.spacing_mm=1.0",
+           "--set", "path.bscan_spacing_mm=0.25",
            # The camera at 15 Hz, not 30: in model mode its frames are only shown, and its
            # renders run above the browser (the twin's niceness). On two cores the demo took all
            # but a third of a core from the page, whose every wait then ran 2-3 times longer
            # beside a CPU-heavy job. The console's frame rate at 30 Hz: bench/bench_console.py.
            "--set", "twin.camera_rate_hz=15",
-           # A B-scan per point, as these tests were timed for (not the default's 0.1 mm).
-           "--set", "path.bscan_spacing_mm=0.25",
-           # Four times the points take the check four times as long: beside a busy job its
-           # 1.5 s budget ran out and the console said "not checked" where these tests expect a
-           # verdict (the budget itself: tests/service, bench/bench_path_check_load.py).
-           # 30 s, not 10: on a slow fresh clone's run (the suite's pytest 1301 s) the E-stop
-           # test's first scan was done before the page showed it tracking; the likely cause, a
-           # check past 10 s leaving the path's end "not checked" and the confirm taking the
-           # short reachable part.
+           # The loop at 25 Hz, not 50 (the B-scans clock it), and the twin's joint loop at its
+           # floor of 200 Hz: on a slow host the twin (55-68 % of a core, most of it the B-scans'
+           # synthesis), the controller (35-43 %) and the web process (~30 %), all above the
+           # browser, left its page 16-23 %: a 10 s scan was over before the page had shown it
+           # tracking. These tests are about the console; the loop's rate is tests/service's.
+           "--set", "twin.oct_rate_hz=25",
+           "--set", "twin.joint_rate_hz=200",
+           # 30 s, not the default's 1.5 s: beside a busy job the budget ran out and the console
+           # said "not checked" where these tests expect a verdict (the budget itself:
+           # tests/service, bench/bench_path_check_load.py); at 10 s a slow fresh clone's run saw
+           # the path's end "not checked" and the confirm taking the short reachable part.
            "--set", "service.path_check_budget_s=30",
            # The dead-man at 3 s, not 0.5, and the page's stall bound at 5 s, not 2: on a slow
            # host (a CI run's suite 1631 s where others took 1016 s) the page's main thread, an

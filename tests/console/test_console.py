@@ -20,6 +20,8 @@ from console_scans import settle
 if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
 
+SIZES = ((1280, 800), (1920, 1080))
+"""The issue's two sizes (conftest.VIEWPORTS'), each checked on the same page."""
 PAGE_WAIT_MS = 30000
 """How long a test waits for the page to show what it must show. A bound on a condition, not
 a latency (those are bench/'s): with the host taking a fifth to a third of the CPU as steal,
@@ -270,11 +272,8 @@ def test_estop_stops_the_robot_and_latches_until_reset(console: ConsolePage) -> 
     )
 
 
-def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> None:
-    console = console_at
-    console.open()
+def _fits_and_streams(console: ConsolePage, width: int, height: int) -> None:
     page = console.page
-    width, height = page.viewport_size["width"], page.viewport_size["height"]
     estop = page.locator("#btn-estop").bounding_box()
     assert estop["x"] + estop["width"] <= width and estop["y"] + estop["height"] <= height
     for sel in ("#endoscope", "#bscan-polar", "#bscan-cart", "#plots", "#viewer-box", "#btn-start"):
@@ -296,6 +295,18 @@ def test_the_page_fits_and_streams_at_both_sizes(console_at: ConsolePage) -> Non
     assert float(page.locator("#fps").get_attribute("data-fps")) > 0
     assert "fps" in page.locator("#bscan-fps").inner_text()
     console.screenshot(f"operate-{width}x{height}")
+
+
+def test_the_page_fits_and_streams_at_both_sizes(console: ConsolePage) -> None:
+    """1280x800, then the same page resized to 1920x1080; the 3D view at the second."""
+    console.open()
+    page = console.page
+    for width, height in SIZES:
+        page.set_viewport_size({"width": width, "height": height})
+        page.evaluate(
+            "() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))"
+        )
+        _fits_and_streams(console, width, height)
     # The 3D view (viser) embedded: loaded at once with a GPU, on "Show 3D" without one.
     viewer_url = console.demo.api("api/viewer")["url"]
     if not page.locator("#viewer").is_visible():

@@ -14,8 +14,8 @@ if TYPE_CHECKING:
     from tests.console.conftest import ConsolePage, Demo
 
 
-DEMO_SETTINGS = ("path.spacing_mm=0.125", "path.bscan_spacing_mm=0.125")
-"""Twice the points of the other console tests' demo: scans of about 17 s, not 9. Beside a
+DEMO_SETTINGS = ("path.bscan_spacing_mm=0.125",)
+"""Twice the B-scans of the other console tests' demo: scans of about 40 s, not 20. Beside a
 CPU-heavy job the page's own steps (the badge showing tracking, the busy task, the hide) took
 long enough that a 9 s scan was done before its hidden page could pause it."""
 
@@ -54,7 +54,7 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     console.wait_mode("positioning", "tracking", timeout_s=30)
     page.evaluate(FREEZE_JS, 1000 * (stall_s + timeout_s) + 1500)  # frozen: past the
     # stall bound and the enable timeout after it
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + timeout_s + 5
     while not _enable_pauses(demo, since):
         assert time.monotonic() < deadline, (
             f"a frozen page did not pause its scan: {demo.api('api/status')['scan']}, events "
@@ -84,7 +84,7 @@ def test_a_busy_page_keeps_its_scan_running_and_a_frozen_one_pauses_it(
     assert state in ("positioning", "tracking"), f"the scan ended before the page hid: {state}"
     # A hidden page stops the signal at once (its worker's timers would not slow down).
     page.evaluate(HIDE_JS)
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + timeout_s + 5
     while len(_enable_pauses(demo, since)) < 2:
         assert time.monotonic() < deadline, (
             f"a hidden page did not pause its scan: {demo.api('api/status')['scan']}, events "

@@ -18,6 +18,8 @@ if TYPE_CHECKING:
 
 PAGE_WAIT_MS = 30000
 """A bound on a condition (as test_console.py's), not a latency."""
+SIZES = ((1280, 800), (1920, 1080))
+"""The issue's two sizes (conftest.VIEWPORTS'), both checked on one scan."""
 PLOTS = ("plot-orientation", "plot-image", "plot-depth", "plot-3d", "plot-contact", "plot-rates")
 
 OVERFLOWING = """(root) => {
@@ -76,59 +78,76 @@ def start_scan(console: ConsolePage) -> str:
     return str(console.demo.api("api/status")["scan"]["id"])
 
 
-def test_nothing_is_truncated_and_the_plots_are_in_view_during_a_scan(
-    console_at: ConsolePage,
-) -> None:
-    console = console_at
+def _resize(page: Any, width: int, height: int) -> None:
+    """The viewport at ``width`` x ``height``, laid out and drawn again (two animation frames)."""
+    page.set_viewport_size({"width": width, "height": height})
+    page.evaluate("() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+def _in_view_during_the_scan(console: ConsolePage, scan_id: str) -> None:
     page = console.page
     width, height = page.viewport_size["width"], page.viewport_size["height"]
+    # The plots get samples; every one of them is within the viewport, beside the B-scans.
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('.plot-cell .uplot')]"
+        ".every((u) => Number(u.dataset.yTicks) >= 2)",
+        timeout=PAGE_WAIT_MS,
+    )
+    assert page.evaluate("() => [window.scrollX, window.scrollY]") == [0, 0]
+    for testid in PLOTS:
+        box = page.locator(f"[data-testid='{testid}']").bounding_box()
+        assert box is not None and box["width"] > 150, testid
+        assert box["y"] >= 0 and box["y"] + box["height"] <= height + 1, (testid, box)
+        assert box["x"] >= 0 and box["x"] + box["width"] <= width + 1, (testid, box)
+    for sel in ("#endoscope", "#bscan-polar", "#bscan-cart", "#btn-estop"):
+        box = page.locator(sel).bounding_box()
+        assert box["y"] + box["height"] <= height + 1, (sel, box)
+    # Ticks on every y axis (the charts say how many they drew).
+    ticks = page.evaluate(
+        "() => Object.fromEntries([...document.querySelectorAll('.plot-cell')]"
+        ".map((c) => [c.dataset.testid, Number(c.querySelector('.uplot').dataset.yTicks)]))"
+    )
+    assert all(n >= 2 for n in ticks.values()) and set(ticks) == set(PLOTS), ticks
+    # The along-path image: one canvas with its two axes while the scan runs.
+    canvas = page.locator("[data-testid='along-path-canvas']")
+    page.wait_for_function(
+        f"() => document.querySelector(\"[data-testid='along-path-canvas']\")"
+        f".dataset.scan === {scan_id!r}",
+        timeout=PAGE_WAIT_MS,
+    )
+    assert int(canvas.get_attribute("data-x-ticks")) >= 2
+    assert int(canvas.get_attribute("data-y-ticks")) >= 2
+    assert page.locator("#along-path img").count() == 0
+    assert top_bar_overflow(page) == []
+    assert page.evaluate("() => document.documentElement.scrollWidth") <= width
+    console.screenshot(f"layout-tracking-{width}x{height}")
+
+
+def test_nothing_is_truncated_and_the_plots_are_in_view_during_a_scan(
+    console: ConsolePage,
+) -> None:
+    """Both sizes on one scan: the page resized while it tracks, then after its end."""
+    page = console.page
+    sizes = SIZES
     try:
         scan_id = start_scan(console)
-        # The plots get samples; every one of them is within the viewport, beside the B-scans.
-        page.wait_for_function(
-            "() => [...document.querySelectorAll('.plot-cell .uplot')]"
-            ".every((u) => Number(u.dataset.yTicks) >= 2)",
-            timeout=PAGE_WAIT_MS,
-        )
-        assert page.evaluate("() => [window.scrollX, window.scrollY]") == [0, 0]
-        for testid in PLOTS:
-            box = page.locator(f"[data-testid='{testid}']").bounding_box()
-            assert box is not None and box["width"] > 150, testid
-            assert box["y"] >= 0 and box["y"] + box["height"] <= height + 1, (testid, box)
-            assert box["x"] >= 0 and box["x"] + box["width"] <= width + 1, (testid, box)
-        for sel in ("#endoscope", "#bscan-polar", "#bscan-cart", "#btn-estop"):
-            box = page.locator(sel).bounding_box()
-            assert box["y"] + box["height"] <= height + 1, (sel, box)
-        # Ticks on every y axis (the charts say how many they drew).
-        ticks = page.evaluate(
-            "() => Object.fromEntries([...document.querySelectorAll('.plot-cell')]"
-            ".map((c) => [c.dataset.testid, Number(c.querySelector('.uplot').dataset.yTicks)]))"
-        )
-        assert all(n >= 2 for n in ticks.values()) and set(ticks) == set(PLOTS), ticks
-        # The along-path image: one canvas with its two axes while the scan runs.
-        canvas = page.locator("[data-testid='along-path-canvas']")
-        page.wait_for_function(
-            f"() => document.querySelector(\"[data-testid='along-path-canvas']\")"
-            f".dataset.scan === {scan_id!r}",
-            timeout=PAGE_WAIT_MS,
-        )
-        assert int(canvas.get_attribute("data-x-ticks")) >= 2
-        assert int(canvas.get_attribute("data-y-ticks")) >= 2
-        assert page.locator("#along-path img").count() == 0
-        assert top_bar_overflow(page) == []
-        assert page.evaluate("() => document.documentElement.scrollWidth") <= width
-        console.screenshot(f"layout-tracking-{width}x{height}")
+        for width, height in sizes:
+            _resize(page, width, height)
+            _in_view_during_the_scan(console, scan_id)
         # After the scan: the same canvas, with the final image (the report's, flattened).
         end_scan(console.demo)
         console.wait_mode(*FINAL, timeout_s=30)
+        canvas = page.locator("[data-testid='along-path-canvas']")
         page.wait_for_function(
             f"() => document.querySelector(\"[data-testid='along-path-canvas']\")"
             f".dataset.final === {scan_id!r}",
             timeout=2 * PAGE_WAIT_MS,
         )
-        assert int(canvas.get_attribute("data-x-ticks")) >= 2
-        assert int(canvas.get_attribute("data-y-ticks")) >= 2
-        assert top_bar_overflow(page) == []
+        for width, height in sizes:
+            _resize(page, width, height)
+            assert int(canvas.get_attribute("data-x-ticks")) >= 2
+            assert int(canvas.get_attribute("data-y-ticks")) >= 2
+            assert top_bar_overflow(page) == []
     finally:
         settle(console.demo)
 
