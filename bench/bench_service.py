@@ -75,8 +75,9 @@ LOOP_MIN_HZ = 47.5
 LOOP_MIN_OVER_OCT = 0.95
 LATENCY_P95_MAX_MS = 100.0
 SCAN_KEYS = ("state", "reason", "steps", "duration_s", "tracking_steps", "path_coverage")
-SCAN_TIMEOUT_S = 30.0
-"""A circle scan takes about 6.3 s at 50 Hz; one still running after this is stuck: aborted."""
+SCAN_TIMEOUT_S = 120.0
+"""A circle scan at the defaults (B-scans 0.1 mm apart: 190 points) takes about 45 s at 50 Hz;
+one still running after this is stuck: aborted."""
 EXTENSIONS = "Sec-WebSocket-Extensions"
 SCAN_STATES = ("positioning", "tracking")
 """Telemetry modes of a scan's steps (``paused`` holds, ``idle`` waits: not counted)."""
@@ -393,7 +394,7 @@ class ScanDriver:
     winds alpha by about 2 pi (-3.14 -> 3.28 rad): a second one the same way round would need
     alpha past its limit (q_max 6.28 rad); the scan then leaves the tissue and the next one never
     reaches it. So every other scan takes the preset's points in reverse order (the same circle,
-    unwinding alpha): every scan is the paper's, done in about 314 steps (6.3 s). One that is not
+    unwinding alpha): every scan is the paper's, done in about 2170 steps (43.5 s). One that is not
     done after ``SCAN_TIMEOUT_S`` is aborted; a scan not ``path done`` fails the bench (the load
     was not the paper's scan).
     """

@@ -191,6 +191,28 @@ def test_no_tissue_gives_no_column(settings) -> None:
     assert [(g["s_from_mm"], g["s_to_mm"]) for g in img.gaps] == [pytest.approx((0.8, 1.4))]
 
 
+def test_a_running_scans_image_from_its_column_cache_is_the_image_built_afresh(
+    settings, monkeypatch
+) -> None:
+    """The live image grows with the scan; each B-scan's contact is detected once, not per call."""
+    import octscan.scan.report as report
+
+    s = np.arange(0.0, 3.0 + 1e-9, 0.1)
+    bscans = line_bscans(settings, s, gap_mm=lambda s: 5.0 if 1.2 < s < 1.6 else -0.05)
+    detections = []
+    detect = report.detect_contact
+    monkeypatch.setattr(report, "detect_contact", lambda *a: detections.append(1) or detect(*a))
+    cache: dict[int, Any] = {}
+    for n in (5, 17, len(bscans)):  # the console's polls as the scan goes on
+        cached = along(bscans[:n], settings, spacing_mm=0.1, max_gap_mm=0.2, column_cache=cache)
+        fresh = along(bscans[:n], settings, spacing_mm=0.1, max_gap_mm=0.2)
+        np.testing.assert_array_equal(cached.flattened, fresh.flattened)
+        np.testing.assert_array_equal(cached.unflattened, fresh.unflattened)
+        assert cached.columns == fresh.columns and cached.skipped == fresh.skipped
+    # Afresh: 5 + 17 + 31 detections; from the cache each B-scan's once.
+    assert len(detections) == 2 * len(bscans) + 5 + 17
+
+
 # --------------------------------------------------------------------------------------------
 # Coverage and statistics.
 

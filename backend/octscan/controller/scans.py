@@ -102,9 +102,16 @@ class Scan:
 
 
 def jsonable(value: Any) -> Any:
-    """``value`` with numpy scalars as Python numbers and non-finite floats as None (JSON)."""
+    """``value`` with numpy scalars as Python numbers and non-finite floats as None (JSON).
+
+    A numpy array becomes nested lists in one pass (:func:`_array_jsonable`): the overlay's whole
+    path in pixels, every control step, element by element took a tenth of the controller's
+    interpreter time.
+    """
     if isinstance(value, float) and not math.isfinite(value):
         return None
+    if isinstance(value, np.ndarray):
+        return _array_jsonable(value)
     if isinstance(value, np.floating):
         return jsonable(float(value))
     if isinstance(value, np.integer):
@@ -114,3 +121,14 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [jsonable(v) for v in value]
     return value
+
+
+def _array_jsonable(a: np.ndarray) -> Any:
+    """An array as nested lists of Python numbers (bools, ints), its non-finite floats None."""
+    if a.dtype.kind == "f" and not np.isfinite(a).all():
+        out = a.astype(object)
+        out[~np.isfinite(a)] = None
+        return out.tolist()
+    if a.dtype.kind in "biuf":
+        return a.tolist()
+    return [jsonable(v) for v in a.tolist()]

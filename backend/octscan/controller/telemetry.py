@@ -153,12 +153,11 @@ class TelemetryPart(ControllerCore):
                 path_px = sensing.desired_path_px()
             else:
                 return
-            path_px = path_px.tolist()
             sensed = stepper.sensed
             reached = stepper.progress.reached
-            self.overlay.publish(jsonable({
-                "path_px": path_px, "k": k, "probe_px": sensed.s_px.tolist(),
-                "probe_n": sensed.n.tolist(), "covered": [bool(r) for r in reached],
+            self.overlay.publish(jsonable({  # arrays: converted in one pass each
+                "path_px": np.asarray(path_px), "k": k, "probe_px": sensed.s_px,
+                "probe_n": sensed.n, "covered": np.asarray(reached, dtype=bool),
                 "probe_tip_px": _direction_tip_px(
                     scan.scenario.camera, model.t_ck_oct,
                     sensed.n, sensed.s_px,

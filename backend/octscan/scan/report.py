@@ -240,6 +240,7 @@ def along_path_image(
     s_range_mm: tuple[float, float] | None = None,
     sheath_outer_radius_mm: float = 0.5,
     marker_thickness_mm: float = 0.08,
+    column_cache: dict[int, Any] | None = None,
 ) -> AlongPathImage:
     """Stack the tracking B-scans along the path by arc length (module docstring).
 
@@ -254,6 +255,11 @@ def along_path_image(
         sheath_outer_radius_mm: outer radius of the sheath; with the marker thickness it gives
             the band h_s + h_m to discard (:meth:`ContactDetectorSettings.from_layout`).
         marker_thickness_mm: the marker sleeve crossed by the beam (calibration; 0 for none).
+        column_cache: a dict kept by the caller between calls on a growing list of B-scans (the
+            running scan's image, rebuilt every second or so): each B-scan's column is computed
+            once, by its index, while the image's depth and detector stay the same, rather than
+            every B-scan's contact detection again on each call. The caller keeps the list's
+            order (appends only); a new dict for another list.
 
     Raises:
         ValueError: no B-scan, a non-TrackedBScan, or bad parameters.
@@ -273,8 +279,9 @@ def along_path_image(
     n_cols = max(1, math.ceil((s1 - s0) / spacing_mm - 1e-9))
     px = float(bscans[0].depth_pixel_mm)
     cols, skipped, n_flat, n_raw = _columns(
-        bscans, (s0, s1), px, half_width_alines, sheath_outer_radius_mm, marker_thickness_mm
-    )
+        bscans, (s0, s1), px, half_width_alines, sheath_outer_radius_mm, marker_thickness_mm,
+        column_cache,
+    )  # fmt: skip
     bin_of = {
         i: min(max(math.floor((bscans[i].s_mm - s0) / spacing_mm), 0), n_cols - 1) for i in cols
     }
@@ -324,11 +331,13 @@ def along_path_image(
 def _columns(
     bscans: Sequence[TrackedBScan], s_range_mm: tuple[float, float], px_out: float,
     half_width: int, sheath_outer_radius_mm: float, marker_thickness_mm: float,
+    cache: dict[int, Any] | None = None,
 ) -> tuple[dict[int, _Column], list[dict[str, Any]], int, int]:  # fmt: skip
     """Each B-scan's column (by index), the skipped ones, and the rows (flattened, unflattened).
 
     One detector per layout (start radius, pixel size); the flattened image is as deep as the
-    deepest tissue range below the band, the unflattened one as the deepest B-scan.
+    deepest tissue range below the band, the unflattened one as the deepest B-scan. ``cache``:
+    index -> (the settings it was made with, its column or None), see :func:`along_path_image`.
     """
     detectors: dict[tuple[float, float], ContactDetectorSettings] = {}
     n_flat, n_raw = 0, 0
@@ -350,7 +359,14 @@ def _columns(
             skipped.append({"bscan": i, "k": int(b.k), "reason": "outside s_range_mm"})
             continue
         det = detectors[(float(b.start_radius_mm), float(b.depth_pixel_mm))]
-        col = _extract(b, det, half_width, px_out, n_flat, n_raw)
+        made_with = (det, half_width, px_out, n_flat, n_raw)
+        hit = None if cache is None else cache.get(i)
+        if hit is not None and hit[0] == made_with:
+            col = hit[1]
+        else:
+            col = _extract(b, det, half_width, px_out, n_flat, n_raw)
+            if cache is not None:
+                cache[i] = (made_with, col)
         if col is None:
             skipped.append({"bscan": i, "k": int(b.k), "reason": "no tissue seen (state I)"})
         else:

@@ -102,9 +102,13 @@ class LiveScan:
         self.path = path
         self.tracked: list[tuple[Any, dict[str, Any]]] = []
         self.converted: list[Any] = []
+        self.columns: dict[int, Any] = {}
+        """The along-path image's column of each converted B-scan, by index (its cache)."""
         self.travelled: list[list[float]] = []
         self.last_bscan_seq = -1
         self.lock = threading.Lock()
+        self.column_lock = threading.Lock()
+        """Held while the along-path image is built (two consoles' requests share the cache)."""
 
 
 class WebRuntime:
@@ -473,7 +477,10 @@ class WebRuntime:
         if not cache:
             return None
         b = self.config.path.bscan_spacing_mm
-        image = along_path_image(cache, b, max_gap_mm=2.0 * b)
+        # Each B-scan's column is made once (column_cache), not on every request: rebuilt from
+        # all of them, the image took a fifth of a core at the console's poll (every 1.5 s).
+        with live.column_lock:
+            image = along_path_image(cache, b, max_gap_mm=2.0 * b, column_cache=live.columns)
         ok, png = cv2.imencode(".png", image.flattened)
         if not ok:
             raise RequestRefused("the along-path image could not be encoded", 500)
