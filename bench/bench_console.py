@@ -22,6 +22,13 @@ view drew per second (each full second of the phase), the intervals between draw
 telemetry messages per second that fed the plots (one per control step). The ratio of the view's
 median rate to the camera's is the figure: 1.0 is every frame drawn.
 
+Per console phase also the CPU each part of the system had, in cores (``cpu_cores``: the web
+process, the controller, the twin, the twin's camera renderer, the workers, the browser; from
+every thread's ``/proc/.../schedstat``), and the page's main thread's shares of the wall time
+running and runnable but waiting for a core (``page_main_thread_running``,
+``page_main_thread_waiting_for_a_core``): a page starved by the backend's real-time threads
+waits most of the time.
+
 Each per-second sample also notes the mode the page showed; ``scanning`` figures are the medians
 over the seconds it showed positioning or tracking (the scans run back to back, with a moment
 idle between two).
@@ -87,6 +94,106 @@ class Scans:
         self._thread.join(timeout=60)
 
 
+def _descendants(pid: int) -> list[int]:
+    """``pid`` and every process below it (from /proc's parent links)."""
+    parent: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            parent[int(entry)] = int(stat[stat.rindex(")") + 2 :].split()[1])
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo += [c for c, pp in parent.items() if pp == p]
+    return out
+
+
+def _role(pid: int, roles: dict[int, str]) -> str:
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return "gone"
+    ppid = int(stat[stat.rindex(")") + 2 :].split()[1])
+    for key, role in ((" demo ", "web"), (" controller ", "controller"), ("bridge-sim", "twin")):
+        if key in cmd:
+            return role
+    if "resource_tracker" in cmd:
+        return "other"
+    if "multiprocessing" in cmd:  # a worker: the twin's camera renders, reports, path checks
+        return {"twin": "twin_renderer", "controller": "controller_workers",
+                "web": "web_workers"}.get(roles.get(ppid, ""), "other")  # fmt: skip
+    if "--type=renderer" in cmd:
+        return "browser_renderer"
+    return "browser" if "chrom" in cmd else "other"
+
+
+class ThreadTimes:
+    """CPU time per role (the backend's processes, the browser's) over a phase, from each
+    thread's ``/proc/PID/task/TID/schedstat`` (ns on a CPU, ns runnable but waiting for one).
+
+    The figure that says whether the page is starved: its renderer's main thread's time waiting
+    for a core beside its time running, as shares of the phase's wall time.
+    """
+
+    def __init__(self, demo_pid: int) -> None:
+        self.demo_pid = demo_pid
+        self._t0 = 0.0
+        self._a: dict[tuple[int, int], tuple[int, int]] = {}
+
+    def _snap(self) -> tuple[dict[tuple[int, int], tuple[int, int]], dict[int, str]]:
+        roles: dict[int, str] = {}
+        pids = _descendants(self.demo_pid) + [
+            p for p in _descendants(os.getpid()) if p not in (os.getpid(), self.demo_pid)
+        ]
+        for p in pids:  # parents first: a worker's role is its parent's
+            roles[p] = _role(p, roles)
+        times: dict[tuple[int, int], tuple[int, int]] = {}
+        for p in pids:
+            try:
+                tids = os.listdir(f"/proc/{p}/task")
+            except OSError:
+                continue
+            for t in tids:
+                try:
+                    run, wait, _ = Path(f"/proc/{p}/task/{t}/schedstat").read_text().split()
+                except (OSError, ValueError):
+                    continue
+                times[(p, int(t))] = (int(run), int(wait))
+        return times, roles
+
+    def start(self) -> None:
+        self._a, _ = self._snap()
+        self._t0 = time.monotonic()
+
+    def stop(self) -> dict[str, Any]:
+        b, roles = self._snap()
+        wall_ns = (time.monotonic() - self._t0) * 1e9
+        share: dict[str, float] = {}
+        main: dict[int, tuple[float, float]] = {}
+        for (p, t), (run, wait) in b.items():
+            run0, wait0 = self._a.get((p, t), (0, 0))
+            role = roles.get(p, "other")
+            share[role] = share.get(role, 0.0) + (run - run0) / wall_ns
+            if role == "browser_renderer" and p == t:
+                main[p] = ((run - run0) / wall_ns, (wait - wait0) / wall_ns)
+        out: dict[str, Any] = {
+            "cpu_cores": {k: round(v, 3) for k, v in sorted(share.items())},
+            "backend_cores": round(
+                sum(v for k, v in share.items() if not k.startswith(("browser", "other"))), 3
+            ),  # fmt: skip
+        }
+        if main:  # the page's renderer: the busiest one
+            run, wait = max(main.values())
+            out["page_main_thread_running"] = round(run, 3)
+            out["page_main_thread_waiting_for_a_core"] = round(wait, 3)
+        return out
+
+
 def camera_phase(api: OctscanClient, seconds: float) -> dict[str, Any]:
     rates = []
     t_end = time.monotonic() + seconds
@@ -103,9 +210,14 @@ def _toggle_3d(page: Any, show: bool) -> None:
         page.locator("#btn-3d").dispatch_event("click")
 
 
-def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
+def console_phase(
+    page: Any, seconds: float, show_3d: bool, demo_pid: int | None = None
+) -> dict[str, Any]:
     _toggle_3d(page, show_3d)
     page.wait_for_timeout(2000)  # settle (viser's page loads)
+    cpu = None if demo_pid is None else ThreadTimes(demo_pid)
+    if cpu is not None:
+        cpu.start()
     get = (
         "() => ({t: performance.now(), s: window.octscan.stats(),"
         " mode: document.querySelector('#mode').dataset.mode})"
@@ -125,6 +237,7 @@ def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
         bscan_fps.append(now["s"]["bscan_fps"])
         modes.append(now["mode"])
         prev = now
+    use = {} if cpu is None else cpu.stop()
     times, seqs = page.evaluate(
         "() => [window.octscan.view.drawTimes, window.octscan.view.drawSeqs]"
     )
@@ -151,6 +264,7 @@ def console_phase(page: Any, seconds: float, show_3d: bool) -> dict[str, Any]:
         "scanning_fps_median": med(per_second),
         "scanning_bscan_fps_median": med(bscan_fps),
         "scanning_telemetry_hz_median": med(telemetry_hz),
+        **use,
     }
 
 
@@ -219,8 +333,8 @@ def bench(
             page.wait_for_function("() => window.octscan && window.octscan.stats().frames > 3")
             if shots is not None:
                 out["screenshots"] = screenshots(page, shots, width, height)
-            out["console"] = console_phase(page, seconds, show_3d=False)
-            out["console_3d"] = console_phase(page, seconds, show_3d=True)
+            out["console"] = console_phase(page, seconds, show_3d=False, demo_pid=demo.pid)
+            out["console_3d"] = console_phase(page, seconds, show_3d=True, demo_pid=demo.pid)
             out["console_errors"] = errors
             browser.close()
         camera = out["camera"]["camera_hz_median"]
