@@ -41,10 +41,11 @@ RUN python -c "from octscan.control.polish import warm_up; warm_up()"
 EXPOSE 8000 8081
 VOLUME ["/data/scans"]
 
-# Liveness: /api/status answers 200 whether or not a bridge is there (its "bridge" field says).
-# The service opens its zenoh session before it listens, and that waits for the router.
+# Liveness: /healthz answers 200 without a token while the web process serves (no data; the
+# bridge's and the controller's state are /api/status's, which needs a token). The service opens
+# its zenoh session before it listens, and that waits for the router.
 HEALTHCHECK --interval=15s --timeout=5s --start-period=60s --retries=3 \
-  CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/status', timeout=4)"]
+  CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4)"]
 
 # 0.0.0.0: a container's port is reachable only through an interface other than its own
 # loopback; outside containers service.host stays 127.0.0.1. Publish the ports on the host's

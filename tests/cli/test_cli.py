@@ -33,6 +33,23 @@ def run_here(capsys: pytest.CaptureFixture[str], *args: str) -> subprocess.Compl
     return subprocess.CompletedProcess(list(args), code, printed.out, printed.err)
 
 
+def test_version_is_the_packages_own(capsys):
+    import tomllib
+    from pathlib import Path
+
+    import octscan
+    from octscan.cli import main
+
+    pyproject = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    version = pyproject["project"]["version"]
+    assert (
+        capsys.readouterr().out.strip() == f"octscan {version}" and octscan.__version__ == version
+    )
+
+
 def test_sim_run_prints_the_metrics_json_last_and_writes_its_files(tmp_path):
     out = tmp_path / "scan"
     # The paper's setup: one step per desired point (tests/conftest.py).

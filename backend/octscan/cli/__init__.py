@@ -1,5 +1,6 @@
 """The ``octscan`` command line: headless scans, Table I, configuration.
 
+    octscan --version
     octscan sim run    [--config FILE] [--set KEY=VALUE ...] [--out DIR]
     octscan sim table1 [--config FILE] [--set KEY=VALUE ...] [--out DIR] [--seeds N]
                        [--tissues rigid,penetrable]

@@ -37,8 +37,21 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _version() -> str:
+    """The installed distribution's version (a wheel's, an editable checkout's)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("octscan")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        from octscan import __version__
+
+        return __version__
+
+
 def build_parser(description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="octscan", description=description)
+    parser.add_argument("--version", action="version", version=f"octscan {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("sim", help="headless scans on the kinematic simulation")

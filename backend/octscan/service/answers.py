@@ -71,6 +71,12 @@ class EStopAnswer(BaseModel):
     final, or still ending past the controller's wait); null if none was."""
 
 
+class Health(BaseModel):
+    """``GET /healthz``: the web process answers (liveness only: no token, no data)."""
+
+    status: Literal["ok"] = "ok"
+
+
 class EStopState(BaseModel):
     """``POST /api/estop/reset``: whether the E-stop is still engaged."""
 

@@ -103,6 +103,29 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/healthz": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Healthz
+         * @description Liveness for a container's health check: 200 while the web process answers.
+         *
+         *     No token and no data (``GET /api/status`` is the status, for a viewer and up): it says
+         *     nothing of the bridge or the controller, which ``/api/status`` reports.
+         */
+        get: operations["healthz_healthz_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/status": {
         parameters: {
             query?: never;
@@ -623,6 +646,18 @@ export interface components {
         HTTPValidationError: {
             /** Detail */
             detail?: components["schemas"]["ValidationError"][];
+        };
+        /**
+         * Health
+         * @description ``GET /healthz``: the web process answers (liveness only: no token, no data).
+         */
+        Health: {
+            /**
+             * Status
+             * @default ok
+             * @constant
+             */
+            status?: "ok";
         };
         /**
          * HomeStatus
@@ -1510,6 +1545,7 @@ export type EStopState = components['schemas']['EStopState'];
 export type Event = components['schemas']['Event'];
 export type FaultAck = components['schemas']['FaultAck'];
 export type HttpValidationError = components['schemas']['HTTPValidationError'];
+export type Health = components['schemas']['Health'];
 export type HomeStatus = components['schemas']['HomeStatus'];
 export type LeaseRequest = components['schemas']['LeaseRequest'];
 export type LeaseState = components['schemas']['LeaseState'];
@@ -1704,6 +1740,26 @@ export interface operations {
                     "application/json": {
                         [key: string]: unknown;
                     };
+                };
+            };
+        };
+    };
+    healthz_healthz_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Health"];
                 };
             };
         };

@@ -12,7 +12,14 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
 from octscan.scan.scan_path import ScanPath
-from octscan.service.answers import EStopAnswer, EStopState, FaultAck, PathCheckAnswer, StreamInfo
+from octscan.service.answers import (
+    EStopAnswer,
+    EStopState,
+    FaultAck,
+    Health,
+    PathCheckAnswer,
+    StreamInfo,
+)
 from octscan.service.deps import Admin, Controlling, RuntimeDep, Viewer
 from octscan.service.routes import _Route, _summary, answers
 from octscan.service.schemas import (
@@ -51,6 +58,16 @@ def _finite(d: dict[str, Any]) -> dict[str, Any]:
 def get_config(runtime: RuntimeDep, _: Admin) -> dict[str, Any]:
     """The service's effective configuration (admin)."""
     return dict(runtime.config.model_dump(mode="json"))
+
+
+@router.get("/healthz", response_model=Health)
+def healthz() -> Health:
+    """Liveness for a container's health check: 200 while the web process answers.
+
+    No token and no data (``GET /api/status`` is the status, for a viewer and up): it says
+    nothing of the bridge or the controller, which ``/api/status`` reports.
+    """
+    return Health()
 
 
 @router.get("/api/status", response_model=ServiceStatus)
